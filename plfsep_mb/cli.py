@@ -1,0 +1,138 @@
+"""`plfsep` command line: cases, check, geometry, run (and the jobs of the other modules).
+
+Every command takes CASE as a built-in name or a TOML path plus `--set dotted.key=value`
+overrides. Bad input exits with code 2 and one message (file, key, expected, given), no traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from plfsep_mb.case import Case, CaseError, builtin_descriptions, case_to_dict, field_units, load_case
+
+DEFAULT_CASE = "titan4-flight"
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Payload-fairing separation dynamics (thrusting joints, flexible sectors, recontact).")
+console = Console(width=120)
+
+CaseArg = Annotated[str, typer.Argument(help="built-in case name (see `plfsep cases`) or a TOML path")]
+SetOpt = Annotated[Optional[list[str]], typer.Option("--set", help="override: dotted.key=value (repeatable)")]
+OutOpt = Annotated[Path, typer.Option("--out", help="output directory")]
+
+
+class UsageError(Exception):
+    """Bad command-line input that is not a case error (exit 2)."""
+
+
+def resolve(case: str, sets: Optional[list[str]]) -> Case:
+    """Load and validate a case with overrides (raises CaseError)."""
+    return load_case(case, tuple(sets or ()))
+
+
+@app.command("cases")
+def cmd_cases() -> None:
+    """List the built-in cases, one line each."""
+    for name, text in builtin_descriptions().items():
+        typer.echo(f"{name:28s} {text}")
+
+
+@app.command("check")
+def cmd_check(case: CaseArg = DEFAULT_CASE, set_: SetOpt = None,
+              as_json: Annotated[bool, typer.Option("--json", help="print the resolved case as JSON")] = False) -> None:
+    """Validate a case; print it resolved in SI with derived quantities."""
+    from plfsep_mb.describe import derived_quantities
+
+    c = resolve(case, set_)
+    if as_json:
+        sys.stdout.write(json.dumps(case_to_dict(c), indent=2) + "\n")
+        return
+    d = derived_quantities(c)
+    _print_case(c)
+    t = Table(title=f"{c.name}: derived quantities", show_header=True)
+    t.add_column("quantity")
+    t.add_column("value", justify="right")
+    t.add_row("fairing height / cylinder / nose", f"{d['fairing_height_m']:.3f} / {d['cylinder_length_m']:.3f} / "
+              f"{d['nose_length_m']:.3f} m")
+    t.add_row("joint length (base to tip)", f"{d['joint_length_m']:.3f} m")
+    for name, s in d["sectors"].items():
+        cg = s["cg_m"]
+        t.add_row(f"sector {name} mass", f"{s['mass_kg']:.1f} kg")
+        t.add_row(f"sector {name} c.g. (x, y, z)", f"({cg[0]:.3f}, {cg[1]:.3f}, {cg[2]:.3f}) m  "
+                  f"= {s['cg_height_fraction']:.3f} L")
+        inertia = s["inertia_kg_m2"]
+        t.add_row(f"sector {name} inertia diag (about c.g.)",
+                  f"{inertia[0][0]:.0f}, {inertia[1][1]:.0f}, {inertia[2][2]:.0f} kg m^2")
+    t.add_row("charge mass per joint", f"{d['charge_mass_per_joint_kg'] * 1e3:.1f} g "
+              f"({c.joint.charge.strands} strands, D0 = {d['charge_core_diameter_m'] * 1e3:.3f} mm)")
+    t.add_row("chemical energy per joint", f"{d['charge_energy_per_joint_J'] / 1e3:.1f} kJ")
+    t.add_row("gas cells / rivets per joint", f"{d['gas_cells_per_joint']} / {d['rivets_per_joint']}")
+    t.add_row("stations (arc length)", ", ".join(f"{x:.3f}" for x in d["station_arc_length_m"]) + " m")
+    console.print(t)
+
+
+def _print_case(c: Case) -> None:
+    data = case_to_dict(c)
+    units = field_units()
+    t = Table(title=f"{c.name} (SI)", show_header=True)
+    t.add_column("key")
+    t.add_column("value", justify="right")
+    t.add_column("unit")
+
+    def walk(prefix: str, node) -> None:
+        if isinstance(node, dict):
+            for k, v in node.items():
+                walk(f"{prefix}.{k}" if prefix else k, v)
+        elif isinstance(node, list) and node and isinstance(node[0], dict):
+            for i, v in enumerate(node):
+                walk(f"{prefix}.{i}", v)
+        else:
+            generic = re.sub(r"\.\d+\.", ".*.", prefix)
+            shown = f"{node:.6g}" if isinstance(node, float) else (
+                ", ".join(f"{x:.6g}" for x in node) if isinstance(node, list) else str(node))
+            t.add_row(prefix, shown, units.get(generic, ""))
+
+    walk("", data)
+    console.print(t)
+
+
+@app.command("geometry")
+def cmd_geometry(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("geometry"), set_: SetOpt = None) -> None:
+    """Write sector meshes (GLB, STL) and joint lines/stations (JSON)."""
+    from plfsep_mb.geometry_export import write_geometry
+
+    c = resolve(case, set_)
+    files = write_geometry(c, out)
+    for f in files:
+        console.print(f"wrote {f}", highlight=False)
+
+
+@app.command("run")
+def cmd_run(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("runs/latest"), set_: SetOpt = None) -> None:
+    """Run the coupled separation simulation (not yet available: prints the resolved case)."""
+    c = resolve(case, set_)
+    _print_case(c)
+    print("plfsep run: the coupled gas/structure solver is not yet available (issue 5); "
+          "the case above is valid.", file=sys.stderr)
+    raise typer.Exit(3)
+
+
+def main() -> None:
+    """Console entry point: turn CaseError / UsageError into exit code 2 with one message."""
+    try:
+        app(standalone_mode=True)
+    except (CaseError, UsageError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,516 @@
+"""Joint gas network: cells x subcells A/B/C joined by orifices, all joints at once (DESIGN 2.3).
+
+Model/Data split (Pinocchio style):
+
+* `GasNetwork` - immutable topology and parameters, built once by `build_network` (plain SI).
+* `GasState`   - per-run arrays: mass m (kg) and internal energy U (J) of every subcell, shape
+  (joints, cells, 3) with the last axis A (inner tube), B (annulus), C (bellows), plus the
+  current bellows opening and the energy/mass ledger.
+* `step(model, state, t, dt, opening, opening_rate)` advances the state IN PLACE from t to t+dt
+  and returns it. `opening` (m, shape (joints, cells)) is the rail opening delta of every cell at
+  time t, `opening_rate` (m/s) its rate over the step: delta(t + tau) = opening + rate * tau.
+  If `opening` differs from the opening the state was left at, the jump is applied first, as an
+  instantaneous isentropic volume change (its work is booked). Then `bellows_pressure(model,
+  state)` gives p_C (Pa) per cell for the bellows force (p_C - p_amb) w l.
+
+Physics per substep of length h (operator split, each part conservative):
+
+1. volume: V_C = V_C0 + w l delta (DESIGN 2.3, piston/cylinder); the gas in C is compressed
+   isentropically, U <- U (V_old/V_new)^(gamma-1), which is the exact p dV work of an adiabatic
+   volume change and also the paper's Eq 23 correction; the work is booked.
+2. orifice flows (paper Eqs 16-19, `orifice`): links A_i-B_i, B_i-C_i (vent holes), A_i-A_i+1,
+   B_i-B_i+1, C_i-C_i+1 (passage cross-sections), C_i-ambient (bellows vent, area ramping from 0
+   to vent_area_per_length * l as delta goes from stroke to stroke + vent_ramp). Joint ends are
+   closed. Rates:
+     first-law (default, DESIGN 2.3): dm/dt = sum in - sum out; dU/dt = sum in cp T_up - sum out cp T
+     paper (Eqs 20-22): same mass balance; the temperature is mixed mass-weighted,
+       (m T)' = sum in T_up mdot - sum out T mdot, i.e. energy is carried as cv T (no flow work).
+   Integrated explicitly (Euler = paper Eq 20 with alpha = 1, or Heun's 2nd order), with a
+   flux limiter that stops one link from more than equalising its two pressures in one substep
+   (the unchoked law has an infinite slope at pr = 1; without it the explicit scheme chatters).
+   The limiter only acts where the flow would equalise within a substep, and it is applied to the
+   link flux, so mass and energy stay conserved to round-off.
+3. wall heat loss Q = h_w A_wall (T - T_wall), integrated exactly (exponential relaxation at
+   fixed mass), so it is stable for any h_w and any near-empty subcell.
+
+Sub-stepping: each step is split into k equal substeps with k = ceil(dt * sigma_max / cfl), where
+sigma_k = sum over the links of subcell k of Cd A c_up / V_k is the inverse orifice (acoustic
+filling) time constant; at the default sizes and dt = 2 us, k = 1.
+
+Ignition: subcell A of a cell receives the charge gas (mass and internal energy from
+`gas.charge`) at the start of the step that contains its ignition time t = delay + x/V from the
+nearest live detonator of its joint (paper: t_i = x_i/V). A joint with no live detonator never
+ignites.
+
+Fail loudly: a NaN or a negative mass or internal energy raises `GasNetworkError` naming time,
+joint, cell, subcell and quantity.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .orifice import choked_flow_function, critical_pressure_ratio
+
+__all__ = ["GasNetwork", "GasState", "GasNetworkError", "build_network", "ignition_times",
+           "initial_state", "step", "pressures", "temperatures", "bellows_pressure", "volumes",
+           "energy_audit", "SUBCELLS"]
+
+SUBCELLS = ("A", "B", "C")
+_TINY = 1e-300  # keeps U/(m cv) finite (= 0) in an empty subcell without a branch
+
+
+class GasNetworkError(RuntimeError):
+    """A non-physical gas state (NaN, negative mass or energy), with its location."""
+
+
+@dataclass(frozen=True, eq=False)
+class GasNetwork:
+    """Immutable network model (SI). Arrays are (joints, cells) unless noted; read-only."""
+
+    n_joints: int
+    n_cells: int
+    joint_names: tuple
+    cell_length: np.ndarray          # (J,) m
+    s_center: np.ndarray             # m, arc length of each cell centre from the base
+    V_A: np.ndarray                  # m^3
+    V_B: np.ndarray                  # m^3
+    V_C0: np.ndarray                 # m^3, bellows volume at zero opening
+    dVC_ddelta: np.ndarray           # m^2, w l
+    C_area0: float                   # m^2, bellows free cross-section at zero opening
+    bellows_width: float             # m
+    stroke: float                    # m
+    vent_ramp: float                 # m
+    vent_area_full: np.ndarray       # m^2 per cell, vent_area_per_length * l
+    wall_A: np.ndarray               # m^2
+    wall_B: np.ndarray               # m^2
+    wall_C_per_opening: np.ndarray   # m, d(A_wall,C)/d delta
+    wall_C0: np.ndarray              # m^2
+    charge_mass: np.ndarray          # kg per cell
+    charge_energy: np.ndarray        # J per cell (internal energy deposited in A)
+    chemical_energy: np.ndarray      # J per cell (budget only)
+    t_ignition: np.ndarray           # s (inf: never)
+    R: float
+    cv: float
+    gamma: float
+    h_wall: float                    # W/(m^2 K)
+    T_wall: float                    # K
+    p_amb: float                     # Pa
+    T_amb: float                     # K
+    mixing_rule: str                 # "first-law" | "paper"
+    method: str                      # "euler" | "heun"
+    cfl: float
+    limiter: float
+    # flat link topology over N = J*n*3 subcells (+ ambient node N)
+    link_a: np.ndarray = field(repr=False)
+    link_b: np.ndarray = field(repr=False)
+    link_cda: np.ndarray = field(repr=False)      # Cd*A (m^2) of the fixed-area links, 0 for the rest
+    n_fixed: int
+    cc_slice: slice                               # C_i-C_i+1 links in the link arrays
+    vent_slice: slice                             # C_i-ambient links
+    cc_left: np.ndarray = field(repr=False)       # flat (J*n) cell index of each C-C link
+    cc_right: np.ndarray = field(repr=False)
+    cd_axial_C: float
+    cd_vent: float
+    pr_crit: float                   # critical pressure ratio (paper c3)
+    psi_crit: float                  # choked flow function (paper c4 sqrt(R))
+
+    @property
+    def n_subcells(self) -> int:
+        return self.n_joints * self.n_cells * 3
+
+    @property
+    def cp(self) -> float:
+        return self.cv + self.R
+
+
+@dataclass(eq=False)
+class GasState:
+    """Per-run state (SI). m, U: (J, n, 3) kg, J. opening: (J, n) m. Ledger entries are totals."""
+
+    m: np.ndarray
+    U: np.ndarray
+    opening: np.ndarray
+    ignited: np.ndarray                 # (J, n) bool
+    t: float = 0.0
+    initial_mass: float = 0.0
+    initial_energy: float = 0.0
+    charge_mass: float = 0.0            # kg put in by ignition
+    charge_energy: float = 0.0          # J  internal energy put in by ignition
+    chemical_energy: float = 0.0        # J  N q e of the ignited cells (budget only)
+    vented_mass: float = 0.0            # kg net to ambient
+    vented_energy: float = 0.0          # J  net enthalpy to ambient (cv T flux for the paper rule)
+    heat_loss: float = 0.0              # J  to the walls
+    work: float = 0.0                   # J  p dV done by the bellows gas on the rails
+    substeps: int = 0
+
+    def copy(self) -> "GasState":
+        new = GasState(**{k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in vars(self).items()})
+        return new
+
+
+def _ro(a):
+    a = np.ascontiguousarray(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+def ignition_times(s_center, length, detonators, velocity):
+    """Ignition time (s) of every cell: min over live detonators of delay + |s - s_det| / V.
+
+    s_center: (J, n) arc lengths (m); length: (J,) joint lengths (m); detonators: iterable of
+    (joint_index, position "base"|"tip", delay s, enabled bool); velocity V (m/s). Paper: t_i = x_i/V.
+    """
+    s_center = np.asarray(s_center, dtype=float)
+    length = np.broadcast_to(np.asarray(length, dtype=float), (s_center.shape[0],))
+    t = np.full(s_center.shape, np.inf)
+    for j, position, delay, enabled in detonators:
+        if not enabled:
+            continue
+        if position not in ("base", "tip"):
+            raise ValueError(f"detonator position must be 'base' or 'tip', got {position!r}")
+        s_det = 0.0 if position == "base" else length[j]
+        t[j] = np.minimum(t[j], delay + np.abs(s_center[j] - s_det) / velocity)  # paper: t_i = x_i / V
+    return t
+
+
+def build_network(*, n_cells, cell_length, inner_bore, inner_tube_outer_diameter, outer_tube_bore,
+                  inner_vent_area_per_length, outer_vent_area_per_length, discharge_coefficient,
+                  bellows_width, bellows_area0, stroke, vent_ramp, vent_area_per_length,
+                  charge_mass_per_length, charge_energy_per_length, t_ignition, R, cv,
+                  h_wall=0.0, T_wall=294.0, p_amb=0.0, T_amb=294.0, n_joints=3,
+                  joint_names=None, chemical_energy_per_length=0.0, mixing_rule="first-law",
+                  method="euler", cfl=0.5, limiter=0.5, axial=True, cd_axial=1.0, cd_vent=1.0):
+    """Build the immutable network model (all SI).
+
+    Geometry (m): cell_length l (scalar or per joint); inner_bore Di, inner_tube_outer_diameter,
+    outer_tube_bore (annulus B between them). Vent holes as smeared areas per unit length
+    (m^2/m = pi d^2/4 / pitch), with `discharge_coefficient` Cd. Bellows: width w, free area at
+    zero opening A0 (m^2), stroke, vent_ramp, vent_area_per_length (m^2/m). Charge: mass and
+    internal energy per unit length deposited in A (kg/m, J/m, from gas.charge); t_ignition (s,
+    (J, n)). Gas: R, cv (J/(kg K)). Walls: h_wall (W/(m^2 K)), T_wall (K). Ambient p_amb (Pa),
+    T_amb (K). `axial=False` removes the A-A/B-B/C-C links (tests). Volumes: V_A = pi Di^2/4 l,
+    V_B = pi (Do^2 - Dio^2)/4 l, V_C = (A0 + w delta) l (DESIGN 2.3).
+    """
+    if mixing_rule not in ("first-law", "paper"):
+        raise ValueError(f"mixing_rule must be 'first-law' or 'paper', got {mixing_rule!r}")
+    if method not in ("euler", "heun"):
+        raise ValueError(f"method must be 'euler' or 'heun', got {method!r}")
+    J, n = int(n_joints), int(n_cells)
+    if J < 1 or n < 1:
+        raise ValueError("need at least one joint and one cell")
+    ell = np.broadcast_to(np.asarray(cell_length, dtype=float), (J,)).copy()
+    if np.any(ell <= 0):
+        raise ValueError("cell_length must be positive")
+    L = ell[:, None] * np.ones((J, n))  # per-cell length
+    s_center = (np.arange(n)[None, :] + 0.5) * ell[:, None]
+    a_A = math.pi / 4.0 * inner_bore ** 2
+    a_B = math.pi / 4.0 * (outer_tube_bore ** 2 - inner_tube_outer_diameter ** 2)
+    if a_A <= 0 or a_B <= 0 or bellows_area0 <= 0:
+        raise ValueError("subcell cross-sections must be positive")
+    t_ign = np.broadcast_to(np.asarray(t_ignition, dtype=float), (J, n))
+
+    # Flat subcell index k = ((j*n) + i)*3 + sub; the ambient is node N.
+    N = J * n * 3
+    idx = np.arange(N).reshape(J, n, 3)
+    a_list, b_list, cda_list = [], [], []
+
+    def add(a, b, cda):
+        a_list.append(np.ravel(a)); b_list.append(np.ravel(b))
+        cda_list.append(np.broadcast_to(np.asarray(cda, dtype=float), np.shape(a)).ravel())
+
+    cd = discharge_coefficient
+    add(idx[:, :, 0], idx[:, :, 1], cd * inner_vent_area_per_length * L)   # A_i - B_i vent holes
+    add(idx[:, :, 1], idx[:, :, 2], cd * outer_vent_area_per_length * L)   # B_i - C_i vent holes
+    if axial and n > 1:
+        add(idx[:, :-1, 0], idx[:, 1:, 0], cd_axial * a_A)                  # A_i - A_i+1
+        add(idx[:, :-1, 1], idx[:, 1:, 1], cd_axial * a_B)                  # B_i - B_i+1
+    n_fixed = sum(len(x) for x in a_list)
+    cc_start = n_fixed
+    cell_flat = np.arange(J * n).reshape(J, n)
+    if axial and n > 1:
+        add(idx[:, :-1, 2], idx[:, 1:, 2], 0.0)                             # C_i - C_i+1 (area varies)
+        cc_left, cc_right = cell_flat[:, :-1].ravel(), cell_flat[:, 1:].ravel()
+    else:
+        cc_left = cc_right = np.zeros(0, dtype=int)
+    cc_stop = sum(len(x) for x in a_list)
+    add(idx[:, :, 2], np.full((J, n), N), 0.0)                              # C_i - ambient (area varies)
+    vent_stop = sum(len(x) for x in a_list)
+
+    link_a = np.concatenate(a_list).astype(np.intp)
+    link_b = np.concatenate(b_list).astype(np.intp)
+    link_cda = np.concatenate(cda_list)
+    for arr in (link_a, link_b, link_cda, cc_left, cc_right):
+        arr.setflags(write=False)
+
+    w = bellows_width
+    gamma = 1.0 + float(R) / float(cv)
+    return GasNetwork(
+        n_joints=J, n_cells=n, joint_names=tuple(joint_names or [f"J{j + 1}" for j in range(J)]),
+        cell_length=_ro(ell), s_center=_ro(s_center),
+        V_A=_ro(a_A * L), V_B=_ro(a_B * L), V_C0=_ro(bellows_area0 * L), dVC_ddelta=_ro(w * L),
+        C_area0=float(bellows_area0), bellows_width=float(w), stroke=float(stroke),
+        vent_ramp=float(vent_ramp), vent_area_full=_ro(vent_area_per_length * L),
+        wall_A=_ro(math.pi * inner_bore * L),
+        wall_B=_ro(math.pi * (inner_tube_outer_diameter + outer_tube_bore) * L),
+        # Bellows interior as a w x (A0/w + delta) rectangle: perimeter 2 (w + A0/w + delta).
+        wall_C_per_opening=_ro(2.0 * L), wall_C0=_ro(2.0 * (w + bellows_area0 / w) * L),
+        charge_mass=_ro(charge_mass_per_length * L), charge_energy=_ro(charge_energy_per_length * L),
+        chemical_energy=_ro(chemical_energy_per_length * L), t_ignition=_ro(t_ign),
+        R=float(R), cv=float(cv), gamma=1.0 + float(R) / float(cv), h_wall=float(h_wall),
+        T_wall=float(T_wall), p_amb=float(p_amb), T_amb=float(T_amb), mixing_rule=mixing_rule,
+        method=method, cfl=float(cfl), limiter=float(limiter),
+        link_a=link_a, link_b=link_b, link_cda=link_cda, n_fixed=n_fixed,
+        cc_slice=slice(cc_start, cc_stop), vent_slice=slice(cc_stop, vent_stop),
+        cc_left=cc_left, cc_right=cc_right, cd_axial_C=float(cd_axial), cd_vent=float(cd_vent),
+        pr_crit=float(critical_pressure_ratio(gamma)), psi_crit=float(choked_flow_function(gamma)))
+
+
+def volumes(model: GasNetwork, opening) -> np.ndarray:
+    """Subcell volumes (m^3), shape (J, n, 3), for bellows openings delta (m, (J, n))."""
+    V = np.empty((model.n_joints, model.n_cells, 3))
+    V[..., 0] = model.V_A
+    V[..., 1] = model.V_B
+    V[..., 2] = model.V_C0 + model.dVC_ddelta * opening  # DESIGN 2.3: V_C = V_C0 + w l delta
+    return V
+
+
+def initial_state(model: GasNetwork, opening=None) -> GasState:
+    """All subcells filled with ambient gas (p_amb, T_amb), nothing ignited, at t = 0."""
+    J, n = model.n_joints, model.n_cells
+    opening = np.zeros((J, n)) if opening is None else np.array(np.broadcast_to(opening, (J, n)), float)
+    V = volumes(model, opening)
+    m = model.p_amb * V / (model.R * model.T_amb)  # ideal gas p = rho R T
+    U = m * model.cv * model.T_amb
+    return GasState(m=m, U=U, opening=opening, ignited=np.zeros((J, n), dtype=bool), t=0.0,
+                    initial_mass=float(m.sum()), initial_energy=float(U.sum()))
+
+
+def pressures(model: GasNetwork, state: GasState) -> np.ndarray:
+    """Pressure (Pa) of every subcell, (J, n, 3): p = (gamma - 1) U / V (ideal gas, paper Eq 24)."""
+    return (model.gamma - 1.0) * state.U / volumes(model, state.opening)
+
+
+def temperatures(model: GasNetwork, state: GasState) -> np.ndarray:
+    """Temperature (K) of every subcell, (J, n, 3): T = U / (m cv); 0 for an empty subcell."""
+    return state.U / (state.m * model.cv + _TINY)
+
+
+def bellows_pressure(model: GasNetwork, state: GasState) -> np.ndarray:
+    """Bellows (subcell C) pressure p_C (Pa) per cell, (J, n)."""
+    return (model.gamma - 1.0) * state.U[..., 2] / (model.V_C0 + model.dVC_ddelta * state.opening)
+
+
+def energy_audit(model: GasNetwork, state: GasState) -> dict:
+    """Mass and energy ledger (kg, J) and relative closure errors of the two balances.
+
+    mass:   initial + charge = in gas + vented
+    energy: initial + charge = in gas + vented + heat loss + p dV work
+    """
+    m_gas = float(state.m.sum())
+    U_gas = float(state.U.sum())
+    m_in = state.initial_mass + state.charge_mass
+    E_in = state.initial_energy + state.charge_energy
+    m_err = (m_gas + state.vented_mass) - m_in
+    E_err = (U_gas + state.vented_energy + state.heat_loss + state.work) - E_in
+    return {
+        "initial_mass_kg": state.initial_mass, "charge_mass_kg": state.charge_mass,
+        "gas_mass_kg": m_gas, "vented_mass_kg": state.vented_mass,
+        "initial_energy_J": state.initial_energy, "charge_energy_J": state.charge_energy,
+        "chemical_energy_J": state.chemical_energy, "gas_energy_J": U_gas,
+        "vented_energy_J": state.vented_energy, "heat_loss_J": state.heat_loss, "work_J": state.work,
+        "mass_closure": m_err / m_in if m_in > 0 else 0.0,
+        "energy_closure": E_err / E_in if E_in > 0 else 0.0,
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# time stepping
+
+def _link_areas(model: GasNetwork, delta_flat, out):
+    """Fill the variable C-C and vent Cd*A (m^2) into `out` for openings delta (flat, J*n)."""
+    if model.cc_left.size:
+        # Passage between two bellows cells: the mean of their free cross-sections A0 + w delta.
+        out[model.cc_slice] = model.cd_axial_C * (
+            model.C_area0 + model.bellows_width * 0.5 * (delta_flat[model.cc_left] + delta_flat[model.cc_right]))
+    # Bellows vent: area ramps linearly from 0 at the stroke to full at stroke + vent_ramp.
+    frac = np.clip((delta_flat - model.stroke) / max(model.vent_ramp, 1e-12), 0.0, 1.0)
+    out[model.vent_slice] = model.cd_vent * model.vent_area_full.ravel() * frac
+    return out
+
+
+class _Work:
+    """Scratch for the hot loop: flat state views and preallocated link arrays."""
+
+    __slots__ = ("cda", "p", "T", "Vinv", "N")
+
+    def __init__(self, model):
+        self.N = model.n_subcells
+        self.cda = model.link_cda.copy()
+        self.p = np.empty(self.N + 1)
+        self.T = np.empty(self.N + 1)
+        self.Vinv = np.zeros(self.N + 1)  # ambient: 1/V = 0 (infinite reservoir)
+
+
+def _rates(model, m, U, V, h, wk):
+    """dm/dt, dU/dt (flat, N+1 with the ambient last) by paper Eqs 16-19 and DESIGN 2.3."""
+    N = wk.N
+    g = model.gamma
+    p, T = wk.p, wk.T
+    p[:N] = (g - 1.0) * U / V          # paper Eq 24 written with U = m cv T
+    T[:N] = U / (m * model.cv + _TINY)
+    a, b = model.link_a, model.link_b
+    pa, pb = p[a], p[b]
+    fwd = pa >= pb
+    hi = np.where(fwd, pa, pb)
+    lo = np.where(fwd, pb, pa)
+    Tu = np.where(fwd, T[a], T[b])
+    pr = lo / np.where(hi > 0.0, hi, 1.0)  # paper Eq 16
+    s = pr ** (1.0 / g)
+    # psi: paper Eq 17 unchoked (pr^(2/g) - pr^((g+1)/g) = s (s - pr)), Eq 18 choked.
+    psi = np.where(pr < model.pr_crit, model.psi_crit,
+                   np.sqrt(np.maximum((2.0 * g / (g - 1.0)) * s * (s - pr), 0.0)))
+    RTu = model.R * Tu
+    mdot = wk.cda * hi * psi / np.sqrt(np.where(RTu > 0.0, RTu, 1.0))  # paper Eqs 17-18, >= 0
+    # Limiter: at most `limiter` x the mass that equalises p_a and p_b (dp/dm = gamma R T_up / V
+    # on both sides) in one substep; only bites where the explicit step would overshoot.
+    dm_eq = (hi - lo) / (g * np.where(RTu > 0.0, RTu, 1.0) * (wk.Vinv[a] + wk.Vinv[b]) + _TINY)
+    mdot = np.minimum(mdot, model.limiter * dm_eq / h)
+    mdot = np.where(fwd, mdot, -mdot)  # signed, positive a -> b
+    c_e = model.cp if model.mixing_rule == "first-law" else model.cv  # DESIGN 2.3 vs paper Eq 22
+    edot = mdot * (c_e * Tu)
+    dm = np.bincount(b, mdot, N + 1) - np.bincount(a, mdot, N + 1)  # paper Eq 19
+    dU = np.bincount(b, edot, N + 1) - np.bincount(a, edot, N + 1)
+    return dm, dU
+
+
+def _sigma_max(model, m, U, V, wk):
+    """Largest inverse orifice filling time sum_links Cd A c_up / V (1/s) over the subcells."""
+    N = wk.N
+    T = U / (m * model.cv + _TINY)
+    Tfull = np.append(T, model.T_amb)
+    a, b = model.link_a, model.link_b
+    c = np.sqrt(model.gamma * model.R * np.maximum(Tfull[a], Tfull[b]))
+    flux = wk.cda * c
+    sig = (np.bincount(a, flux, N + 1)[:N] + np.bincount(b, flux, N + 1)[:N]) / V
+    return float(sig.max()) if sig.size else 0.0
+
+
+def _fail(model, t, what, flat_index, value):
+    j, rest = divmod(int(flat_index), model.n_cells * 3)
+    i, sub = divmod(rest, 3)
+    raise GasNetworkError(
+        f"gas network: {what} = {value!r} at t = {t:.9g} s, joint {model.joint_names[j]}, cell {i} "
+        f"(s = {model.s_center[j, i]:.4g} m), subcell {SUBCELLS[sub]}")
+
+
+def _check(model, t, m, U):
+    if m.min() >= 0.0 and U.min() >= 0.0 and math.isfinite(m.max() + U.max()):
+        return
+    for name, arr in (("mass (kg)", m), ("internal energy (J)", U)):
+        bad = np.flatnonzero(~np.isfinite(arr))
+        if bad.size:
+            _fail(model, t, "non-finite " + name, bad[0], float(arr[bad[0]]))
+        bad = np.flatnonzero(arr < 0.0)
+        if bad.size:
+            k = int(bad[np.argmin(arr[bad])])
+            _fail(model, t, "negative " + name, k, float(arr[k]))
+
+
+def step(model: GasNetwork, state: GasState, t: float, dt: float, opening, opening_rate) -> GasState:
+    """Advance `state` IN PLACE from t to t + dt (s) and return it.
+
+    opening: rail opening delta (m) per cell at time t, shape (J, n) (scalars broadcast);
+    opening_rate: d delta/dt (m/s) over the step. Sub-steps automatically when the orifice
+    filling time constant is shorter than dt / cfl (module docstring).
+    """
+    J, n = model.n_joints, model.n_cells
+    N = model.n_subcells
+    opening = np.broadcast_to(np.asarray(opening, dtype=float), (J, n))
+    rate = np.broadcast_to(np.asarray(opening_rate, dtype=float), (J, n))
+    m = state.m.reshape(N)
+    U = state.U.reshape(N)
+    g1 = model.gamma - 1.0
+    wk = _Work(model)
+
+    # Ignition (paper: t_i = x_i/V): at the start of the step that contains t_i.
+    fire = (~state.ignited) & (model.t_ignition < t + dt)
+    if fire.any():
+        mA = state.m[..., 0]
+        UA = state.U[..., 0]
+        mA[fire] += model.charge_mass[fire]
+        UA[fire] += model.charge_energy[fire]
+        state.ignited |= fire
+        state.charge_mass += float(model.charge_mass[fire].sum())
+        state.charge_energy += float(model.charge_energy[fire].sum())
+        state.chemical_energy += float(model.chemical_energy[fire].sum())
+
+    VC_now = (model.V_C0 + model.dVC_ddelta * state.opening).ravel()
+    delta0 = opening.ravel()
+    if not np.array_equal(delta0, state.opening.ravel()):
+        # A jump in the caller's opening: isentropic volume change of C (exact adiabatic p dV).
+        VC_new = (model.V_C0 + model.dVC_ddelta * opening).ravel()
+        if VC_new.min() <= 0.0:
+            raise GasNetworkError(f"gas network: bellows volume <= 0 at t = {t:.9g} s (opening too negative)")
+        UC = U[2::3]
+        UC_new = UC * (VC_now / VC_new) ** g1
+        state.work += float((UC - UC_new).sum())
+        U[2::3] = UC_new
+        VC_now = VC_new
+    V = np.empty(N)
+    V[0::3] = model.V_A.ravel()
+    V[1::3] = model.V_B.ravel()
+    V[2::3] = VC_now
+
+    wk.Vinv[:N] = 1.0 / V
+    sig = _sigma_max(model, m, U, V, wk) if model.cfl > 0 else 0.0
+    k = max(1, int(math.ceil(dt * sig / model.cfl))) if model.cfl > 0 else 1
+    h = dt / k
+    rate_flat = rate.ravel()
+    heat = model.h_wall > 0.0
+    cv = model.cv
+    for sub in range(k):
+        tau1 = (sub + 1) * h
+        delta1 = delta0 + rate_flat * tau1
+        # 1. volume change of C over the substep, isentropic (exact p dV; paper Eq 23 correction)
+        VC_new = (model.V_C0.ravel() + model.dVC_ddelta.ravel() * delta1)
+        if rate_flat.any():
+            if VC_new.min() <= 0.0:
+                raise GasNetworkError(f"gas network: bellows volume <= 0 at t = {t + tau1:.9g} s")
+            UC = U[2::3]
+            UC_new = UC * (V[2::3] / VC_new) ** g1
+            state.work += float((UC - UC_new).sum())
+            U[2::3] = UC_new
+            V[2::3] = VC_new
+            wk.Vinv[2:N:3] = 1.0 / VC_new
+        _link_areas(model, delta1, wk.cda)
+        # 2. orifice flows (paper Eqs 16-20 / DESIGN 2.3)
+        dm, dU = _rates(model, m, U, V, h, wk)
+        if model.method == "heun":
+            m1 = m + h * dm[:N]
+            U1 = U + h * dU[:N]
+            dm2, dU2 = _rates(model, m1, U1, V, h, wk)
+            dm = 0.5 * (dm + dm2)
+            dU = 0.5 * (dU + dU2)
+        m += h * dm[:N]
+        U += h * dU[:N]
+        state.vented_mass += h * float(dm[N])
+        state.vented_energy += h * float(dU[N])
+        # 3. wall heat loss, exact relaxation to T_wall at fixed mass: Q = h_w A (T - T_w)
+        if heat:
+            A = np.empty(N)
+            A[0::3] = model.wall_A.ravel()
+            A[1::3] = model.wall_B.ravel()
+            A[2::3] = model.wall_C0.ravel() + model.wall_C_per_opening.ravel() * np.maximum(delta1, 0.0)
+            mcv = m * cv
+            U_eq = mcv * model.T_wall
+            U_new = U_eq + (U - U_eq) * np.exp(-model.h_wall * A * h / (mcv + _TINY))
+            state.heat_loss += float((U - U_new).sum())
+            U[:] = U_new
+        _check(model, t + tau1, m, U)
+    state.opening = np.array(delta0 + rate_flat * dt).reshape(J, n)
+    state.t = t + dt
+    state.substeps += k
+    return state

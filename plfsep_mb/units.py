@@ -1,0 +1,84 @@
+"""Units at the case boundary: parse "200 in", "10 gr/ft", "1.5 g0" into SI floats with pint.
+
+This is the only module that touches unit objects; everything downstream sees plain floats in SI
+(m, kg, s, K, rad, and their products).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import pint
+
+
+@functools.lru_cache(maxsize=1)
+def registry() -> pint.UnitRegistry:
+    """The shared pint registry (built once; pint registries are expensive)."""
+    ureg = pint.UnitRegistry(autoconvert_offset_to_baseunit=True)
+    return ureg
+
+
+# Named dimensions used by the case schema: pint dimensionality strings, and an example for messages.
+DIMENSIONS: dict[str, tuple[str, str]] = {
+    "length": ("[length]", "200 in"),
+    "area": ("[length]**2", "2 cm^2"),
+    "second_moment": ("[length]**4", "150 cm^4"),
+    "mass": ("[mass]", "1200 kg"),
+    "line_mass": ("[mass]/[length]", "10 gr/ft"),
+    "areal_mass": ("[mass]/[length]**2", "14 kg/m^2"),
+    "density": ("[mass]/[length]**3", "1.6 g/cm^3"),
+    "time": ("[time]", "2 us"),
+    "frequency": ("1/[time]", "250 Hz"),
+    "velocity": ("[length]/[time]", "7000 m/s"),
+    "acceleration": ("[length]/[time]**2", "1.5 g0"),
+    "temperature": ("[temperature]", "3788 K"),
+    "pressure": ("[mass]/[length]/[time]**2", "1.1 kPa"),
+    "specific_energy": ("[length]**2/[time]**2", "5.81 MJ/kg"),
+    "gas_constant": ("[length]**2/[time]**2/[temperature]", "289 J/(kg*K)"),
+    "heat_transfer": ("[mass]/[time]**3/[temperature]", "2000 W/(m^2*K)"),
+    "angle": ("", "15 deg"),
+}
+
+
+#: SI unit shown for each named dimension (the unit of the floats a Case holds).
+SI_UNITS: dict[str, str] = {
+    "length": "m", "area": "m^2", "second_moment": "m^4", "mass": "kg", "line_mass": "kg/m",
+    "areal_mass": "kg/m^2", "density": "kg/m^3", "time": "s", "frequency": "Hz", "velocity": "m/s",
+    "acceleration": "m/s^2", "temperature": "K", "pressure": "Pa", "specific_energy": "J/kg",
+    "gas_constant": "J/(kg K)", "heat_transfer": "W/(m^2 K)", "angle": "rad",
+}
+
+
+class UnitError(ValueError):
+    """A value that is not a quantity of the expected dimension."""
+
+
+def to_si(value: object, dimension: str) -> float:
+    """Convert a string with units (e.g. "200 in") to a float in SI base units.
+
+    `dimension` is a key of DIMENSIONS. Angles must name an angle unit (deg, rad) and come back
+    in radians; a bare number is refused for every dimensional quantity so that no unit is
+    silently assumed.
+    """
+    pint_dim, example = DIMENSIONS[dimension]
+    if isinstance(value, bool) or not isinstance(value, str):
+        raise UnitError(f"a {dimension.replace('_', ' ')} as a string with units, e.g. {example!r}")
+    ureg = registry()
+    try:
+        q = ureg.Quantity(value.strip())
+    except Exception as exc:  # pint raises several unrelated types for unparsable text
+        raise UnitError(
+            f"a {dimension.replace('_', ' ')} with units, e.g. {example!r} (could not parse: {exc})"
+        ) from None
+    if not isinstance(q, pint.Quantity) or q.unitless:
+        raise UnitError(f"a {dimension.replace('_', ' ')} with units, e.g. {example!r} (no unit given)")
+    if dimension == "angle":
+        if not q.check(ureg.radian.dimensionality) or str(q.units) == "dimensionless":
+            raise UnitError(f"an angle with units, e.g. {example!r}")
+        return float(q.to(ureg.radian).magnitude)
+    if q.dimensionality != ureg.get_dimensionality(pint_dim):
+        raise UnitError(
+            f"a {dimension.replace('_', ' ')} ({pint_dim}), e.g. {example!r}; "
+            f"{value!r} has dimension {q.dimensionality}"
+        )
+    return float(q.to_base_units().magnitude)

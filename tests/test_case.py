@@ -1,0 +1,121 @@
+"""Case files: units to SI, validation, extends, overrides, and the bad-input contract (exit 2)."""
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from plfsep_mb.case import CaseError, case_to_dict, load_case
+
+
+def run_cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "plfsep_mb.cli", *args], capture_output=True, text=True,
+                          cwd=cwd, timeout=120)
+
+
+def test_builtin_case_converts_units_to_si():
+    c = load_case("titan4-flight")
+    assert c.fairing.diameter == pytest.approx(200 * 0.0254)
+    assert c.fairing.length == pytest.approx(56 * 0.3048)
+    assert c.joint.charge.core_load == pytest.approx(10 * 64.79891e-6 / 0.3048)  # 10 gr/ft in kg/m
+    assert c.fairing.cone1_half_angle == pytest.approx(math.radians(15))
+    assert c.solver.dt == pytest.approx(2e-6)
+    assert c.structure.cutoff == pytest.approx(250.0)
+    assert c.outputs.stations == pytest.approx([0.0, 52 * 0.0254, 437 * 0.0254, 653 * 0.0254])
+    assert len(c.detonators) == 6 and all(d.enabled and d.delay == 0 for d in c.detonators)
+
+
+def test_force_margin_extends_flight_and_changes_only_strands():
+    a = case_to_dict(load_case("titan4-flight"))
+    b = case_to_dict(load_case("titan4-force-margin"))
+    assert b["joint"]["charge"]["strands"] == 2 and a["joint"]["charge"]["strands"] == 3
+    for d in (a, b):
+        d["joint"]["charge"].pop("strands")
+        d.pop("name")
+        d.pop("description")
+    assert a == b
+
+
+def test_set_override_is_validated_like_the_file():
+    c = load_case("titan4-flight", ["joint.charge.strands=2", "fairing.diameter=5 m", "detonators.1.enabled=false"])
+    assert c.joint.charge.strands == 2 and c.fairing.diameter == 5.0 and not c.detonators[1].enabled
+    with pytest.raises(CaseError, match="fairing.diameter"):
+        load_case("titan4-flight", ["fairing.diameter=5 kg"])
+
+
+def write_case(tmp_path, body, name="bad.toml"):
+    path = tmp_path / name
+    path.write_text('extends = "titan4-flight"\n' + body)
+    return path
+
+
+BAD_INPUTS = {
+    "unknown key": ("[fairing]\ncolour = \"red\"\n", ["fairing.colour", "unknown key", "red"]),
+    "mass for a length": ("[fairing]\ndiameter = \"5 kg\"\n", ["fairing.diameter", "length", "5 kg"]),
+    "negative diameter": ("[fairing]\ndiameter = \"-5 m\"\n", ["fairing.diameter", "> 0", "-5 m"]),
+    "bare number": ("[joint.bellows]\nstroke = 30\n", ["joint.bellows.stroke", "with units", "30"]),
+    "malformed toml": ("[fairing\ndiameter = \"5 m\"\n", ["malformed TOML", "expected valid TOML"]),
+}
+
+
+@pytest.mark.parametrize("label", list(BAD_INPUTS))
+def test_bad_case_file_exits_2_with_one_clear_message(tmp_path, label):
+    body, needles = BAD_INPUTS[label]
+    path = write_case(tmp_path, body)
+    res = run_cli("check", str(path))
+    assert res.returncode == 2, res.stderr
+    assert "Traceback" not in res.stderr + res.stdout
+    msg = res.stderr.strip()
+    assert len(msg.splitlines()) == 1
+    assert str(path) in msg
+    for needle in needles:
+        assert needle in msg
+
+
+def test_missing_case_file_exits_2(tmp_path):
+    res = run_cli("check", str(tmp_path / "nope.toml"))
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert "nope.toml" in res.stderr and "no such file" in res.stderr and "expected" in res.stderr
+
+
+def test_set_on_unknown_key_exits_2():
+    res = run_cli("check", "titan4-flight", "--set", "joint.bellows.colour=red")
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert "joint.bellows.colour" in res.stderr and "unknown key" in res.stderr and "stroke" in res.stderr
+
+
+def test_check_json_is_the_resolved_case():
+    res = run_cli("check", "titan4-force-margin", "--json")
+    assert res.returncode == 0, res.stderr
+    data = json.loads(res.stdout)
+    assert data["joint"]["charge"]["strands"] == 2
+    assert data["fairing"]["diameter"] == pytest.approx(5.08)
+
+
+def test_check_prints_derived_quantities():
+    res = run_cli("check", "titan4-flight")
+    assert res.returncode == 0, res.stderr
+    out = res.stdout
+    for needle in ("sector S1 mass", "c.g.", "joint length", "charge mass per joint", "chemical energy per joint"):
+        assert needle in out
+
+
+def test_cases_lists_builtins():
+    res = run_cli("cases")
+    assert res.returncode == 0
+    names = [line.split()[0] for line in res.stdout.splitlines() if line.strip()]
+    assert "titan4-flight" in names and "titan4-force-margin" in names
+
+
+def test_geometry_command_writes_meshes_and_json(tmp_path):
+    res = run_cli("geometry", "titan4-flight", "--out", str(tmp_path / "g"))
+    assert res.returncode == 0, res.stderr
+    for sector in ("S1", "S2", "S3"):
+        assert (tmp_path / "g" / f"{sector}.glb").stat().st_size > 1000
+        assert (tmp_path / "g" / f"{sector}.stl").stat().st_size > 1000
+    data = json.loads((tmp_path / "g" / "geometry.json").read_text())
+    assert set(data["joints"]) == {"J1", "J2", "J3"}
+    assert set(data["joints"]["J2"]["stations"]) == {"J2@0", "J2@52", "J2@437", "J2@653"}
+    assert len(data["gas_cell_centers_s_m"]) == 200
