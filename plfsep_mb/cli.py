@@ -115,6 +115,22 @@ def cmd_geometry(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("geometry"), s
         console.print(f"wrote {f}", highlight=False)
 
 
+@app.command("modes")
+def cmd_modes(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("modes"), set_: SetOpt = None) -> None:
+    """Sector modal model (normal + attachment modes): modes.json and mode-shape PNGs."""
+    from plfsep_mb.structure.report import run_modes
+
+    c = resolve(case, set_)
+    d = run_modes(c, out)
+    el = d["elastic_frequencies_hz"]
+    console.print(f"{c.name}: {d['n_dof']} DOF, {len(el)} normal modes below {d['cutoff_hz']:.0f} Hz "
+                  f"+ {d['attachment_modes']} attachment modes; first elastic "
+                  + ", ".join(f"{f:.2f}" for f in el[:5]) + " Hz; "
+                  f"mass {d['mass_kg']:.1f} kg; {'cached' if d['cache_hit'] else 'built'} in {d['load_s']:.1f} s",
+                  highlight=False)
+    console.print(f"wrote {Path(out) / 'modes.json'} and {len(d['pngs'])} PNGs", highlight=False)
+
+
 @app.command("run")
 def cmd_run(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("runs/latest"), set_: SetOpt = None) -> None:
     """Run the coupled separation simulation (not yet available: prints the resolved case)."""
@@ -123,6 +139,27 @@ def cmd_run(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("runs/latest"), set
     print("plfsep run: the coupled gas/structure solver is not yet available (issue 5); "
           "the case above is valid.", file=sys.stderr)
     raise typer.Exit(3)
+
+
+@app.command("gas")
+def cmd_gas(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("runs/gas"), set_: SetOpt = None,
+            opening: Annotated[str, typer.Option("--opening", help="'blocked' (rails held) or an opening "
+                                                 "history CSV (format: plfsep_mb/gas/run.py)")] = "blocked") -> None:
+    """Gas network alone (issue 3): blocked-joint bench test or a prescribed opening history."""
+    from plfsep_mb.gas.network import GasNetworkError
+    from plfsep_mb.gas.run import GasInputError, run_gas
+
+    c = resolve(case, set_)
+    try:
+        res = run_gas(c, out, opening=opening)
+    except (GasInputError, GasNetworkError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise typer.Exit(2)
+    peaks = ", ".join(f"{k} {v:.1f}" for k, v in res["peak_pressure_bar"].items())
+    console.print(f"wrote {out}/pressures.csv, gas.json, station_pressures.png", highlight=False)
+    console.print(f"peak bellows pressure (bar): {peaks}", highlight=False)
+    console.print(f"mass closure {res['mass_closure']:.2e}, energy closure {res['energy_closure']:.2e}, "
+                  f"wall {res['wall_s']:.1f} s", highlight=False)
 
 
 def main() -> None:

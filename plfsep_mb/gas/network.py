@@ -56,7 +56,7 @@ from .orifice import choked_flow_function, critical_pressure_ratio
 
 __all__ = ["GasNetwork", "GasState", "GasNetworkError", "build_network", "ignition_times",
            "initial_state", "step", "pressures", "temperatures", "bellows_pressure", "volumes",
-           "energy_audit", "SUBCELLS"]
+           "energy_audit", "substeps_needed", "SUBCELLS"]
 
 SUBCELLS = ("A", "B", "C")
 _TINY = 1e-300  # keeps U/(m cv) finite (= 0) in an empty subcell without a branch
@@ -119,10 +119,12 @@ class GasNetwork:
 
     @property
     def n_subcells(self) -> int:
+        """J * n * 3 subcells (the ambient node is index n_subcells)."""
         return self.n_joints * self.n_cells * 3
 
     @property
     def cp(self) -> float:
+        """Constant-pressure specific heat cv + R (J/(kg K))."""
         return self.cv + self.R
 
 
@@ -145,10 +147,12 @@ class GasState:
     heat_loss: float = 0.0              # J  to the walls
     work: float = 0.0                   # J  p dV done by the bellows gas on the rails
     substeps: int = 0
+    scratch: object = field(default=None, repr=False, compare=False)  # hot-loop cache, not state
 
     def copy(self) -> "GasState":
-        new = GasState(**{k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in vars(self).items()})
-        return new
+        """Independent copy (arrays copied, scratch dropped)."""
+        return GasState(**{k: (v.copy() if isinstance(v, np.ndarray) else v)
+                           for k, v in vars(self).items() if k != "scratch"})
 
 
 def _ro(a):
@@ -341,61 +345,100 @@ def _link_areas(model: GasNetwork, delta_flat, out):
     return out
 
 
-class _Work:
-    """Scratch for the hot loop: flat state views and preallocated link arrays."""
+class _Scratch:
+    """Per-state scratch for the hot loop (preallocated arrays, cached opening-dependent terms)."""
 
-    __slots__ = ("cda", "p", "T", "Vinv", "N")
-
-    def __init__(self, model):
-        self.N = model.n_subcells
+    def __init__(self, model: GasNetwork):
+        N = model.n_subcells
+        self.model = model      # the scratch belongs to one model (checked in _scratch)
+        self.N = N
         self.cda = model.link_cda.copy()
-        self.p = np.empty(self.N + 1)
-        self.T = np.empty(self.N + 1)
-        self.Vinv = np.zeros(self.N + 1)  # ambient: 1/V = 0 (infinite reservoir)
+        self.p = np.zeros(N + 1)
+        self.p[N] = model.p_amb
+        self.T = np.zeros(N + 1)
+        self.T[N] = model.T_amb
+        self.V = np.empty(N)
+        self.V[0::3] = model.V_A.ravel()
+        self.V[1::3] = model.V_B.ravel()
+        self.Vinv = np.zeros(N + 1)  # ambient: 1/V = 0 (an infinite reservoir)
+        self.Vinv[0:N:3] = 1.0 / model.V_A.ravel()
+        self.Vinv[1:N:3] = 1.0 / model.V_B.ravel()
+        self.wall0 = np.empty(N)
+        self.wall0[0::3] = model.wall_A.ravel()
+        self.wall0[1::3] = model.wall_B.ravel()
+        self.wall0[2::3] = model.wall_C0.ravel()
+        self.wall = self.wall0.copy()
+        self.delta_key = None   # opening the cached link terms were computed for
+        self.h_key = None
+        self.G_max = 0.0        # max over subcells of sum_links Cd A / V (1/m)
+        self.G_key = None       # opening G_max was computed for
+        self.lim = None         # per-link limiter coefficient
+
+    def refresh(self, model: GasNetwork, delta_flat, h, force=False, need_G=True):
+        """Recompute the opening-dependent link areas, volumes and limiter terms if needed.
+
+        need_G: also the substep bound G_max (only needed once per step).
+        """
+        if not force and h == self.h_key and self.delta_key is not None \
+                and np.array_equal(delta_flat, self.delta_key):
+            return
+        N = self.N
+        _link_areas(model, delta_flat, self.cda)
+        VC = model.V_C0.ravel() + model.dVC_ddelta.ravel() * delta_flat  # DESIGN 2.3
+        self.V[2::3] = VC
+        self.Vinv[2:N:3] = 1.0 / VC
+        a, b = model.link_a, model.link_b
+        vsum = self.Vinv[a] + self.Vinv[b]
+        # dm that equalises p_a, p_b: |dp| / (gamma R T_up (1/V_a + 1/V_b)); times limiter / h.
+        self.lim = model.limiter / (h * model.gamma * vsum)  # times 1/(R T_up) in _rates
+        if need_G:
+            self.update_G(model, delta_flat)
+        if model.h_wall > 0.0:
+            self.wall[2::3] = model.wall_C0.ravel() + model.wall_C_per_opening.ravel() * np.maximum(delta_flat, 0.0)
+        self.delta_key = delta_flat.copy()
+        self.h_key = h
+
+    def update_G(self, model: GasNetwork, delta_flat):
+        """G_max = max_k sum_links Cd A / V_k (1/m) for the current areas and volumes."""
+        N = self.N
+        a, b = model.link_a, model.link_b
+        G = (np.bincount(a, self.cda, N + 1)[:N] + np.bincount(b, self.cda, N + 1)[:N]) * self.Vinv[:N]
+        self.G_max = float(G.max()) if G.size else 0.0
+        self.G_key = delta_flat.copy()
 
 
-def _rates(model, m, U, V, h, wk):
-    """dm/dt, dU/dt (flat, N+1 with the ambient last) by paper Eqs 16-19 and DESIGN 2.3."""
-    N = wk.N
+def _rates(model, m, U, sc):
+    """dm/dt, dU/dt (flat, N+1 with the ambient last): paper Eqs 16-19 with DESIGN 2.3 energy."""
+    N = sc.N
     g = model.gamma
-    p, T = wk.p, wk.T
-    p[:N] = (g - 1.0) * U / V          # paper Eq 24 written with U = m cv T
-    T[:N] = U / (m * model.cv + _TINY)
+    p, T = sc.p, sc.T
+    np.multiply(U, sc.Vinv[:N], out=p[:N])
+    p[:N] *= (g - 1.0)                  # paper Eq 24 written with U = m cv T
+    np.divide(U, m * model.cv + _TINY, out=T[:N])
     a, b = model.link_a, model.link_b
     pa, pb = p[a], p[b]
-    fwd = pa >= pb
-    hi = np.where(fwd, pa, pb)
-    lo = np.where(fwd, pb, pa)
+    dp = pa - pb
+    fwd = dp >= 0.0
+    hi = np.maximum(pa, pb)
     Tu = np.where(fwd, T[a], T[b])
-    pr = lo / np.where(hi > 0.0, hi, 1.0)  # paper Eq 16
+    pr = np.minimum(pa, pb) / (hi + _TINY)   # paper Eq 16 (0 when both sides are empty)
     s = pr ** (1.0 / g)
     # psi: paper Eq 17 unchoked (pr^(2/g) - pr^((g+1)/g) = s (s - pr)), Eq 18 choked.
-    psi = np.where(pr < model.pr_crit, model.psi_crit,
-                   np.sqrt(np.maximum((2.0 * g / (g - 1.0)) * s * (s - pr), 0.0)))
-    RTu = model.R * Tu
-    mdot = wk.cda * hi * psi / np.sqrt(np.where(RTu > 0.0, RTu, 1.0))  # paper Eqs 17-18, >= 0
-    # Limiter: at most `limiter` x the mass that equalises p_a and p_b (dp/dm = gamma R T_up / V
-    # on both sides) in one substep; only bites where the explicit step would overshoot.
-    dm_eq = (hi - lo) / (g * np.where(RTu > 0.0, RTu, 1.0) * (wk.Vinv[a] + wk.Vinv[b]) + _TINY)
-    mdot = np.minimum(mdot, model.limiter * dm_eq / h)
-    mdot = np.where(fwd, mdot, -mdot)  # signed, positive a -> b
+    psi = np.sqrt(np.maximum((2.0 * g / (g - 1.0)) * s * (s - pr), 0.0))
+    psi[pr < model.pr_crit] = model.psi_crit
+    rTu = 1.0 / np.sqrt(model.R * Tu + _TINY)
+    mdot = sc.cda * hi * psi * rTu       # paper Eqs 17-18, >= 0
+    # Limiter (module docstring): never more than `limiter` x the equalising mass per substep.
+    np.minimum(mdot, np.abs(dp) * sc.lim * (rTu * rTu), out=mdot)
+    np.copysign(mdot, dp, out=mdot)      # signed, positive a -> b
     c_e = model.cp if model.mixing_rule == "first-law" else model.cv  # DESIGN 2.3 vs paper Eq 22
-    edot = mdot * (c_e * Tu)
-    dm = np.bincount(b, mdot, N + 1) - np.bincount(a, mdot, N + 1)  # paper Eq 19
-    dU = np.bincount(b, edot, N + 1) - np.bincount(a, edot, N + 1)
+    edot = mdot * Tu
+    edot *= c_e
+    dm = np.bincount(b, mdot, N + 1)
+    dm -= np.bincount(a, mdot, N + 1)    # paper Eq 19
+    dU = np.bincount(b, edot, N + 1)
+    dU -= np.bincount(a, edot, N + 1)
     return dm, dU
-
-
-def _sigma_max(model, m, U, V, wk):
-    """Largest inverse orifice filling time sum_links Cd A c_up / V (1/s) over the subcells."""
-    N = wk.N
-    T = U / (m * model.cv + _TINY)
-    Tfull = np.append(T, model.T_amb)
-    a, b = model.link_a, model.link_b
-    c = np.sqrt(model.gamma * model.R * np.maximum(Tfull[a], Tfull[b]))
-    flux = wk.cda * c
-    sig = (np.bincount(a, flux, N + 1)[:N] + np.bincount(b, flux, N + 1)[:N]) / V
-    return float(sig.max()) if sig.size else 0.0
 
 
 def _fail(model, t, what, flat_index, value):
@@ -407,6 +450,7 @@ def _fail(model, t, what, flat_index, value):
 
 
 def _check(model, t, m, U):
+    """Raise GasNetworkError on a NaN/inf or negative mass or internal energy (fail loudly)."""
     if m.min() >= 0.0 and U.min() >= 0.0 and math.isfinite(m.max() + U.max()):
         return
     for name, arr in (("mass (kg)", m), ("internal energy (J)", U)):
@@ -419,6 +463,47 @@ def _check(model, t, m, U):
             _fail(model, t, "negative " + name, k, float(arr[k]))
 
 
+def _isentropic_C(model, U, V_old, V_new, state, t):
+    """U_C <- U_C (V_old/V_new)^(gamma-1): adiabatic volume change, exact p dV (paper Eq 23)."""
+    if V_new.min() <= 0.0:
+        k = int(np.argmin(V_new))
+        j, i = divmod(k, model.n_cells)
+        raise GasNetworkError(f"gas network: bellows volume {V_new[k]!r} m^3 <= 0 at t = {t:.9g} s, "
+                              f"joint {model.joint_names[j]}, cell {i} (opening too negative)")
+    UC = U[2::3]
+    UC_new = UC * (V_old / V_new) ** (model.gamma - 1.0)
+    state.work += float(UC.sum() - UC_new.sum())
+    U[2::3] = UC_new
+
+
+def substeps_needed(model: GasNetwork, state: GasState, dt: float) -> int:
+    """Substeps k the next step of length dt would take (see module docstring)."""
+    sc = _scratch(model, state)
+    sc.refresh(model, state.opening.ravel(), dt, force=True)
+    return _substeps(model, state, dt, sc, state.t)
+
+
+def _substeps(model, state, dt, sc, t):
+    if model.cfl <= 0.0:
+        return 1
+    # sigma_max <= c(T_max) * max_k sum Cd A / V_k: the fastest orifice filling rate (1/s).
+    T_max = float((state.U / (state.m * model.cv + _TINY)).max())
+    if not (T_max < math.inf and state.m.min() >= 0.0 and state.U.min() >= 0.0):
+        # a corrupted state from the caller (NaN, inf, negative), named before it spreads
+        _check(model, t, state.m.ravel(), state.U.ravel())
+        raise GasNetworkError(f"gas network: non-finite temperature at t = {t:.9g} s")
+    T_max = max(T_max, model.T_amb)
+    sigma = math.sqrt(model.gamma * model.R * T_max) * sc.G_max
+    return max(1, int(math.ceil(dt * sigma / model.cfl - 1e-9)))
+
+
+def _scratch(model, state):
+    sc = state.scratch
+    if sc is None or sc.model is not model:
+        sc = state.scratch = _Scratch(model)
+    return sc
+
+
 def step(model: GasNetwork, state: GasState, t: float, dt: float, opening, opening_rate) -> GasState:
     """Advance `state` IN PLACE from t to t + dt (s) and return it.
 
@@ -428,89 +513,66 @@ def step(model: GasNetwork, state: GasState, t: float, dt: float, opening, openi
     """
     J, n = model.n_joints, model.n_cells
     N = model.n_subcells
-    opening = np.broadcast_to(np.asarray(opening, dtype=float), (J, n))
-    rate = np.broadcast_to(np.asarray(opening_rate, dtype=float), (J, n))
+    delta0 = np.broadcast_to(np.asarray(opening, dtype=float), (J, n)).ravel()
+    rate = np.broadcast_to(np.asarray(opening_rate, dtype=float), (J, n)).ravel()
+    moving = bool(rate.any())
     m = state.m.reshape(N)
     U = state.U.reshape(N)
-    g1 = model.gamma - 1.0
-    wk = _Work(model)
+    sc = _scratch(model, state)
 
     # Ignition (paper: t_i = x_i/V): at the start of the step that contains t_i.
     fire = (~state.ignited) & (model.t_ignition < t + dt)
     if fire.any():
-        mA = state.m[..., 0]
-        UA = state.U[..., 0]
-        mA[fire] += model.charge_mass[fire]
-        UA[fire] += model.charge_energy[fire]
+        state.m[..., 0][fire] += model.charge_mass[fire]
+        state.U[..., 0][fire] += model.charge_energy[fire]
         state.ignited |= fire
         state.charge_mass += float(model.charge_mass[fire].sum())
         state.charge_energy += float(model.charge_energy[fire].sum())
         state.chemical_energy += float(model.chemical_energy[fire].sum())
 
-    VC_now = (model.V_C0 + model.dVC_ddelta * state.opening).ravel()
-    delta0 = opening.ravel()
-    if not np.array_equal(delta0, state.opening.ravel()):
-        # A jump in the caller's opening: isentropic volume change of C (exact adiabatic p dV).
-        VC_new = (model.V_C0 + model.dVC_ddelta * opening).ravel()
-        if VC_new.min() <= 0.0:
-            raise GasNetworkError(f"gas network: bellows volume <= 0 at t = {t:.9g} s (opening too negative)")
-        UC = U[2::3]
-        UC_new = UC * (VC_now / VC_new) ** g1
-        state.work += float((UC - UC_new).sum())
-        U[2::3] = UC_new
-        VC_now = VC_new
-    V = np.empty(N)
-    V[0::3] = model.V_A.ravel()
-    V[1::3] = model.V_B.ravel()
-    V[2::3] = VC_now
+    old = state.opening.ravel()
+    if not np.array_equal(delta0, old):
+        # The caller's opening jumped: instantaneous adiabatic volume change of C, work booked.
+        _isentropic_C(model, U, model.V_C0.ravel() + model.dVC_ddelta.ravel() * old,
+                      model.V_C0.ravel() + model.dVC_ddelta.ravel() * delta0, state, t)
 
-    wk.Vinv[:N] = 1.0 / V
-    sig = _sigma_max(model, m, U, V, wk) if model.cfl > 0 else 0.0
-    k = max(1, int(math.ceil(dt * sig / model.cfl))) if model.cfl > 0 else 1
+    sc.refresh(model, delta0, dt)
+    if sc.G_key is None or not np.array_equal(delta0, sc.G_key):
+        sc.update_G(model, delta0)
+    k = _substeps(model, state, dt, sc, t)
     h = dt / k
-    rate_flat = rate.ravel()
-    heat = model.h_wall > 0.0
     cv = model.cv
     for sub in range(k):
         tau1 = (sub + 1) * h
-        delta1 = delta0 + rate_flat * tau1
-        # 1. volume change of C over the substep, isentropic (exact p dV; paper Eq 23 correction)
-        VC_new = (model.V_C0.ravel() + model.dVC_ddelta.ravel() * delta1)
-        if rate_flat.any():
-            if VC_new.min() <= 0.0:
-                raise GasNetworkError(f"gas network: bellows volume <= 0 at t = {t + tau1:.9g} s")
-            UC = U[2::3]
-            UC_new = UC * (V[2::3] / VC_new) ** g1
-            state.work += float((UC - UC_new).sum())
-            U[2::3] = UC_new
-            V[2::3] = VC_new
-            wk.Vinv[2:N:3] = 1.0 / VC_new
-        _link_areas(model, delta1, wk.cda)
-        # 2. orifice flows (paper Eqs 16-20 / DESIGN 2.3)
-        dm, dU = _rates(model, m, U, V, h, wk)
+        if moving:
+            # 1. bellows volume over the substep, isentropic (exact p dV; paper Eq 23 correction)
+            delta1 = delta0 + rate * tau1
+            V_old = sc.V[2::3].copy()
+            sc.refresh(model, delta1, h, force=True, need_G=False)
+            _isentropic_C(model, U, V_old, sc.V[2::3], state, t + tau1)
+        elif k > 1 and sub == 0:
+            sc.refresh(model, delta0, h)
+        # 2. orifice flows (paper Eqs 16-20 / DESIGN 2.3), explicit
+        dm, dU = _rates(model, m, U, sc)
         if model.method == "heun":
-            m1 = m + h * dm[:N]
-            U1 = U + h * dU[:N]
-            dm2, dU2 = _rates(model, m1, U1, V, h, wk)
-            dm = 0.5 * (dm + dm2)
-            dU = 0.5 * (dU + dU2)
+            dm2, dU2 = _rates(model, m + h * dm[:N], U + h * dU[:N], sc)
+            dm += dm2
+            dm *= 0.5
+            dU += dU2
+            dU *= 0.5
         m += h * dm[:N]
         U += h * dU[:N]
         state.vented_mass += h * float(dm[N])
         state.vented_energy += h * float(dU[N])
-        # 3. wall heat loss, exact relaxation to T_wall at fixed mass: Q = h_w A (T - T_w)
-        if heat:
-            A = np.empty(N)
-            A[0::3] = model.wall_A.ravel()
-            A[1::3] = model.wall_B.ravel()
-            A[2::3] = model.wall_C0.ravel() + model.wall_C_per_opening.ravel() * np.maximum(delta1, 0.0)
+        # 3. wall heat loss Q = h_w A (T - T_w), exact relaxation at fixed mass (stable for any h_w)
+        if model.h_wall > 0.0:
             mcv = m * cv
             U_eq = mcv * model.T_wall
-            U_new = U_eq + (U - U_eq) * np.exp(-model.h_wall * A * h / (mcv + _TINY))
-            state.heat_loss += float((U - U_new).sum())
+            U_new = U_eq + (U - U_eq) * np.exp(-(model.h_wall * h) * sc.wall / (mcv + _TINY))
+            state.heat_loss += float(U.sum() - U_new.sum())
             U[:] = U_new
         _check(model, t + tau1, m, U)
-    state.opening = np.array(delta0 + rate_flat * dt).reshape(J, n)
+    state.opening = (delta0 + rate * dt).reshape(J, n)
     state.t = t + dt
     state.substeps += k
     return state

@@ -73,10 +73,15 @@ def sturm_count(K, M, sigma):
     factors of the symmetric matrix ``K - sigma M`` are ``L (D L^T)`` and the number of
     negative entries of diag(U) is the number of negative eigenvalues.
     """
-    A = (K - sigma * M).tocsc()
-    lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                   options={"SymmetricMode": True, "Equil": False})
+    lu = factor_symmetric(K - sigma * M)
     return int(np.count_nonzero(lu.U.diagonal() < 0))
+
+
+def factor_symmetric(A):
+    """SuperLU factors of a symmetric sparse matrix with a symmetric fill-reducing ordering
+    and diagonal pivots only (LDL^T-like; fast and inertia-preserving)."""
+    return spla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                     options={"SymmetricMode": True, "Equil": False})
 
 
 def _eigsh(K, M, k, sigma):
@@ -123,8 +128,7 @@ def attachment_modes(K, M, Phi_r, Phi_n, lam_n, F, clamp_node=0):
     Fe = F - M @ (Phi_r @ (Phi_r.T @ F))
     free = np.ones(N, bool)
     free[DOF * clamp_node:DOF * clamp_node + DOF] = False
-    Kf = K[free][:, free].tocsc()
-    lu = spla.splu(Kf, permc_spec="MMD_AT_PLUS_A")
+    lu = factor_symmetric(K[free][:, free])
     U = np.zeros((N, F.shape[1]))
     U[free] = lu.solve(np.asarray(Fe[free]))
     U -= Phi_r @ (Phi_r.T @ (M @ U))

@@ -1,0 +1,194 @@
+"""Elastic motion of a sector: decoupled damped modal oscillators, exact piecewise-linear recurrence.
+
+Each sector carries mass-normalized modal coordinates Q (paper Eq 13 / 15, DESIGN 2.4-2.5):
+
+    Q_i'' + 2 zeta_i Omega_i Q_i' + Omega_i^2 Q_i = f_i(t),    f = Phi^T F   (generalized force, N*m/sqrt(kg) ...)
+
+Omega [rad/s], zeta [-], Q in modal units (u = Phi Q [m] with Phi^T M Phi = I), f in the same modal units
+per s^2. With f linear in time over each step [t_n, t_n + h] ("first-order hold"), the response is exact
+(the convolution / Duhamel integral in closed form; Clough & Penzien, "Dynamics of Structures", and
+Chopra, "Dynamics of Structures", sec. 5.2, "Interpolation of excitation"):
+
+    Q_{n+1} = a_qq Q_n + a_qv V_n + b_q0 f_n + b_q1 f_{n+1}
+    V_{n+1} = a_vq Q_n + a_vv V_n + b_v0 f_n + b_v1 f_{n+1}
+
+The coefficients are computed once, for any Omega*h >= 0 and any zeta >= 0 (under-, critically and
+over-damped), as the blocks of the matrix exponential of the dimensionless augmented system (state
+(Q, h V), input f and its slope; the "phi-functions" of exponential integrators):
+
+    expm([[S, e2, 0], [0, 0, 1], [0, 0, 0]]) = [[e^S, phi1(S) e2, phi2(S) e2], ...],
+    S = [[0, 1], [-w^2, -2 zeta w]],   w = Omega h,
+
+by ``scipy.linalg.expm`` for w <= 1 and in closed form (e^S a damped rotation, phi_k by S^-1) for
+w > 1, where the scaling-and-squaring of a stiff non-normal matrix would lose digits. Because the recurrence is the exact solution, it is
+unconditionally stable (spectral radius e^{-zeta w} <= 1) for any Omega*h, and exact for any
+piecewise-linear force history. Omega -> 0 is handled exactly (the coefficients tend to the double
+integrator Q'' = f); it should not arise, since the rigid-body modes are carried by the free-flyer.
+
+Coupling note (mean axes). The free-flyer frame of a sector is at its c.g. and the retained elastic
+modes are orthogonal to the six rigid-body modes (mass-orthogonal: the elastic motion carries no linear
+or angular momentum about the c.g. to first order), i.e. the body frame is the mean-axis frame.
+The rigid and elastic equations then decouple to first order in the elastic displacement: the rigid
+body moves under the resultant wrench of the joint forces, the modes under their projection Phi^T F.
+Neglected are the second-order couplings (the inertia change with deformation, the relative angular
+momentum of the vibration, and the centrifugal / Coriolis loads of rotation on the modes): the sectors
+turn at < 1 rad/s while the joint loads are tens of kN, so these are small. The paper's Eq 15 makes
+the same approximation (decoupled modal equations with the joint forces on the right).
+
+In the coupled loop the forces are evaluated from the previous step's displacements (paper; DESIGN
+2.5), so f_{n+1} is not known when stepping: pass f1 = f0 (zero-order hold, exact for a force constant
+over the step) unless a better estimate is at hand.
+
+Kernels: plain NumPy, SI, no I/O. Arrays are flat over modes (concatenate the sectors' modes freely).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+
+@dataclass(frozen=True)
+class ModalRecurrence:
+    """Precomputed exact ramp-invariant recurrence coefficients for a set of modes (model data).
+
+    omega [rad/s], zeta [-], dt [s]; a_* (state transition), b_*0 / b_*1 (weights of the force at the
+    start / end of the step). All coefficient arrays have the shape of ``omega``.
+    """
+
+    omega: np.ndarray
+    zeta: np.ndarray
+    dt: float
+    a_qq: np.ndarray
+    a_qv: np.ndarray
+    a_vq: np.ndarray
+    a_vv: np.ndarray
+    b_q0: np.ndarray
+    b_q1: np.ndarray
+    b_v0: np.ndarray
+    b_v1: np.ndarray
+
+
+def _augmented_exponentials(w: np.ndarray, zeta: np.ndarray) -> np.ndarray:
+    """Blocks of expm of the 4x4 dimensionless augmented oscillator for each w = Omega h; shape (n, 2, 4).
+
+    Columns: e^S (2 columns, state (Q, h V)), phi1(S) e2 (unit constant input), phi2(S) e2 (unit ramp).
+    w <= 1: ``scipy.linalg.expm`` of the augmented matrix (norm <= 3: accurate to round-off, and exact
+    in the limit w -> 0). w > 1: e^S in closed form (damped rotation; its determinant is e^{-2 zeta w}
+    to round-off, so the recurrence never amplifies) and phi1 = S^-1 (e^S - I), phi2 = S^-1 (phi1 - I),
+    which are well conditioned there.
+    """
+    n = w.size
+    out = np.zeros((n, 2, 4))
+    small = w <= 1.0
+    if np.any(small):
+        ws, zs = w[small], zeta[small]
+        M = np.zeros((ws.size, 4, 4))
+        M[:, 0, 1] = 1.0
+        M[:, 1, 0] = -ws * ws
+        M[:, 1, 1] = -2.0 * zs * ws
+        M[:, 1, 2] = 1.0
+        M[:, 2, 3] = 1.0
+        out[small] = expm(M)[:, 0:2, :]
+    big = ~small
+    if np.any(big):
+        wb, zb = w[big], zeta[big]
+        a = zb * wb
+        under = zb <= 1.0
+        # under/critically damped: cos b and sin(b)/b, b = w sqrt(1 - zeta^2)
+        bu = wb * np.sqrt(np.where(under, 1.0 - zb * zb, 0.0))
+        cu = np.exp(-a) * np.cos(bu)
+        su = np.exp(-a) * np.where(bu > 0.0, np.sin(bu) / np.where(bu > 0.0, bu, 1.0), 1.0)
+        # over-damped: cosh b and sinh(b)/b with b = w sqrt(zeta^2 - 1), written to avoid inf * 0
+        bo = wb * np.sqrt(np.where(under, 0.0, zb * zb - 1.0))
+        co = 0.5 * (np.exp(bo - a) + np.exp(-bo - a))
+        so = np.where(
+            bo < 1.0,
+            np.exp(-a) * np.sinh(np.minimum(bo, 1.0)) / np.where(bo > 0.0, bo, 1.0),
+            (np.exp(bo - a) - np.exp(-bo - a)) / (2.0 * np.where(bo > 0.0, bo, 1.0)),
+        )
+        c = np.where(under, cu, co)
+        sb = np.where(under, su, so)
+        E = np.empty((wb.size, 2, 2))
+        E[:, 0, 0] = c + a * sb
+        E[:, 0, 1] = sb
+        E[:, 1, 0] = -wb * wb * sb
+        E[:, 1, 1] = c - a * sb
+        # S^-1 = (1 / w^2) [[-2 zeta w, -1], [w^2, 0]]
+        def s_inv(x0, x1):
+            return (-2.0 * zb * wb * x0 - x1) / (wb * wb), x0
+
+        p10, p11 = s_inv(E[:, 0, 1], E[:, 1, 1] - 1.0)
+        p20, p21 = s_inv(p10, p11 - 1.0)
+        out[big, :, 0:2] = E
+        out[big, 0, 2], out[big, 1, 2] = p10, p11
+        out[big, 0, 3], out[big, 1, 3] = p20, p21
+    return out
+
+
+def modal_recurrence(omega, zeta, dt: float) -> ModalRecurrence:
+    """Coefficients of the exact piecewise-linear recurrence for modes (omega [rad/s], zeta [-]) and step dt [s].
+
+    Raises ``ValueError`` for a negative or non-finite frequency or damping ratio, or dt <= 0.
+    """
+    om = np.atleast_1d(np.asarray(omega, dtype=float))
+    ze = np.broadcast_to(np.asarray(zeta, dtype=float), om.shape).astype(float)
+    if not (np.all(np.isfinite(om)) and np.all(om >= 0.0)):
+        bad = int(np.flatnonzero(~(np.isfinite(om) & (om >= 0.0)))[0])
+        raise ValueError(f"modal_recurrence: mode {bad} has frequency {om[bad]!r} rad/s (need finite, >= 0)")
+    if not (np.all(np.isfinite(ze)) and np.all(ze >= 0.0)):
+        bad = int(np.flatnonzero(~(np.isfinite(ze) & (ze >= 0.0)))[0])
+        raise ValueError(f"modal_recurrence: mode {bad} has damping ratio {ze[bad]!r} (need finite, >= 0)")
+    if not (np.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"modal_recurrence: dt must be positive, got {dt!r}")
+    h = float(dt)
+    E = _augmented_exponentials(om * h, ze)
+    # Dimensionless state (Q, h V) and input h^2 f: map the blocks back to physical units.
+    phi1 = E[:, 0:2, 2]  # response to a unit constant input over the step
+    phi2 = E[:, 0:2, 3]  # response to a unit ramp (0 at the start, 1 at the end)
+    arrays = dict(
+        a_qq=E[:, 0, 0],
+        a_qv=h * E[:, 0, 1],
+        a_vq=E[:, 1, 0] / h,
+        a_vv=E[:, 1, 1],
+        b_q0=h * h * (phi1[:, 0] - phi2[:, 0]),
+        b_q1=h * h * phi2[:, 0],
+        b_v0=h * (phi1[:, 1] - phi2[:, 1]),
+        b_v1=h * phi2[:, 1],
+    )
+    for a in (*arrays.values(), om, ze):
+        a.setflags(write=False)
+    return ModalRecurrence(omega=om, zeta=ze, dt=h, **arrays)
+
+
+def modal_step(rec: ModalRecurrence, Q, V, f0, f1=None):
+    """Advance modal displacements Q and velocities V by one step ``rec.dt`` (exact for f linear in the step).
+
+    f0, f1: modal forces at the start and end of the step (f1 defaults to f0, zero-order hold).
+    Returns (Q_new, V_new). Implements the recurrence of the module docstring (Chopra sec. 5.2).
+    """
+    if f1 is None:
+        f1 = f0
+    Qn = rec.a_qq * Q + rec.a_qv * V + rec.b_q0 * f0 + rec.b_q1 * f1
+    Vn = rec.a_vq * Q + rec.a_vv * V + rec.b_v0 * f0 + rec.b_v1 * f1
+    return Qn, Vn
+
+
+def modal_energy(omega, Q, V) -> tuple[float, float]:
+    """(strain, kinetic) energy [J] of mass-normalized modes: 1/2 sum Omega^2 Q^2, 1/2 sum V^2."""
+    om = np.asarray(omega, dtype=float)
+    return 0.5 * float(np.sum((om * Q) ** 2)), 0.5 * float(np.sum(np.asarray(V) ** 2))
+
+
+@dataclass
+class ModalState:
+    """Per-run modal state of one or several sectors: Q (modal displacements), V (their rates)."""
+
+    Q: np.ndarray
+    V: np.ndarray
+
+    @classmethod
+    def zeros(cls, n_modes: int) -> "ModalState":
+        return cls(np.zeros(n_modes), np.zeros(n_modes))

@@ -1,0 +1,152 @@
+"""Run results: `summary.json` (DESIGN 4) and the time series in `timeseries.nc` (xarray / NetCDF).
+
+A run directory holds everything a replay or a plot needs, so `replay` and `plots` read a saved
+run only (they never re-simulate). The dataset layout (all SI; world frame = vehicle frame at t = 0,
+e_z from the fairing base to the nose):
+
+dims: time, joint (J1..J3), station (labels in inches), sector (S1..S3), xyz (3), quat (4: x y z w),
+      rivet, pair, vertex, face, corner (3), mode, snapshot
+time series (time):
+  phase                  0 = push phase, 1 = free flight
+  station_pressure       (time, joint, station)   bellows pressure at each station, Pa
+  sector_position        (time, sector, xyz)      sector c.g., m
+  sector_quaternion      (time, sector, quat)     body → world rotation
+  sector_velocity        (time, sector, xyz)      c.g. velocity relative to the vehicle, m/s
+  sector_omega           (time, sector, xyz)      angular velocity, world axes, rad/s
+  cg_velocity, radial_velocity, pitch_rate, yaw_rate, roll_rate   (time, sector)   m/s, rad/s
+  vehicle_position       (time, xyz)              vehicle reference point (base centre), m
+  energy_<term>          (time)                   J (charge, gas_internal, rivet_work, kinetic,
+                                                  strain, vented, heat_loss, closure_error, ...)
+  clearance              (time, pair)             signed min distance, m
+  witness_sector, witness_body (time, pair, xyz)  witness points, m
+static:
+  pair_sector, pair_body (pair)                   names
+  rivet_s (rivet), rivet_failure_time (joint, rivet)   m, s (NaN = did not fail)
+  mesh_vertices (vertex, xyz), mesh_faces (face, corner)   sector mesh in the sector body frame
+                                                  (origin at the c.g.; the same mesh rotated for each
+                                                  sector, see sector_mesh_rotation)
+  sector_mesh_rotation (sector, xyz, xyz)         rotation taking the shared mesh to each sector's body frame
+  mode_frequency_hz (mode)                        final modal frequencies of a sector
+  snapshot_time (snapshot), snapshot_displacement (snapshot, sector, vertex, xyz)
+                                                  elastic displacement of the mesh vertices, body frame, m
+attributes: case (name), strands, case_json (the resolved case), summary_json
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+SUMMARY_FILE = "summary.json"
+TIMESERIES_FILE = "timeseries.nc"
+
+
+@dataclass
+class Result:
+    """A finished (or partial) run: the summary dict and the time-series dataset."""
+
+    summary: dict
+    dataset: xr.Dataset
+
+    @property
+    def case(self) -> str:
+        return self.summary["case"]
+
+
+def write_summary(summary: dict, out_dir: Path) -> Path:
+    """Write summary.json (SI; names carry the unit) atomically."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / SUMMARY_FILE
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+    tmp.replace(path)
+    return path
+
+
+def write_timeseries(ds: xr.Dataset, out_dir: Path) -> Path:
+    """Write timeseries.nc with h5netcdf (compressed), atomically."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / TIMESERIES_FILE
+    tmp = path.with_suffix(".nc.tmp")
+    encoding = {name: {"zlib": True, "complevel": 4} for name, var in ds.data_vars.items()
+                if var.dtype.kind == "f" and var.size > 64}
+    ds.to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
+    tmp.replace(path)
+    return path
+
+
+def save(result: Result, out_dir: Path) -> None:
+    """Save a Result as summary.json + timeseries.nc."""
+    ds = result.dataset.copy()
+    ds.attrs["summary_json"] = json.dumps(_jsonable(result.summary))
+    write_timeseries(ds, out_dir)
+    write_summary(result.summary, out_dir)
+
+
+def load(run_dir: Path) -> Result:
+    """Load a saved run directory (summary.json + timeseries.nc)."""
+    run_dir = Path(run_dir)
+    summary_path = run_dir / SUMMARY_FILE
+    ts_path = run_dir / TIMESERIES_FILE
+    for p in (summary_path, ts_path):
+        if not p.is_file():
+            raise FileNotFoundError(f"{run_dir}: expected a run directory with {SUMMARY_FILE} and "
+                                    f"{TIMESERIES_FILE}; {p.name} is missing")
+    summary = json.loads(summary_path.read_text())
+    ds = xr.load_dataset(ts_path, engine="h5netcdf")
+    return Result(summary=summary, dataset=ds)
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.floating,)):
+        return float(obj)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.bool_,)):
+        return bool(obj)
+    return obj
+
+
+SUMMARY_KEYS = {
+    "case": str, "strands": int, "sectors": list, "mean": dict, "peak_pressure_bar": dict,
+    "energy_J": dict, "clearance": dict, "solver": dict,
+}
+SECTOR_KEYS = ("name", "cg_velocity_m_s", "radial_velocity_m_s", "pitch_rate_deg_s", "yaw_rate_deg_s",
+               "roll_rate_deg_s", "release_time_s")
+ENERGY_KEYS = ("charge", "gas_initial", "rivet_work", "kinetic", "strain", "vented", "heat_loss", "closure_error")
+CLEARANCE_KEYS = ("min_m", "time_s", "sector", "body", "required_m", "recontact")
+SOLVER_KEYS = ("dt_s", "steps", "wall_s")
+
+
+def validate_summary(summary: dict) -> list[str]:
+    """Problems with a summary against the DESIGN 4 contract (empty list = conforms)."""
+    problems = []
+    for key, typ in SUMMARY_KEYS.items():
+        if key not in summary:
+            problems.append(f"missing key {key!r}")
+        elif not isinstance(summary[key], typ):
+            problems.append(f"{key!r} should be {typ.__name__}")
+    for sec in summary.get("sectors", []):
+        for key in SECTOR_KEYS:
+            if key not in sec:
+                problems.append(f"sector missing {key!r}")
+    for group, keys in (("energy_J", ENERGY_KEYS), ("clearance", CLEARANCE_KEYS), ("solver", SOLVER_KEYS)):
+        for key in keys:
+            if key not in summary.get(group, {}):
+                problems.append(f"{group} missing {key!r}")
+    for key in ("cg_velocity_m_s", "pitch_rate_deg_s"):
+        if key not in summary.get("mean", {}):
+            problems.append(f"mean missing {key!r}")
+    return problems

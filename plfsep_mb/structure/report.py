@@ -1,0 +1,92 @@
+"""The ``plfsep modes CASE --out DIR`` job: modal model summary (modes.json) and pictures of
+the first elastic mode shapes (mode_<k>.png). Reads a Case, writes files, returns the dict."""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .build import modal_model_and_hit
+from .modes import ModalModel
+
+
+def summary(mm: ModalModel, build_s: float, cache_hit: bool) -> dict:
+    """modes.json content (SI; names carry the unit). Frame: ModalModel docstring."""
+    info = mm.info
+    return {
+        "rigid_frequencies_hz": [float(f) for f in mm.rigid_frequencies_hz],
+        "elastic_frequencies_hz": [float(f) for f in mm.normal_frequencies_hz],
+        "cutoff_hz": mm.cutoff_hz,
+        "normal_modes": int(mm.n_normal),
+        "attachment_modes": int(mm.n_attachment),
+        "joint_nodes_per_edge": [int(len(s)) for s in mm.joint_s],
+        "mass_kg": float(mm.mass),
+        "cg_m": [float(x) for x in mm.cg_vehicle],
+        "cg_frame": "vehicle axes, reference sector S1 (theta 0..120 deg)",
+        "inertia_kg_m2": np.asarray(mm.inertia).tolist(),
+        "inertia_frame": "about the c.g., body axes (e_r, e_t, e_z) of the sector",
+        "final_frequencies_hz": [float(f) for f in mm.final_frequencies_hz],
+        "damping_ratio": float(mm.zeta[0]) if len(mm.zeta) else None,
+        "n_nodes": int(info.get("n_nodes", len(mm.vertices))),
+        "n_dof": int(info.get("n_dof", 6 * len(mm.vertices))),
+        "n_quads": int(info.get("n_quads", len(mm.faces))),
+        "build_s": float(info.get("build_s", build_s)),
+        "load_s": float(build_s),
+        "cache_hit": bool(cache_hit),
+    }
+
+
+def plot_mode(mm: ModalModel, k: int, path, title: str = ""):
+    """Deformed sector (body frame) for final mode k, coloured by |u| (PNG)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    X = mm.vertices
+    u = mm.vertex_shapes[:, :, k]
+    mag = np.linalg.norm(u, axis=1)
+    scale = 0.08 * np.ptp(X, axis=0).max() / max(mag.max(), 1e-30)
+    Y = X + scale * u
+    faces = mm.faces if len(mm.faces) else np.zeros((0, 4), int)
+    fig = plt.figure(figsize=(5, 7))
+    ax = fig.add_subplot(projection="3d")
+    if len(faces):
+        col = plt.get_cmap("viridis")(mag[faces].mean(1) / max(mag.max(), 1e-30))
+        ax.add_collection3d(Poly3DCollection(Y[faces], facecolors=col, edgecolor="k",
+                                             linewidths=0.1))
+    else:
+        ax.scatter(*Y.T, c=mag, s=2)
+    lo, hi = Y.min(0), Y.max(0)
+    c, h = 0.5 * (lo + hi), 0.5 * (hi - lo).max()
+    ax.set_xlim(c[0] - h, c[0] + h)
+    ax.set_ylim(c[1] - h, c[1] + h)
+    ax.set_zlim(c[2] - h, c[2] + h)
+    ax.set_xlabel("e_r (m)")
+    ax.set_ylabel("e_t (m)")
+    ax.set_zlabel("e_z (m)")
+    ax.view_init(elev=15, azim=-60)
+    ax.set_title(title or f"mode {k + 1}: {mm.final_frequencies_hz[k]:.2f} Hz")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run_modes(case, out_dir, n_plots: int = 6) -> dict:
+    """Build (or load) the sector's modal model, write ``modes.json`` and ``mode_<k>.png``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    mm, hit = modal_model_and_hit(case)
+    dt = time.perf_counter() - t0
+    data = {"case": getattr(case, "name", ""), **summary(mm, dt, hit)}
+    (out / "modes.json").write_text(json.dumps(data, indent=2))
+    pngs = []
+    for k in range(min(n_plots, mm.n_modes)):
+        p = out / f"mode_{k + 1}.png"
+        plot_mode(mm, k, p)
+        pngs.append(str(p))
+    data["pngs"] = pngs
+    return data

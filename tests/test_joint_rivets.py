@@ -1,0 +1,166 @@
+"""Rivet shear law: curve loading, continuity, elastic unloading, latched failure, work integral.
+
+References: DESIGN 2.5 (rivet law from shear-test data, per rivet, with failure); the curve in
+assets/rivets/2117-T4-1-8in.csv; 1-D rate-independent elastoplasticity (Simo & Hughes, "Computational
+Inelasticity", ch. 1: return mapping, dissipation = integral of F d(delta_p)).
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plfsep_mb.joint.rivets import (
+    RivetState,
+    backbone_force,
+    backbone_work,
+    load_rivet_curve,
+    make_rivet_curve,
+    rivet_force,
+    rivet_stations,
+    rivet_step,
+)
+
+CSV = Path(__file__).resolve().parents[1] / "assets" / "rivets" / "2117-T4-1-8in.csv"
+
+
+@pytest.fixture(scope="module")
+def curve():
+    return load_rivet_curve(CSV)
+
+
+def test_asset_curve_in_si(curve):
+    # MMPDS ch. 8: 1/8-in 2117 (AD) single shear 388 lbf = 1726 N (1 lbf = 4.448222 N).
+    assert curve.force.max() == pytest.approx(388 * 4.448222, rel=1e-3)
+    assert curve.failure_displacement == pytest.approx(0.8e-3)
+    assert curve.stiffness == pytest.approx(1100.0 / 0.04e-3)
+    # Area under the CSV by hand (trapezoids, N*mm): 22 + 48 + 95.9 + 149 + 237.75 + 333 + 256.95 + 86.3
+    assert curve.failure_work == pytest.approx(1228.9e-3, rel=1e-12)
+
+
+def test_monotonic_loading_follows_curve_and_work_is_area(curve):
+    # Monotonic shear to failure must reproduce the test curve and absorb exactly its area.
+    rng = np.random.default_rng(1)
+    path = np.sort(rng.uniform(0.0, 1.0e-3, 400))
+    st = RivetState.zeros(1)
+    fails = 0
+    for d in path:
+        f, new = rivet_step(curve, st, np.array([d]))
+        fails += int(new[0])
+        if d < curve.failure_displacement:
+            assert f[0] == pytest.approx(backbone_force(curve, d), rel=1e-12, abs=1e-9)
+            assert st.work[0] == pytest.approx(backbone_work(curve, d), rel=1e-12, abs=1e-15)
+        else:
+            assert f[0] == 0.0
+    assert fails == 1
+    assert st.work[0] == pytest.approx(curve.failure_work, rel=1e-12)
+
+
+def test_one_step_to_failure_absorbs_the_area(curve):
+    # A single step from 0 past d_f: work integrated up to d_f only (exact closed form).
+    st = RivetState.zeros(3)
+    f, new = rivet_step(curve, st, np.array([0.9e-3, -0.9e-3, 0.5e-3]))
+    assert list(new) == [True, True, False]
+    assert f[0] == 0.0 and f[1] == 0.0
+    assert st.work[0] == pytest.approx(curve.failure_work, rel=1e-12)
+    assert f[2] == pytest.approx(backbone_force(curve, 0.5e-3))
+
+
+def test_continuity_along_load_unload_reload(curve):
+    # Law continuity: on any path below failure |dF| <= k |d delta| (Lipschitz with the elastic stiffness).
+    up = np.linspace(0.0, 0.5e-3, 2001)
+    down = np.linspace(0.5e-3, -0.2e-3, 2001)
+    re = np.linspace(-0.2e-3, 0.79e-3, 4001)
+    path = np.concatenate([up, down, re])
+    st = RivetState.zeros(1)
+    forces = np.array([rivet_step(curve, st, np.array([d]))[0][0] for d in path])
+    dF = np.abs(np.diff(forces))
+    dd = np.abs(np.diff(path))
+    assert np.all(dF <= curve.stiffness * dd * (1 + 1e-9) + 1e-9)
+    assert not st.failed[0]
+
+
+def test_elastic_unloading_and_reloading(curve):
+    # Documented choice: unloading with the initial stiffness, reloading along the same line.
+    st = RivetState.zeros(1)
+    d1 = 0.3e-3
+    f1, _ = rivet_step(curve, st, np.array([d1]))
+    f2, _ = rivet_step(curve, st, np.array([d1 - 0.02e-3]))
+    assert f2[0] == pytest.approx(f1[0] - curve.stiffness * 0.02e-3, rel=1e-12)
+    f3, _ = rivet_step(curve, st, np.array([d1]))
+    assert f3[0] == pytest.approx(f1[0], rel=1e-12)
+    # the unload/reload cycle is elastic: no extra work
+    assert st.work[0] == pytest.approx(backbone_work(curve, d1), rel=1e-12)
+    # reverse loading is capped at -Y = -F_b(delta_max)
+    f4, _ = rivet_step(curve, st, np.array([-0.3e-3]))
+    assert f4[0] == pytest.approx(-f1[0], rel=1e-12)
+
+
+def test_failure_is_latched(curve):
+    st = RivetState.zeros(2)
+    rivet_step(curve, st, np.array([0.85e-3, 0.1e-3]))
+    w = st.work.copy()
+    for d in (0.0, 0.1e-3, 0.5e-3, -0.5e-3):
+        f, new = rivet_step(curve, st, np.array([d, 0.1e-3]))
+        assert f[0] == 0.0 and not new.any()
+        assert st.failed[0] and not st.failed[1]
+    assert st.work[0] == w[0]
+
+
+def test_work_is_path_integral_and_step_size_independent(curve):
+    # Exactness: the closed-form work over coarse linear steps equals the fine-step trapezoid of F d(delta)
+    # along the same piecewise-linear path (including reverse yielding), and coarse and fine states agree.
+    knots = np.array([0.0, 0.35e-3, 0.1e-3, -0.25e-3, 0.2e-3, 0.5e-3, 0.45e-3, 0.7e-3])
+    fine = np.concatenate([np.linspace(a, b, 1501)[:-1] for a, b in zip(knots[:-1], knots[1:])] + [knots[-1:]])
+    st_c, st_f = RivetState.zeros(1), RivetState.zeros(1)
+    for d in knots[1:]:
+        fc, _ = rivet_step(curve, st_c, np.array([d]))
+    F = np.empty(fine.size)
+    for i, d in enumerate(fine):
+        F[i] = rivet_step(curve, st_f, np.array([d]))[0][0]
+    trap = np.sum(0.5 * (F[1:] + F[:-1]) * np.diff(fine))
+    assert st_c.work[0] == pytest.approx(st_f.work[0], rel=1e-12)
+    assert st_c.work[0] == pytest.approx(trap, rel=1e-5)
+    assert fc[0] == pytest.approx(F[-1], rel=1e-12)
+    assert st_c.plastic[0] == pytest.approx(st_f.plastic[0], rel=1e-12)
+    # dissipation > 0: more work than the monotonic area to the same maximum
+    assert st_c.work[0] > backbone_work(curve, 0.7e-3)
+
+
+def test_strength_scale(curve):
+    st1, st2 = RivetState.zeros(2), RivetState.zeros(2)
+    s = np.array([0.8, 1.2])
+    for d in np.linspace(0, 0.9e-3, 50):
+        f1, _ = rivet_step(curve, st1, np.full(2, d))
+        f2, n2 = rivet_step(curve, st2, np.full(2, d), strength_scale=s)
+        np.testing.assert_allclose(f2, s * f1, rtol=1e-12)
+    assert st2.failed.all()
+    np.testing.assert_allclose(st2.work, s * curve.failure_work, rtol=1e-12)
+
+
+def test_rivet_force_does_not_mutate(curve):
+    st = RivetState.zeros(1)
+    f = rivet_force(curve, st, np.array([0.2e-3]))
+    assert f[0] == pytest.approx(backbone_force(curve, 0.2e-3))
+    assert st.opening[0] == 0.0 and st.work[0] == 0.0
+
+
+def test_rivet_stations():
+    s = rivet_stations(1.0, 0.025)
+    assert s.size == 40
+    np.testing.assert_allclose(np.diff(s), 0.025)
+    assert s[0] == pytest.approx(1.0 - s[-1])
+
+
+@pytest.mark.parametrize(
+    "d,f",
+    [([0.0, 1.0], [1.0, 2.0]), ([0.0, 1.0, 0.5], [0, 1, 2]), ([0.0, 1.0, 2.0], [0.0, 1.0, 3.0]), ([0, 1], [0, -1])],
+)
+def test_bad_curves_raise(d, f):
+    with pytest.raises(ValueError):
+        make_rivet_curve(d, f)
+
+
+def test_nonfinite_opening_raises(curve):
+    with pytest.raises(FloatingPointError, match="rivet 1"):
+        rivet_step(curve, RivetState.zeros(2), np.array([0.0, np.nan]))
