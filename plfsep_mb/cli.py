@@ -132,13 +132,80 @@ def cmd_modes(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("modes"), set_: S
 
 
 @app.command("run")
-def cmd_run(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("runs/latest"), set_: SetOpt = None) -> None:
-    """Run the coupled separation simulation (not yet available: prints the resolved case)."""
+def cmd_run(case: CaseArg = DEFAULT_CASE,
+            out: Annotated[Optional[Path], typer.Option("--out", help="run directory (default runs/<case>)")] = None,
+            set_: SetOpt = None,
+            no_replay: Annotated[bool, typer.Option("--no-replay", help="skip replay.html and plots/")] = False) -> None:
+    """Run the coupled separation simulation; write summary.json, timeseries.nc, replay.html, plots/."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from plfsep_mb.runner import run_case
+
     c = resolve(case, set_)
-    _print_case(c)
-    print("plfsep run: the coupled gas/structure solver is not yet available (issue 5); "
-          "the case above is valid.", file=sys.stderr)
-    raise typer.Exit(3)
+    out = out or Path("runs") / c.name
+    with Progress(TextColumn("[bold]{task.description:12s}"), BarColumn(), TextColumn("{task.fields[t]}"),
+                  TimeElapsedColumn(), console=console, transient=False) as bar:
+        tasks: dict[str, int] = {}
+
+        def progress(phase: str, t: float, t_end: float) -> None:
+            if phase not in tasks:
+                tasks[phase] = bar.add_task(phase, total=t_end, t="")
+            bar.update(tasks[phase], completed=t, t=f"t = {t * 1e3:9.3f} ms")
+
+        result = run_case(c, out, progress=progress)
+    outputs = [out / "summary.json", out / "timeseries.nc"]
+    if not no_replay:
+        outputs += _build_views(out)
+    _print_summary(result.summary)
+    for f in outputs:
+        console.print(f"wrote {f}", highlight=False)
+
+
+def _build_views(run_dir: Path) -> list[Path]:
+    """replay.html and plots/ from a saved run (when those modules are available)."""
+    written: list[Path] = []
+    try:
+        from plfsep_mb.replay import build_replay
+    except ImportError:
+        build_replay = None
+    try:
+        from plfsep_mb.plots import make_plots
+    except ImportError:
+        make_plots = None
+    if build_replay is not None:
+        written.append(build_replay(run_dir))
+    if make_plots is not None:
+        written.extend(make_plots(run_dir))
+    return written
+
+
+def _print_summary(summary: dict) -> None:
+    t = Table(title=f"{summary['case']} ({summary['strands']} strands): end of push phase "
+                    f"{summary.get('push_end_s', float('nan')) * 1e3:.2f} ms")
+    for col in ("sector", "c.g. velocity m/s", "radial m/s", "pitch deg/s", "yaw deg/s", "roll deg/s",
+                "release ms"):
+        t.add_column(col, justify="right")
+    for s in summary["sectors"]:
+        rel = s["release_time_s"]
+        t.add_row(s["name"], f"{s['cg_velocity_m_s']:.3f}", f"{s['radial_velocity_m_s']:.3f}",
+                  f"{s['pitch_rate_deg_s']:.2f}", f"{s['yaw_rate_deg_s']:.2f}", f"{s['roll_rate_deg_s']:.2f}",
+                  "-" if rel is None else f"{rel * 1e3:.2f}")
+    m = summary["mean"]
+    t.add_row("mean", f"{m['cg_velocity_m_s']:.3f}", "", f"{m['pitch_rate_deg_s']:.2f}", "", "", "")
+    console.print(t)
+    e = summary["energy_J"]
+    console.print("energy (kJ): " + ", ".join(f"{k} {v / 1e3:.2f}" for k, v in e.items()), highlight=False)
+    peaks = summary["peak_pressure_bar"]
+    console.print("peak bellows pressure (bar): " + ", ".join(f"{k} {v:.1f}" for k, v in peaks.items()),
+                  highlight=False)
+    c = summary["clearance"]
+    if c.get("min_m") is not None:
+        verdict = "RECONTACT" if c["recontact"] else "clear"
+        console.print(f"clearance: min {c['min_m'] * 1e3:.1f} mm at t = {c['time_s']:.3f} s, {c['sector']} vs "
+                      f"{c['body']} (required {c['required_m'] * 1e3:.0f} mm): {verdict}", highlight=False)
+    sol = summary["solver"]
+    console.print(f"solver: dt {sol['dt_s'] * 1e6:.1f} us, {sol['steps']} steps, wall {sol['wall_s']:.1f} s",
+                  highlight=False)
 
 
 @app.command("gas")

@@ -141,9 +141,12 @@ def run_case(case, out_dir: Path | None, progress=None, elastic: bool = True, fr
     if free_flight:
         checker = None
         if clearance:
-            from plfsep_mb.clearance_run import ClearanceTracker
-
-            checker = ClearanceTracker.for_run(cm, case, rec, push_index)
+            try:
+                from plfsep_mb.clearance_run import ClearanceTracker
+            except ImportError:  # until the clearance module lands (issue 6)
+                ClearanceTracker = None
+            if ClearanceTracker is not None:
+                checker = ClearanceTracker.for_run(cm, case, rec, push_index)
         cb = (lambda t, tend: progress("free flight", t, tend)) if progress else None
         ff = run_free_flight(cm, st, rec, cb, on_sample=checker.on_sample if checker else None)
         solver["steps"] += ff["steps"]

@@ -47,7 +47,8 @@ from plfsep_mb.geometry import JOINT_ANGLES, SECTORS, profile_from_case, sector_
 from plfsep_mb.joint.rivets import RivetCurve, RivetState, load_rivet_curve, rivet_stations, rivet_step
 from plfsep_mb.multibody.flexible import ModalRecurrence, modal_recurrence, modal_step
 from plfsep_mb.multibody.model import (VehicleMotion, build_sector_model, environment_gravity,
-                                       initial_configuration, sector_poses, world_wrenches_to_fext)
+                                       initial_configuration, rigid_step_momentum, sector_poses,
+                                       world_wrenches_to_fext)
 from plfsep_mb.structure.interp import spline_matrix
 from plfsep_mb.structure.modes import ModalModel
 
@@ -197,6 +198,7 @@ class PushState:
     bellows_work: float = 0.0        # J, Σ F_bellows Δδ on the rails
     damping_loss: float = 0.0        # J, modal damping dissipation
     gravity_work: float = 0.0        # J, work of gravity on the sectors
+    impulse: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  # N s, Σ F_joint dt per sector
     steps: int = 0
 
 
@@ -267,27 +269,6 @@ def joint_loads(cm: CoupledModel, R: np.ndarray, p: np.ndarray, xc, xr, f_cells,
     return F, M, f_modal.ravel()
 
 
-def rigid_step_momentum(model: pin.Model, data: pin.Data, q, v, fext, dt: float):
-    """Semi-implicit Euler on the free-flyers with the c.g. velocity updated in the world frame.
-
-    a = aba(q, v, fext) (spatial, local); the classical c.g. acceleration is R (a_lin + ω × v_lin)
-    (= F/m + g exactly), so v_w ← v_w + dt R (a_lin + ω × v_lin) makes internal forces conserve
-    linear momentum to round-off; ω ← ω + dt a_ang; q ← integrate(q, [Rᵀ v_w, ω] dt).
-    """
-    a = pin.aba(model, data, q, v, np.zeros(model.nv), fext)
-    _, R = sector_poses(q)
-    vb = v.reshape(-1, 6)
-    ab = a.reshape(-1, 6)
-    acc_w = np.einsum("kij,kj->ki", R, ab[:, :3] + np.cross(vb[:, 3:], vb[:, :3]))
-    v_w = np.einsum("kij,kj->ki", R, vb[:, :3]) + dt * acc_w
-    w = vb[:, 3:] + dt * ab[:, 3:]
-    dq = np.concatenate([np.einsum("kji,kj->ki", R, v_w), w], axis=1).ravel() * dt
-    q1 = pin.integrate(model, q, dq)
-    _, R1 = sector_poses(q1)
-    v1 = np.concatenate([np.einsum("kji,kj->ki", R1, v_w), w], axis=1).ravel()
-    return q1, v1
-
-
 def push_step(cm: CoupledModel, data: pin.Data, st: PushState) -> dict:
     """Advance the coupled system by one push-phase step cm.dt (module docstring). Returns the
     step's diagnostics (forces, pressures) for recording."""
@@ -309,6 +290,7 @@ def push_step(cm: CoupledModel, data: pin.Data, st: PushState) -> dict:
     # Work of the bellows on the rails over the last step: F(δ_n-1) (δ_n - δ_n-1), explicit coupling.
     F, M, f_modal = joint_loads(cm, R, p, xc, xr, f_bellows, -f_riv)
     fext = world_wrenches_to_fext(cm.pin_model, st.q, F, M, p)
+    st.impulse += F * dt
     q1, v1 = rigid_step_momentum(cm.pin_model, data, st.q, st.v, fext, dt)
     if cm.elastic:
         V0 = st.V

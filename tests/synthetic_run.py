@@ -28,7 +28,7 @@ from plfsep_mb.geometry import (JOINTS, SECTOR_JOINTS, SECTOR_SPANS, SECTORS, en
                                 sector_mesh, station_labels)
 
 RIVET_ENERGY_J = 2.6        # area under the 1/8-in 2117-T4 shear curve (≈ 1.7 kN over ≈ 1.5 mm)
-BREATHING_AMPLITUDE_M = 0.04
+BREATHING_AMPLITUDE_M = 0.06
 
 
 def _rz(angle: float) -> np.ndarray:
@@ -68,15 +68,15 @@ def _closest_on_polyline(r: np.ndarray, z: np.ndarray, poly: np.ndarray):
     return rc, zc, best
 
 
-def _breathing_shape(vertices: np.ndarray, cg: np.ndarray, radius: float, span: tuple[float, float]) -> np.ndarray:
+def _breathing_shape(vertices: np.ndarray, cg: np.ndarray, height: float, span: tuple[float, float]) -> np.ndarray:
     """Unit-amplitude breathing displacement (V, 3) of a sector's points: radial, cos 3Δθ across the arc
-    (edges out, middle in for a positive amplitude), scaled by r/R toward the nose."""
+    (edges out, middle in for a positive amplitude), sin(π z / H) along the height (the base ring frame
+    and the tip hardly move)."""
     p = vertices + cg
     theta = np.arctan2(p[:, 1], p[:, 0]) % (2 * math.pi)
     mid = 0.5 * (span[0] + span[1])
     dtheta = (theta - mid + math.pi) % (2 * math.pi) - math.pi
-    r = np.hypot(p[:, 0], p[:, 1])
-    w = -np.cos(3.0 * dtheta) * (r / radius)
+    w = -np.cos(3.0 * dtheta) * np.sin(math.pi * np.clip(p[:, 2] / height, 0.0, 1.0))
     return np.stack([w * np.cos(theta), w * np.sin(theta), np.zeros_like(w)], axis=1)
 
 
@@ -182,15 +182,15 @@ def make_synthetic_run(out_dir, *, case: str = "titan4-flight", t_end: float = 3
     w_d = w_b * math.sqrt(1 - zeta**2)
     amp = BREATHING_AMPLITUDE_M * np.exp(-zeta * w_b * tau) * np.sin(w_d * tau)
     amp_dot = np.gradient(amp, time)
-    shape = _breathing_shape(shared, cg1, profile.radius, SECTOR_SPANS["S1"])
+    shape = _breathing_shape(shared, cg1, profile.height, SECTOR_SPANS["S1"])
     snap_t = np.linspace(t_push / n_snapshots, t_push, n_snapshots)
     snap_amp = np.interp(snap_t, time, amp)
     snap_disp = np.stack([np.stack([a * shape @ rot[sec].T for sec in SECTORS]) for a in snap_amp])
 
     # --- clearance: deformed sample points vs payload envelope and booster ------------------------
-    cv, _ = sector_mesh(profile, SECTOR_SPANS["S1"], 16, 40)
+    cv, _ = sector_mesh(profile, SECTOR_SPANS["S1"], 12, 32)
     sample = cv - cg1
-    sample_shape = _breathing_shape(sample, cg1, profile.radius, SECTOR_SPANS["S1"])
+    sample_shape = _breathing_shape(sample, cg1, profile.height, SECTOR_SPANS["S1"])
     payload_poly = np.array([[0.0, 0.0], [env.radius, 0.0], [env.radius, env.cylinder_length],
                              [env.tip_radius, env.cylinder_length + env.cone_length],
                              [0.0, env.cylinder_length + env.cone_length]])

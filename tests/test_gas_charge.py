@@ -65,7 +65,7 @@ def test_default_numbers():
 
 
 def test_fewer_strands_lower_pressure():
-    # Two strands: half... less gas in the same bore: both rho and (Eq 6) T drop.
+    # Two strands (force-margin case): 2/3 of the gas in the same bore; Eq 6 gives a colder gas, T ~ N^(gamma-1).
     g3 = charge_gas(**BASE)
     g2 = charge_gas(**{**BASE, "strands": 2})
     assert g2.density == pytest.approx(g3.density * 2 / 3, rel=1e-12)

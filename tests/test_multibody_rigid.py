@@ -35,7 +35,7 @@ MASS = 1200.0
 A, C = 9000.0, 2500.0  # axisymmetric inertia about the c.g. [kg m^2]
 
 
-def sectors(gravity=np.zeros(3), inertia=None, floating="split"):
+def sectors(gravity=np.zeros(3), inertia=None, floating="freeflyer"):
     cgs = np.array([[1.2, 0.5, 7.0], [-1.0, 1.1, 7.0], [-0.2, -1.3, 7.0]])
     I = np.diag([A, A, C]) if inertia is None else inertia
     model = build_sector_model(np.full(3, MASS), cgs, np.stack([I] * 3), gravity, floating=floating)
@@ -74,7 +74,7 @@ def test_constant_force_parabola(method, floating):
 
 def test_world_force_on_spinning_body_moves_cg_on_a_parabola():
     # A world-fixed force through the c.g. (re-expressed in the rotating local frame at each stage).
-    model, data, cgs = sectors()
+    model, data, cgs = sectors(floating="split")
     q = initial_configuration(model, cgs)
     v = np.zeros(model.nv)
     v[3:6] = [0.3, 0.2, 5.0]
@@ -132,8 +132,8 @@ def test_world_wrench_mapping_matches_newton_euler(floating):
     np.testing.assert_allclose(Mr, [1, 1, 1])
 
 
-def torque_free_error(method, dt, T=2.0):
-    model, data, cgs = sectors()
+def torque_free_error(method, dt, T=2.0, floating="freeflyer"):
+    model, data, cgs = sectors(floating=floating)
     q = initial_configuration(model, cgs)
     w0 = np.array([0.4, 0.0, 3.0])
     v = np.zeros(model.nv)
@@ -164,19 +164,21 @@ def test_torque_free_axisymmetric_precession_and_invariants():
     np.testing.assert_allclose(wb[0], v[3:6])
 
 
+@pytest.mark.parametrize("floating", ["freeflyer", "split"])
 @pytest.mark.parametrize("method,order", [("euler", 1), ("midpoint", 2)])
-def test_time_step_convergence_order(method, order):
+def test_time_step_convergence_order(method, order, floating):
     # Error vs the analytic precession at dt, dt/2, dt/4: observed order within 0.2 of the theoretical one.
-    errs = [torque_free_error(method, dt, T=1.0)[0] for dt in (4e-3, 2e-3, 1e-3)]
+    errs = [torque_free_error(method, dt, T=1.0, floating=floating)[0] for dt in (4e-3, 2e-3, 1e-3)]
     rates = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
     assert np.all(np.abs(rates - order) < 0.2), rates
 
 
 def test_internal_joint_forces_conserve_linear_momentum():
     # Newton's third law: joint forces between the three sectors (arbitrary magnitudes along each joint)
-    # leave the total linear momentum zero to round-off with gravity off.
+    # leave the total linear momentum zero to round-off with gravity off ("split" realization, world-fixed
+    # joint forces over the step).
     rng = np.random.default_rng(11)
-    model, data, cgs = sectors()
+    model, data, cgs = sectors(floating="split")
     q = initial_configuration(model, cgs)
     v = np.zeros(model.nv)
     r = 2.54

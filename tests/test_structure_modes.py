@@ -6,7 +6,8 @@ import scipy.linalg as sla
 
 from plfsep_mb.structure.fe import DOF, SectorFEParams, build_sector_fe
 from plfsep_mb.structure.modes import (attachment_modes, joint_load_vectors, modal_model,
-                                       normal_modes, rigid_body_modes, rigid_mass_properties,
+                                       normal_modes, reduce_model, reduced_modes,
+                                       rigid_body_modes, rigid_mass_properties,
                                        sturm_count)
 
 R, ZC, RT, ZT = 2.54, 6.0, 1.3, 4.6     # cylinder radius/length, cone top radius/height (m)
@@ -84,52 +85,54 @@ def test_rigid_mass_equals_smooth_sector_mass(fe, mm):
     assert abs(mm.inertia[1, 2]) < 1e-8 * mm.inertia[0, 0]
 
 
-def test_modal_model_is_mass_normalised_mean_axis(fe, mm):
-    # Eq 13 form: Psi^T M Psi = I, Psi^T K Psi = Omega^2, Psi M-orthogonal to rigid modes
-    # (mean-axis frame). Rebuild Psi from the vertex shapes (translations only are stored),
-    # so check the relations on the reduced matrices via the stored frequency order instead.
-    assert np.all(np.diff(mm.omega) >= 0)
+def test_reduced_basis_eq13_and_mean_axes(fe, mm):
+    # Eq 13: Psi^T M Psi = I and Psi^T K Psi = diag(Omega^2); elastic modes M-orthogonal to
+    # the rigid modes (no momentum: mean-axis frame); stored shapes = Psi translations in
+    # body axes.
+    red = reduced_modes(fe, 250.0)
+    Psi, w2, Phi_r = red["Psi"], red["w2"], red["Phi_r"]
+    assert np.allclose(Psi.T @ (fe.M @ Psi), np.eye(len(w2)), atol=1e-8)
+    assert np.allclose(Psi.T @ (fe.K @ Psi), np.diag(w2), atol=1e-8 * w2.max())
+    assert np.abs(Phi_r.T @ (fe.M @ Psi)).max() < 1e-8
+    assert np.allclose(mm.omega**2, w2)
+    n = len(fe.coords)
+    u = Psi.reshape(n, DOF, -1)[:, :3, 3]
+    assert np.allclose(mm.vertex_shapes[:, :, 3], u @ mm.body_rotation, atol=1e-12)
     assert mm.n_modes == mm.n_normal + mm.n_attachment
     assert mm.n_attachment == sum(len(s) for s in mm.joint_s)
-    # the first final frequencies are the normal ones (attachment modes live above cutoff)
+    # attachment modes do not disturb the low spectrum (Eq 11 is block-diagonal)
     assert np.allclose(mm.final_frequencies_hz[:5], mm.normal_frequencies_hz[:5], rtol=1e-6)
-    # rigid shapes: rotation about e_z moves a vertex by e_z x x
-    k = 7
-    assert np.allclose(mm.rigid_shapes[k, :, 5], np.cross([0, 0, 1.0], mm.vertices[k]))
-    # momentum of each elastic mode vanishes: sum_i m_i u_i = 0 (mean axes), checked with
-    # the lumped version of M via the joint-agnostic vertex shapes on the full FE
-    Phi_r = rigid_body_modes(fe.coords, mm.cg_vehicle)
-    Xb = fe.coords  # vehicle frame
-    assert Xb.shape[0] == mm.vertices.shape[0]
+    # body frame: origin at the c.g., e_r through mid-arc
+    assert np.allclose(mm.body_rotation[:, 0], [np.cos(np.pi / 3), np.sin(np.pi / 3), 0])
+    assert np.allclose(mm.rigid_shapes[7, :, 5], np.cross([0, 0, 1.0], mm.vertices[7]))
+    m = mm.mass
+    # c.g. at the body origin: mass-weighted vertex positions are not exact (consistent M),
+    # so check through M: first moment about the c.g. vanishes
+    Phi = rigid_body_modes(fe.coords, mm.cg_vehicle)
+    assert np.abs((Phi.T @ (fe.M @ Phi))[0:3, 3:6]).max() < 1e-9 * m
 
 
 def inertia_relief_errors(fe, cutoff_hz=250.0, col=None):
     """Relative error (2-norm over all joint-node translations) of the reduced model's static
     inertia-relief deflection under a unit separation force at joint node ``col`` of edge 0:
-    (with attachment modes, normal modes only). The full FE solution is the reference."""
-    K, M, X = fe.K, fe.M, fe.coords
-    lam, vec, _ = normal_modes(K, M, cutoff_hz)
-    m, cg, _ = rigid_mass_properties(M, X)
-    Phi_r = rigid_body_modes(X, cg)
-    Phi_r = Phi_r @ np.linalg.inv(np.linalg.cholesky(Phi_r.T @ M @ Phi_r)).T
-    Phi_n, lam_n = vec[:, 6:], lam[6:]
-    Phi_n = Phi_n - Phi_r @ (Phi_r.T @ (M @ Phi_n))
-    F = joint_load_vectors(K.shape[0], fe.joint_nodes, fe.joint_dirs)
-    psi, U = attachment_modes(K, M, Phi_r, Phi_n, lam_n, F, clamp_node=3)
-    from plfsep_mb.structure.modes import reduce_model
-    w2, Psi = reduce_model(K, M, Phi_n, lam_n, psi)
+    returns (with attachment modes, normal modes only, rigid momentum of the reference, the
+    reduced_modes dict). The reference is an independent full FE solve (other clamp node)."""
+    K, M = fe.K, fe.M
+    red = reduced_modes(fe, cutoff_hz)
+    Phi_r, Phi_n, lam_n, Psi, w2 = (red[k] for k in ("Phi_r", "Phi_n", "lam_n", "Psi", "w2"))
+    col = len(fe.joint_nodes[0]) // 2 if col is None else col
+    f = joint_load_vectors(K.shape[0], fe.joint_nodes, fe.joint_dirs)[:, [col]]
+    _, U = attachment_modes(K, M, Phi_r, Phi_n, lam_n, f, clamp_node=3)
     jn = np.concatenate(fe.joint_nodes)
     jd = (DOF * jn[:, None] + np.arange(3)[None, :]).ravel()
-    col = len(fe.joint_nodes[0]) // 2 if col is None else col
-    f = F[:, col]
-    u_full = U[jd, col]
-    u_red = (Psi[jd] / w2) @ (Psi.T @ f)
-    u_nm = (Phi_n[jd] / lam_n) @ (Phi_n.T @ f)
+    f, u_full = f[:, 0], U[jd, 0]
+    u_red = (Psi[jd] / w2) @ (Psi.T @ f)                  # sum_k psi_k psi_k^T f / Omega_k^2
+    u_nm = (Phi_n[jd] / lam_n) @ (Phi_n.T @ f)            # normal modes only
     err_red = np.linalg.norm(u_red - u_full) / np.linalg.norm(u_full)
     err_nm = np.linalg.norm(u_nm - u_full) / np.linalg.norm(u_full)
     # the inertia-relief solution is the M-orthogonal (mean-axis) one
-    mom = np.abs(Phi_r.T @ (M @ U[:, col])).max() / np.sqrt(m) / np.abs(U[:, col]).max()
-    return err_red, err_nm, mom
+    mom = np.abs(Phi_r.T @ (M @ U[:, 0])).max() / np.sqrt(red["mass"]) / np.abs(U).max()
+    return err_red, err_nm, mom, red
 
 
 def test_attachment_modes_earn_their_place(fe):
@@ -140,7 +143,7 @@ def test_attachment_modes_earn_their_place(fe):
     # loads at the joint DOFs); normal modes alone leave the truncated modes' static part out.
     # On this stiff railed sector that part is small (order 0.1 %): the test asserts the
     # attachment modes remove it by orders of magnitude and prints both numbers.
-    err_red, err_nm, mom = inertia_relief_errors(fe)
+    err_red, err_nm, mom, _ = inertia_relief_errors(fe)
     print(f"\ninertia-relief joint deflection error: with attachment modes {err_red:.2e}, "
           f"normal modes only {err_nm:.2e}")
     assert err_red < 0.01

@@ -51,6 +51,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
 
 from .orifice import choked_flow_function, critical_pressure_ratio
 
@@ -116,6 +117,7 @@ class GasNetwork:
     cd_vent: float
     pr_crit: float                   # critical pressure ratio (paper c3)
     psi_crit: float                  # choked flow function (paper c4 sqrt(R))
+    incidence: object = field(repr=False)  # scipy CSR (N+1, links): -1 at a, +1 at b
 
     @property
     def n_subcells(self) -> int:
@@ -246,6 +248,9 @@ def build_network(*, n_cells, cell_length, inner_bore, inner_tube_outer_diameter
     link_a = np.concatenate(a_list).astype(np.intp)
     link_b = np.concatenate(b_list).astype(np.intp)
     link_cda = np.concatenate(cda_list)
+    nl = link_a.size
+    incidence = sp.csr_matrix((np.r_[-np.ones(nl), np.ones(nl)],
+                               (np.r_[link_a, link_b], np.r_[np.arange(nl), np.arange(nl)])), shape=(N + 1, nl))
     for arr in (link_a, link_b, link_cda, cc_left, cc_right):
         arr.setflags(write=False)
 
@@ -269,7 +274,8 @@ def build_network(*, n_cells, cell_length, inner_bore, inner_tube_outer_diameter
         link_a=link_a, link_b=link_b, link_cda=link_cda, n_fixed=n_fixed,
         cc_slice=slice(cc_start, cc_stop), vent_slice=slice(cc_stop, vent_stop),
         cc_left=cc_left, cc_right=cc_right, cd_axial_C=float(cd_axial), cd_vent=float(cd_vent),
-        pr_crit=float(critical_pressure_ratio(gamma)), psi_crit=float(choked_flow_function(gamma)))
+        pr_crit=float(critical_pressure_ratio(gamma)), psi_crit=float(choked_flow_function(gamma)),
+        incidence=incidence)
 
 
 def volumes(model: GasNetwork, opening) -> np.ndarray:
@@ -373,6 +379,12 @@ class _Scratch:
         self.G_max = 0.0        # max over subcells of sum_links Cd A / V (1/m)
         self.G_key = None       # opening G_max was computed for
         self.lim = None         # per-link limiter coefficient
+        self.X = np.empty((model.link_a.size, 2))  # link mass and energy flows
+        self._absD = abs(model.incidence)           # |incidence|: sum of link areas per subcell
+        touches_C = (model.link_a % 3 == 2) | ((model.link_b % 3 == 2) & (model.link_b < N))
+        self.c_links = np.flatnonzero(touches_C)    # B-C, C-C and vent links
+        self.ca, self.cb = model.link_a[self.c_links], model.link_b[self.c_links]
+        self.next_ignition = -math.inf              # earliest ignition time not yet fired
 
     def refresh(self, model: GasNetwork, delta_flat, h, force=False, need_G=True):
         """Recompute the opening-dependent link areas, volumes and limiter terms if needed.
@@ -387,10 +399,12 @@ class _Scratch:
         VC = model.V_C0.ravel() + model.dVC_ddelta.ravel() * delta_flat  # DESIGN 2.3
         self.V[2::3] = VC
         self.Vinv[2:N:3] = 1.0 / VC
-        a, b = model.link_a, model.link_b
-        vsum = self.Vinv[a] + self.Vinv[b]
-        # dm that equalises p_a, p_b: |dp| / (gamma R T_up (1/V_a + 1/V_b)); times limiter / h.
-        self.lim = model.limiter / (h * model.gamma * vsum)  # times 1/(R T_up) in _rates
+        # dm that equalises p_a, p_b: |dp| / (gamma R T_up (1/V_a + 1/V_b)); times limiter / h,
+        # times 1/(R T_up) in _rates. Only links touching a bellows see their volumes change.
+        if self.lim is None or h != self.h_key:
+            self.lim = model.limiter / (h * model.gamma * (self.Vinv[model.link_a] + self.Vinv[model.link_b]))
+        else:
+            self.lim[self.c_links] = model.limiter / (h * model.gamma * (self.Vinv[self.ca] + self.Vinv[self.cb]))
         if need_G:
             self.update_G(model, delta_flat)
         if model.h_wall > 0.0:
@@ -401,8 +415,8 @@ class _Scratch:
     def update_G(self, model: GasNetwork, delta_flat):
         """G_max = max_k sum_links Cd A / V_k (1/m) for the current areas and volumes."""
         N = self.N
-        a, b = model.link_a, model.link_b
-        G = (np.bincount(a, self.cda, N + 1)[:N] + np.bincount(b, self.cda, N + 1)[:N]) * self.Vinv[:N]
+        G = abs(model.incidence) @ self.cda if self._absD is None else self._absD @ self.cda
+        G = G[:N] * self.Vinv[:N]
         self.G_max = float(G.max()) if G.size else 0.0
         self.G_key = delta_flat.copy()
 
@@ -425,20 +439,20 @@ def _rates(model, m, U, sc):
     s = pr ** (1.0 / g)
     # psi: paper Eq 17 unchoked (pr^(2/g) - pr^((g+1)/g) = s (s - pr)), Eq 18 choked.
     psi = np.sqrt(np.maximum((2.0 * g / (g - 1.0)) * s * (s - pr), 0.0))
-    psi[pr < model.pr_crit] = model.psi_crit
+    np.putmask(psi, pr < model.pr_crit, model.psi_crit)
     rTu = 1.0 / np.sqrt(model.R * Tu + _TINY)
     mdot = sc.cda * hi * psi * rTu       # paper Eqs 17-18, >= 0
     # Limiter (module docstring): never more than `limiter` x the equalising mass per substep.
     np.minimum(mdot, np.abs(dp) * sc.lim * (rTu * rTu), out=mdot)
     np.copysign(mdot, dp, out=mdot)      # signed, positive a -> b
     c_e = model.cp if model.mixing_rule == "first-law" else model.cv  # DESIGN 2.3 vs paper Eq 22
-    edot = mdot * Tu
-    edot *= c_e
-    dm = np.bincount(b, mdot, N + 1)
-    dm -= np.bincount(a, mdot, N + 1)    # paper Eq 19
-    dU = np.bincount(b, edot, N + 1)
-    dU -= np.bincount(a, edot, N + 1)
-    return dm, dU
+    X = sc.X
+    X[:, 0] = mdot
+    np.multiply(mdot, Tu, out=X[:, 1])
+    X[:, 1] *= c_e
+    # paper Eq 19: net inflow per subcell, sum in - sum out, as one incidence-matrix product
+    F = model.incidence @ X
+    return F[:, 0], F[:, 1]
 
 
 def _fail(model, t, what, flat_index, value):
@@ -504,6 +518,18 @@ def _scratch(model, state):
     return sc
 
 
+def _ignite(model, state, fire):
+    """Deposit the charge gas (mass, internal energy) in subcell A of the cells in `fire` (J, n)."""
+    if not fire.any():
+        return
+    state.m[..., 0][fire] += model.charge_mass[fire]
+    state.U[..., 0][fire] += model.charge_energy[fire]
+    state.ignited |= fire
+    state.charge_mass += float(model.charge_mass[fire].sum())
+    state.charge_energy += float(model.charge_energy[fire].sum())
+    state.chemical_energy += float(model.chemical_energy[fire].sum())
+
+
 def step(model: GasNetwork, state: GasState, t: float, dt: float, opening, opening_rate) -> GasState:
     """Advance `state` IN PLACE from t to t + dt (s) and return it.
 
@@ -521,14 +547,11 @@ def step(model: GasNetwork, state: GasState, t: float, dt: float, opening, openi
     sc = _scratch(model, state)
 
     # Ignition (paper: t_i = x_i/V): at the start of the step that contains t_i.
-    fire = (~state.ignited) & (model.t_ignition < t + dt)
-    if fire.any():
-        state.m[..., 0][fire] += model.charge_mass[fire]
-        state.U[..., 0][fire] += model.charge_energy[fire]
-        state.ignited |= fire
-        state.charge_mass += float(model.charge_mass[fire].sum())
-        state.charge_energy += float(model.charge_energy[fire].sum())
-        state.chemical_energy += float(model.chemical_energy[fire].sum())
+    if t + dt > sc.next_ignition:
+        fire = (~state.ignited) & (model.t_ignition < t + dt)
+        _ignite(model, state, fire)
+        left = model.t_ignition[~state.ignited]
+        sc.next_ignition = float(left.min()) if left.size else math.inf
 
     old = state.opening.ravel()
     if not np.array_equal(delta0, old):

@@ -12,14 +12,15 @@ the universe with identity placement:
 
 Two realizations of the floating joint (``floating=``), same q layout:
 
-* ``"split"`` (default): a ``JointModelTranslation`` followed by a ``JointModelSpherical`` carrying the
+* ``"freeflyer"`` (default): Pinocchio's ``JointModelFreeFlyer``; ``v = [v_cg, w]`` both in the body
+  frame (SE(3) twist). Its Lie-group step couples translation to rotation, so with ``rigid_step`` the
+  momentum is conserved only to the scheme's order (O(h^2) drift for "midpoint"); a caller that needs
+  round-off momentum must update the c.g. velocity in world axes itself, or use "split".
+* ``"split"``: a ``JointModelTranslation`` followed by a ``JointModelSpherical`` carrying the
   body. ``v[6k:6k+6] = [v_cg (world frame), w (body frame)]``. The c.g. translation is then integrated
   in world coordinates, so each sector's momentum changes by exactly h * sum(F) per step and internal
-  joint forces leave the total linear momentum zero to round-off (issue 5's momentum check), with any
-  scheme.
-* ``"freeflyer"``: Pinocchio's ``JointModelFreeFlyer``; ``v = [v_cg, w]`` both in the body frame (SE(3)
-  twist). Its Lie-group step couples translation to rotation, so momentum is conserved only to the
-  scheme's order (O(h^2) drift for "midpoint"); kept for comparison.
+  joint forces leave the total linear momentum zero to round-off (issue 5's momentum check) with
+  ``rigid_step`` and ``world_wrench_fext``, at second order (recommended for the coupled loop).
 
 The sector's joint (the spherical one for "split") has the sector's name; external forces go on it.
 
@@ -94,13 +95,14 @@ class VehicleMotion:
 
 
 def build_sector_model(
-    masses, cgs, inertias, gravity, names: Sequence[str] = SECTOR_NAMES, floating: str = "split"
+    masses, cgs, inertias, gravity, names: Sequence[str] = SECTOR_NAMES, floating: str = "freeflyer"
 ) -> pin.Model:
     """Pinocchio model of the free-floating sectors (module conventions).
 
     masses (n,) [kg]; cgs (n, 3) c.g. positions [m] at t = 0 (only validated here: they go into ``q0``);
     inertias (n, 3, 3) inertia tensors about the c.g. in global axes [kg m^2]; gravity (3,) [m/s^2];
-    floating "split" (translation + spherical, default) or "freeflyer".
+    floating "freeflyer" (default, v linear part body-frame) or "split" (translation + spherical, v linear
+    part world-frame).
     Raises ``ValueError`` on a non-positive mass or a non-symmetric / non-physical inertia.
     """
     masses = np.asarray(masses, dtype=float)
@@ -165,7 +167,7 @@ def sector_poses(q) -> tuple[np.ndarray, np.ndarray]:
     return p, R
 
 
-def sector_world_velocities(q, v, split: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def sector_world_velocities(q, v, split: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """World c.g. velocities (n, 3) [m/s] and world angular velocities (n, 3) [rad/s] from q and v.
 
     split: the model's realization (``is_split(model)``): v's linear part is world-frame (True) or
@@ -177,7 +179,7 @@ def sector_world_velocities(q, v, split: bool = True) -> tuple[np.ndarray, np.nd
     return v_lin, np.einsum("kij,kj->ki", R, vb[:, 3:])
 
 
-def sector_body_velocities(q, v, split: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def sector_body_velocities(q, v, split: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Body-frame c.g. velocities (n, 3) and angular velocities (n, 3) (inputs of
     ``joint.kinematics.material_point_motion``)."""
     _, R = sector_poses(q)
@@ -296,3 +298,24 @@ def sector_momenta(model: pin.Model, q, v) -> tuple[np.ndarray, np.ndarray]:
         P[k] = Y.mass * v_lin[k]
         L[k] = R[k] @ (Y.inertia @ w_b[k])
     return P, L
+
+
+def rigid_step_momentum(model: pin.Model, data: pin.Data, q, v, fext, dt: float):
+    """Semi-implicit Euler on the free-flyers with the c.g. velocity updated in the world frame.
+
+    a = aba(q, v, fext) (spatial, local); the classical c.g. acceleration is R (a_lin + ω × v_lin)
+    (= F/m + g exactly), so v_w ← v_w + dt R (a_lin + ω × v_lin) makes internal forces conserve
+    linear momentum to round-off; ω ← ω + dt a_ang; q ← integrate(q, [Rᵀ v_w, ω] dt).
+    """
+    a = pin.aba(model, data, q, v, np.zeros(model.nv), fext)
+    _, R = sector_poses(q)
+    vb = v.reshape(-1, 6)
+    ab = a.reshape(-1, 6)
+    acc_w = np.einsum("kij,kj->ki", R, ab[:, :3] + np.cross(vb[:, 3:], vb[:, :3]))
+    v_w = np.einsum("kij,kj->ki", R, vb[:, :3]) + dt * acc_w
+    w = vb[:, 3:] + dt * ab[:, 3:]
+    dq = np.concatenate([np.einsum("kji,kj->ki", R, v_w), w], axis=1).ravel() * dt
+    q1 = pin.integrate(model, q, dq)
+    _, R1 = sector_poses(q1)
+    v1 = np.concatenate([np.einsum("kji,kj->ki", R1, v_w), w], axis=1).ravel()
+    return q1, v1

@@ -117,3 +117,14 @@ def modal_model_and_hit(case, use_cache=True, cache_dir=None):
     if not use_cache:
         return build(), False
     return _cache.cached(inputs, build, cache_dir)
+
+
+def sector_placement(mm, sector):
+    """(cg (3,), R (3, 3)) of ``sector`` in vehicle axes for the shared ModalModel ``mm``:
+    the reference sector's c.g. and body axes turned about e_z by the angle between the
+    sectors' start edges, so x_vehicle = cg + R @ x_body for that sector. The model's edge 0
+    is the sector's start-edge joint, edge 1 its end-edge joint (geometry.SECTOR_JOINTS)."""
+    a = SECTOR_SPANS[sector][0] - mm.ref_theta[0]
+    c, s = math.cos(a), math.sin(a)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return Rz @ np.asarray(mm.cg_vehicle), Rz @ np.asarray(mm.body_rotation)

@@ -208,9 +208,9 @@ def sector_mesh(s, r, z, theta_start, theta_end, n_circ):
 
     Nodes on rows (meridian stations s, r, z) x columns (theta linearly from theta_start to
     theta_end, n_circ elements). Node (i_row, j_col) has index i_row*(n_circ+1) + j_col.
-    Quads are ordered (i,j), (i,j+1), (i+1,j+1), (i+1,j): counter-clockwise seen from outside
-    (outward normal = e_theta x e_meridian... here theta increases then z increases, giving
-    n = e_theta x t_meridian, outward for a convex fairing).
+    Quads are ordered (i,j), (i,j+1), (i+1,j+1), (i+1,j): first along +theta, then up the
+    meridian, so the element normal e_theta x t_meridian points outward. Returns (coords
+    (n, 3) m, quads (nq, 4), theta of the columns (rad)).
 
     Apex treatment: r -> 0 at the nose tip would degenerate the quads; the caller ends the
     mesh at the spherical cap's tangency (r about 0.4 m) and lumps the cap (skin + rail

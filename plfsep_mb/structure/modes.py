@@ -87,7 +87,12 @@ def factor_symmetric(A):
 def _eigsh(K, M, k, sigma):
     k = min(k, K.shape[0] - 2)
     ncv = min(K.shape[0] - 1, max(2 * k + 1, k + 40))
-    lam, vec = spla.eigsh(K, k=k, M=M, sigma=sigma, which="LM", ncv=ncv, tol=1e-10)
+    # our own symmetric-ordering factorization of K - sigma M (several times faster than
+    # the default column-pivoted SuperLU that eigsh would build)
+    lu = factor_symmetric(K - sigma * M)
+    opinv = spla.LinearOperator(K.shape, matvec=lu.solve, dtype=float)
+    lam, vec = spla.eigsh(K, k=k, M=M, sigma=sigma, which="LM", ncv=ncv, tol=1e-10,
+                          OPinv=opinv)
     o = np.argsort(lam)
     return lam[o], vec[:, o]
 
@@ -199,6 +204,13 @@ class ModalModel:
     ref_theta: tuple = (0.0, 2 * np.pi / 3)
     info: dict = field(default_factory=dict)
 
+    def __post_init__(self):
+        # immutable model: freeze every array so per-run code cannot alter shared data
+        for v in self.__dict__.values():
+            for a in (v if isinstance(v, tuple) else (v,)):
+                if isinstance(a, np.ndarray):
+                    a.flags.writeable = False
+
     @property
     def final_frequencies_hz(self):
         """Final frequencies Omega/(2 pi) after Eq 13 (Hz)."""
@@ -233,19 +245,21 @@ def reduce_model(K, M, Phi_n, lam_n, psi_a):
     return w2, T @ Phi
 
 
-def modal_model(fe, cutoff_hz, damping_ratio, theta_span=(0.0, 2 * np.pi / 3),
-                with_attachment=True):
-    """Build the :class:`ModalModel` of an assembled sector (an ``fe.FEModel``).
+def reduced_modes(fe, cutoff_hz, with_attachment=True):
+    """Steps 1-4 of the module on an ``fe.FEModel`` (vehicle axes, full DOF vectors).
 
-    ``theta_span`` (rad) defines the body axes (sector mid-arc). ``damping_ratio``: scalar
-    zeta for every final mode (Eq 13). Raises if there are not exactly six rigid modes.
+    Returns a dict: ``w2`` (Omega^2, rad^2/s^2), ``Psi`` (6n, m) final mass-normalised modes
+    (Eqs 12, 14), ``Phi_r`` (6n, 6) M-orthonormal rigid modes about the c.g., ``Phi_n``,
+    ``lam_n`` (retained elastic normal modes), ``lam_r`` (6 numerical rigid eigenvalues),
+    ``mass``, ``cg``, ``inertia`` (vehicle axes), ``n_attachment``, timings.
+    Raises if there are not exactly six rigid modes.
     """
     t0 = time.perf_counter()
     K, M, X = fe.K, fe.M, np.asarray(fe.coords, float)
     N = K.shape[0]
     lam, vec, n_below = normal_modes(K, M, cutoff_hz)
     t_eig = time.perf_counter() - t0
-    mass, cg, _ = rigid_mass_properties(M, X)
+    mass, cg, inertia = rigid_mass_properties(M, X)
     Phi_r = rigid_body_modes(X, cg)
     Mrr = Phi_r.T @ (M @ Phi_r)
     Phi_r = Phi_r @ np.linalg.inv(np.linalg.cholesky(Mrr)).T   # M-orthonormal
@@ -261,7 +275,6 @@ def modal_model(fe, cutoff_hz, damping_ratio, theta_span=(0.0, 2 * np.pi / 3),
     Phi_n = vec[:, 6:]
     Phi_n = Phi_n - Phi_r @ (Phi_r.T @ (M @ Phi_n))
     t1 = time.perf_counter()
-    nj = [len(j) for j in fe.joint_nodes]
     if with_attachment:
         F = joint_load_vectors(N, fe.joint_nodes, fe.joint_dirs)
         psi_a, _ = attachment_modes(K, M, Phi_r, Phi_n, lam_e, F,
@@ -273,10 +286,26 @@ def modal_model(fe, cutoff_hz, damping_ratio, theta_span=(0.0, 2 * np.pi / 3),
     t_att = time.perf_counter() - t1
     if np.any(w2 <= 0):
         raise RuntimeError(f"non-positive reduced eigenvalue {w2.min()}")
+    return {"w2": w2, "Psi": Psi, "Phi_r": Phi_r, "Phi_n": Phi_n, "lam_n": lam_e,
+            "lam_r": lam_r, "mass": mass, "cg": cg, "inertia": inertia, "n_attachment": na,
+            "info": {"eig_s": t_eig, "attachment_s": t_att, "sturm_below_cutoff": n_below,
+                     "rigid_subspace_residual": rig_err}}
+
+
+def modal_model(fe, cutoff_hz, damping_ratio, theta_span=(0.0, 2 * np.pi / 3),
+                with_attachment=True):
+    """Build the :class:`ModalModel` of an assembled sector (an ``fe.FEModel``).
+
+    ``theta_span`` (rad) defines the body axes (sector mid-arc). ``damping_ratio``: scalar
+    zeta for every final mode (Eq 13). Raises if there are not exactly six rigid modes.
+    """
+    X = np.asarray(fe.coords, float)
+    red = reduced_modes(fe, cutoff_hz, with_attachment)
+    w2, Psi, cg, lam_r, lam_e = red["w2"], red["Psi"], red["cg"], red["lam_r"], red["lam_n"]
     R = body_rotation_for_span(*theta_span)
     n = len(X)
     Psi3 = Psi.reshape(n, DOF, -1)[:, 0:3, :]
-    vshape = np.einsum("ij,njm->nim", R.T, Psi3)           # vehicle -> body components
+    vshape = np.einsum("ji,njm->nim", R, Psi3)             # vehicle -> body components
     rig = np.zeros((n, 3, 6))
     Xb = (X - cg) @ R
     for k in range(3):
@@ -284,22 +313,20 @@ def modal_model(fe, cutoff_hz, damping_ratio, theta_span=(0.0, 2 * np.pi / 3),
         e = np.zeros(3)
         e[k] = 1.0
         rig[:, :, 3 + k] = np.cross(e, Xb)
-    _, _, I_veh = rigid_mass_properties(M, X)
-    inertia = R.T @ I_veh @ R
+    inertia = R.T @ red["inertia"] @ R
     jn = tuple(np.asarray(j, int) for j in fe.joint_nodes)
     info = dict(fe.info)
-    info.update({"eig_s": t_eig, "attachment_s": t_att, "sturm_below_cutoff": n_below,
-                 "rigid_subspace_residual": rig_err, "assembly_s": fe.assembly_s,
-                 "joint_nodes_per_edge": nj})
+    info.update(red["info"])
+    info.update({"assembly_s": fe.assembly_s, "joint_nodes_per_edge": [len(j) for j in jn]})
     return ModalModel(
         omega=np.sqrt(w2), zeta=np.full(len(w2), float(damping_ratio)),
-        joint_shapes=tuple(vshape[j] for j in jn), joint_s=tuple(np.asarray(s, float)
-                                                                  for s in fe.joint_s),
+        joint_shapes=tuple(vshape[j] for j in jn),
+        joint_s=tuple(np.asarray(s, float) for s in fe.joint_s),
         joint_nodes=jn, joint_dirs=tuple(np.asarray(d) @ R for d in fe.joint_dirs),
         joint_rigid_shapes=tuple(rig[j] for j in jn),
         vertices=Xb, faces=np.asarray(fe.quads, int), vertex_shapes=vshape,
-        rigid_shapes=rig, mass=mass, cg_vehicle=cg, inertia=inertia, body_rotation=R,
+        rigid_shapes=rig, mass=red["mass"], cg_vehicle=cg, inertia=inertia, body_rotation=R,
         normal_frequencies_hz=np.sqrt(lam_e) / (2 * np.pi),
         rigid_frequencies_hz=np.sqrt(np.abs(lam_r)) / (2 * np.pi),
-        n_normal=len(lam_e), n_attachment=na, cutoff_hz=float(cutoff_hz),
+        n_normal=len(lam_e), n_attachment=red["n_attachment"], cutoff_hz=float(cutoff_hz),
         ref_theta=tuple(float(t) for t in theta_span), info=info)

@@ -39,38 +39,47 @@ def summary(mm: ModalModel, build_s: float, cache_hit: bool) -> dict:
 
 
 def plot_mode(mm: ModalModel, k: int, path, title: str = ""):
-    """Deformed sector (body frame) for final mode k, coloured by |u| (PNG)."""
+    """Final mode k drawn on the sector (body frame), coloured by |u|, from outside (along
+    -e_r) and from the side (along e_t); the undeformed outline is grey (PNG)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    X = mm.vertices
-    u = mm.vertex_shapes[:, :, k]
+    X = np.asarray(mm.vertices)
+    u = np.asarray(mm.vertex_shapes[:, :, k])
     mag = np.linalg.norm(u, axis=1)
-    scale = 0.08 * np.ptp(X, axis=0).max() / max(mag.max(), 1e-30)
+    scale = 0.1 * np.ptp(X, axis=0).max() / max(mag.max(), 1e-30)
     Y = X + scale * u
-    faces = mm.faces if len(mm.faces) else np.zeros((0, 4), int)
-    fig = plt.figure(figsize=(5, 7))
-    ax = fig.add_subplot(projection="3d")
-    if len(faces):
-        col = plt.get_cmap("viridis")(mag[faces].mean(1) / max(mag.max(), 1e-30))
-        ax.add_collection3d(Poly3DCollection(Y[faces], facecolors=col, edgecolor="k",
-                                             linewidths=0.1))
-    else:
-        ax.scatter(*Y.T, c=mag, s=2)
-    lo, hi = Y.min(0), Y.max(0)
+    faces = np.asarray(mm.faces)
+    cmap = plt.get_cmap("viridis")
+    fig = plt.figure(figsize=(9, 7))
+    lo, hi = np.minimum(X.min(0), Y.min(0)), np.maximum(X.max(0), Y.max(0))
     c, h = 0.5 * (lo + hi), 0.5 * (hi - lo).max()
-    ax.set_xlim(c[0] - h, c[0] + h)
-    ax.set_ylim(c[1] - h, c[1] + h)
-    ax.set_zlim(c[2] - h, c[2] + h)
-    ax.set_xlabel("e_r (m)")
-    ax.set_ylabel("e_t (m)")
-    ax.set_zlabel("e_z (m)")
-    ax.view_init(elev=15, azim=-60)
-    ax.set_title(title or f"mode {k + 1}: {mm.final_frequencies_hz[k]:.2f} Hz")
+    for i, (elev, azim, name) in enumerate(((5, 0, "outside view (along -e_r)"),
+                                            (5, -90, "side view (along +e_t)"))):
+        ax = fig.add_subplot(1, 2, i + 1, projection="3d")
+        if len(faces):
+            ax.add_collection3d(Poly3DCollection(X[faces], facecolors="none",
+                                                 edgecolor=(0.6, 0.6, 0.6, 0.3), linewidths=0.2))
+            col = cmap(mag[faces].mean(1) / max(mag.max(), 1e-30))
+            ax.add_collection3d(Poly3DCollection(Y[faces], facecolors=col, edgecolor="k",
+                                                 linewidths=0.05))
+        else:
+            ax.scatter(*Y.T, c=mag, s=2)
+        ax.set_xlim(c[0] - h, c[0] + h)
+        ax.set_ylim(c[1] - h, c[1] + h)
+        ax.set_zlim(c[2] - h, c[2] + h)
+        ax.set_box_aspect((1, 1, 1))
+        ax.set_xlabel("e_r (m)")
+        ax.set_ylabel("e_t (m)")
+        ax.set_zlabel("e_z (m)")
+        ax.view_init(elev=elev, azim=azim)
+        ax.set_title(name, fontsize=9)
+    fig.suptitle(title or f"sector mode {k + 1}: {mm.final_frequencies_hz[k]:.2f} Hz "
+                 f"(shape exaggerated, colour = |u|)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
 

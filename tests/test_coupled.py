@@ -1,0 +1,96 @@
+"""Coupled gas / flexible-structure push phase (DESIGN 2.5): conservation, symmetry, rigid limit,
+time-step and cell convergence."""
+
+import math
+
+import numpy as np
+import pytest
+
+from plfsep_mb.case import load_case
+from plfsep_mb.geometry import sector_axes
+from plfsep_mb.multibody.model import sector_world_velocities
+from plfsep_mb.runner import run_case
+from plfsep_mb.simulate import build_coupled, energies, run_push
+from plfsep_mb.structure.build import modal_model_from_case
+
+
+@pytest.fixture(scope="module")
+def modal():
+    return modal_model_from_case(load_case("titan4-flight"))
+
+
+def push(overrides=(), elastic=True, modal=None, cells=None):
+    case = load_case("titan4-flight", list(overrides))
+    cm = build_coupled(case, elastic=elastic, modal=modal, cells=cells)
+    st, data, info = run_push(cm)
+    return cm, st, data, info
+
+
+def test_internal_joint_forces_conserve_linear_momentum(modal):
+    # Newton's third law: with gravity off the joint forces are internal, so Σ m v_cg stays zero.
+    # A 1 ms late detonator on J2 makes the motion asymmetric so that symmetry cannot hide an error.
+    cm, st, _, _ = push(["environment.gravity=0 m/s^2", "detonators.2.delay=1 ms", "detonators.3.delay=1 ms",
+                         "solver.push_t_max=4 ms"], modal=modal)
+    v_w, _ = sector_world_velocities(st.q, st.v)
+    P = cm.masses[:, None] * v_w
+    scale = np.abs(P).sum()
+    assert scale > 1e3  # the sectors really move (kg m/s)
+    assert np.abs(P.sum(axis=0)).max() < 1e-10 * scale
+    speeds = np.linalg.norm(v_w, axis=1)
+    assert speeds.max() - speeds.min() > 1e-3 * speeds.max()
+
+
+def test_energy_closure_without_rivets_and_heat_loss(modal):
+    # First law of the closed gas + structure system: energy deposited by the charge = gas internal
+    # + vented enthalpy + ambient work + kinetic + modal strain/kinetic + damping (DESIGN 2.5).
+    cm, st, data, _ = push(["joint.rivets.enabled=false", "gas.wall_heat_transfer=0 W/(m^2*K)"], modal=modal)
+    e = energies(cm, data, st)
+    assert e["kinetic"] > 0.05 * e["gas_initial"]
+    assert abs(e["closure_error"]) < 5e-3 * e["gas_initial"]
+    # the rails receive the gas p dV work less the ambient share (same opening history on both sides)
+    assert e["bellows_work"] + e["ambient_work"] == pytest.approx(e["gas_work"], rel=5e-3)
+
+
+def test_nominal_case_is_symmetric(modal):
+    cm, st, _, _ = push(modal=modal)
+    v_w, _ = sector_world_velocities(st.q, st.v)
+    speeds = np.linalg.norm(v_w, axis=1)
+    assert speeds.max() / speeds.min() - 1 < 1e-3
+    for k, name in enumerate(("S1", "S2", "S3")):
+        e_r = sector_axes(name)[0]
+        horizontal = v_w[k, :2]
+        angle = math.degrees(math.atan2(e_r[0] * horizontal[1] - e_r[1] * horizontal[0], e_r[:2] @ horizontal))
+        assert abs(angle) < 0.1
+
+
+def test_rigid_limit_velocity_is_impulse_over_mass():
+    # Impulse-momentum theorem for a rigid body: m Δv = ∫ F dt + m g t (elastic modes off).
+    cm, st, _, _ = push(elastic=False)
+    v_w, _ = sector_world_velocities(st.q, st.v)
+    expected = st.impulse / cm.masses[:, None] + cm.gravity[None, :] * st.t
+    assert np.all(np.linalg.norm(v_w - expected, axis=1) < 1e-3 * np.linalg.norm(expected, axis=1))
+
+
+@pytest.mark.slow
+def test_time_step_convergence(modal):
+    def mean_rates(dt):
+        case = load_case("titan4-flight", [f"solver.dt={dt} us", f"solver.output_interval={dt} us"])
+        r = run_case(case, None, free_flight=False)
+        return r.summary["mean"]["cg_velocity_m_s"], r.summary["mean"]["pitch_rate_deg_s"]
+
+    v1, p1 = mean_rates(2.0)
+    v2, p2 = mean_rates(1.0)
+    assert abs(v2 / v1 - 1) < 5e-3
+    assert abs(p2 / p1 - 1) < 1e-2
+
+
+@pytest.mark.slow
+def test_gas_cell_convergence(modal):
+    def velocity(cells):
+        cm, st, _, _ = push(modal=modal, cells=cells)
+        v_w, _ = sector_world_velocities(st.q, st.v)
+        return np.linalg.norm(v_w, axis=1).mean()
+
+    v100, v200, v400 = velocity(100), velocity(200), velocity(400)
+    assert abs(v200 / v100 - 1) < 1e-2
+    assert abs(v400 / v200 - 1) < 1e-2

@@ -1,0 +1,135 @@
+"""Case -> sector modal model on the built-in titan4-flight case (plfsep_mb.structure.build),
+external-model import, the `plfsep modes` job."""
+import json
+
+import numpy as np
+import pytest
+
+from plfsep_mb.case import load_case
+from plfsep_mb.geometry import sector_mass_properties
+from plfsep_mb.structure.build import fe_params_from_case, modal_model_and_hit
+from plfsep_mb.structure.external import load_external, save_external
+from plfsep_mb.structure.fe import build_sector_fe
+from plfsep_mb.structure.modes import modal_model, rigid_mass_properties
+
+from test_structure_modes import inertia_relief_errors, panel
+
+COARSE = ("structure.elements_circumferential=8", "structure.elements_meridional=20")
+
+
+@pytest.fixture(scope="module")
+def case():
+    return load_case("titan4-flight")
+
+
+@pytest.fixture(scope="module")
+def fe(case):
+    return build_sector_fe(fe_params_from_case(case))
+
+
+def test_rigid_mass_from_M_equals_geometry_sector_mass(case, fe):
+    # Rigid-body mass properties from the FE mass matrix (Phi_r^T M Phi_r) against the
+    # geometry's exact per-triangle integration of shell + rails + frames (geometry.py):
+    # mass within 0.5 %, c.g. within 5 mm, inertia within 1 % (the nose cap is lumped on the
+    # top structural ring, which moves ~0.5 % of the mass by ~0.3 m).
+    m, cg, inertia = rigid_mass_properties(fe.M, fe.coords)
+    ref = sector_mass_properties(case, "S1")
+    assert abs(m / ref.mass - 1) < 0.005
+    assert np.linalg.norm(cg - ref.cg) < 0.005
+    assert np.allclose(np.diag(inertia), np.diag(ref.inertia), rtol=0.01)
+
+
+def test_default_case_six_rigid_modes_and_attachment_accuracy(fe):
+    # Six rigid modes below 1e-3 f_1; attachment modes reproduce the full FE inertia-relief
+    # joint deflection (paper Eq 9, MacNeal 1971) -- numbers printed for the record.
+    err_red, err_nm, _, red = inertia_relief_errors(fe)
+    f_rigid = np.sqrt(np.abs(red["lam_r"])) / (2 * np.pi)
+    f_el = np.sqrt(red["lam_n"]) / (2 * np.pi)
+    assert len(f_rigid) == 6 and np.all(f_rigid < 1e-3 * f_el[0])
+    assert red["n_attachment"] == 2 * len(fe.joint_nodes[0])
+    assert red["info"]["sturm_below_cutoff"] == len(f_el) + 6
+    print(f"\ntitan4-flight: {fe.K.shape[0]} DOF, {len(f_el)} normal + {red['n_attachment']} "
+          f"attachment modes; f1..5 = {np.round(f_el[:5], 3)} Hz; "
+          f"inertia-relief joint deflection error: with attachment {err_red:.2e}, "
+          f"normal modes only {err_nm:.2e}")
+    assert err_red < 0.01 and err_red < 1e-3 * err_nm
+
+
+@pytest.mark.slow
+def test_mesh_convergence_first_five_elastic_frequencies(case):
+    # h-convergence: the first five elastic frequencies change by < 2 % from the default
+    # mesh (24 x 60) to a refined one (36 x 90).
+    from plfsep_mb.structure.modes import normal_modes
+    f = []
+    for ov in ((), ("structure.elements_circumferential=36", "structure.elements_meridional=90")):
+        fe = build_sector_fe(fe_params_from_case(load_case("titan4-flight", overrides=ov)))
+        lam, _, _ = normal_modes(fe.K, fe.M, 40.0)
+        f.append(np.sqrt(lam[6:11]) / (2 * np.pi))
+    print("\nf1..5 default", np.round(f[0], 4), "refined", np.round(f[1], 4))
+    assert np.all(np.abs(f[0] / f[1] - 1) < 0.02)
+
+
+def test_external_model_round_trip(tmp_path, monkeypatch):
+    # A model written in the documented NPZ format (external.py) and read back gives the
+    # same modal model as the built-in one; a case can point structure.model at it.
+    monkeypatch.setenv("PLFSEP_CACHE", str(tmp_path / "cache"))
+    fe = build_sector_fe(panel(8, 4))
+    save_external(tmp_path / "sector.npz", fe)
+    fe2 = load_external(tmp_path / "sector.npz")
+    assert abs(fe2.K - fe.K).max() == 0 and abs(fe2.M - fe.M).max() == 0
+    # shuffled DOF numbering (as a foreign code would have) is mapped back
+    n = len(fe.coords)
+    perm = np.random.default_rng(0).permutation(6 * n)
+    K, M = fe.K.tocoo(), fe.M.tocoo()
+    np.savez(tmp_path / "shuffled.npz", n_dof=6 * n, K_row=perm[K.row], K_col=perm[K.col],
+             K_val=K.data, M_row=perm[M.row], M_col=perm[M.col], M_val=M.data,
+             coords=fe.coords, dof_map=perm.reshape(n, 6),
+             joint_nodes_0=fe.joint_nodes[0], joint_nodes_1=fe.joint_nodes[1])
+    fe3 = load_external(tmp_path / "shuffled.npz")
+    assert abs(fe3.K - fe.K).max() < 1e-6 * abs(fe.K).max()
+    assert np.allclose(fe3.joint_dirs[0], fe.joint_dirs[0], atol=1e-12)
+    case = load_case("titan4-flight", overrides=(f"structure.model={tmp_path / 'shuffled.npz'}",))
+    mm, hit = modal_model_and_hit(case)
+    ref = modal_model(fe, case.structure.cutoff, 0.02)
+    assert not hit and np.allclose(mm.omega, ref.omega, rtol=1e-6)
+
+
+def test_run_modes_writes_modes_json_and_pngs(tmp_path, monkeypatch):
+    # `plfsep modes CASE --out DIR` contract (issue 4): modes.json keys + mode-shape PNGs.
+    from typer.testing import CliRunner
+    from plfsep_mb.cli import app
+    monkeypatch.setenv("PLFSEP_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "out"
+    args = ["modes", "titan4-flight", "--out", str(out)]
+    for ov in COARSE:
+        args += ["--set", ov]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    d = json.loads((out / "modes.json").read_text())
+    for key in ("rigid_frequencies_hz", "elastic_frequencies_hz", "cutoff_hz",
+                "attachment_modes", "joint_nodes_per_edge", "mass_kg", "cg_m", "inertia_kg_m2",
+                "final_frequencies_hz", "build_s"):
+        assert key in d, key
+    assert len(d["rigid_frequencies_hz"]) == 6 and d["cutoff_hz"] == 250.0
+    assert d["attachment_modes"] == sum(d["joint_nodes_per_edge"])
+    assert len(list(out.glob("mode_*.png"))) >= 4
+    r2 = CliRunner().invoke(app, args)                     # second run: from the cache
+    assert r2.exit_code == 0 and json.loads((out / "modes.json").read_text())["cache_hit"]
+
+
+def test_sector_placement_matches_geometry_for_all_sectors(tmp_path, monkeypatch):
+    # The shared body-frame model placed for S1, S2, S3 (DESIGN 2.7 axes e_r, e_t, e_z):
+    # c.g. against geometry.sector_mass_properties and axes against geometry.sector_axes.
+    from plfsep_mb.geometry import sector_axes
+    from plfsep_mb.structure.build import sector_placement
+    monkeypatch.setenv("PLFSEP_CACHE", str(tmp_path))
+    case = load_case("titan4-flight", overrides=COARSE)
+    mm, _ = modal_model_and_hit(case)
+    for s in ("S1", "S2", "S3"):
+        cg, R = sector_placement(mm, s)
+        assert np.linalg.norm(cg - sector_mass_properties(case, s).cg) < 0.01
+        assert np.allclose(R, np.column_stack(sector_axes(s)), atol=1e-12)
+    # body-frame inertia is the geometry's, rotated (coarse mesh: 2 %)
+    ref = sector_mass_properties(case, "S1")
+    R1 = mm.body_rotation
+    assert np.allclose(np.diag(mm.inertia), np.diag(R1.T @ ref.inertia @ R1), rtol=0.02)
