@@ -78,6 +78,26 @@ def main():
         print(f"distances() at t = {t:4.2f} s: {(time.perf_counter() - t1) / n * 1e3:6.2f} ms   "
               f"d = {np.array2string(d, precision=3)}")
 
+    # flexible variant: 20 smooth breathing-like modes, 2 mm amplitudes (bound as margin, far from contact)
+    rng = np.random.default_rng(0)
+    modes = []
+    for v in verts:
+        x = v - v.mean(0)
+        basis = np.stack([np.sin((k + 1) * np.pi * (x[:, 2] - x[:, 2].min()) / np.ptp(x[:, 2])) for k in range(20)], 1)
+        modes.append(basis[:, None, :] * rng.standard_normal((1, 3, 20)) / 3.0)
+    flex = ClearanceModel.from_case(case, verts, faces, modes=modes)
+    st = state(0.05)
+    for mode in ("auto", "exact"):
+        n = 20
+        t1 = time.perf_counter()
+        for _ in range(n):
+            d, _, _ = distances(flex, st.sector_R, st.sector_p, st.vehicle_p,
+                                modal_amplitudes=np.full((3, 20), 2e-3), elastic=mode)
+        print(f"distances(elastic={mode!r}, 20 modes) at t = 0.05 s: {(time.perf_counter() - t1) / n * 1e3:6.2f} ms")
+
+    full = certify(model, state, 0.0, args.t_end, speed, dt=args.dt)
+    print(f"certify {args.t_end:.1f} s without early end (to t_end): wall {full.wall_s:.2f} s, "
+          f"{full.evaluations} evaluations, recontact {full.recontact}")
     res = certify(model, state, 0.0, args.t_end, speed, dt=args.dt,
                   relative_acceleration=np.array([0.0, 0.0, -a]))
     k = res.worst

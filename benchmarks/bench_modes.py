@@ -16,6 +16,7 @@ import numpy as np
 
 
 def main(argv):
+    """Build once (fresh cache), reload once; print the numbers; exit 1 if a target is missed."""
     case_name = argv[0] if argv and not argv[0].startswith("--") else "titan4-flight"
     sets = [argv[i + 1] for i, a in enumerate(argv) if a == "--set"]
     os.environ["PLFSEP_CACHE"] = tempfile.mkdtemp(prefix="plfsep_bench_")

@@ -126,6 +126,7 @@ class Fairing(_Section):
     areal_mass: ArealMass
     rail_line_mass: LineMass
     frame_line_mass: LineMass
+    base_frame_line_mass: LineMass
     frame_spacing: Length
 
     @model_validator(mode="after")

@@ -23,8 +23,10 @@ Which method where (measured, see benchmarks/bench_clearance.py):
   half-plane of the point) in NumPy, minimised over the triangles by branch and bound: an upper
   bound from mesh points, a lower bound per triangle from supporting planes of the convex signed
   distance  sd(y) ≥ sd(x) + g(x)·(y - x)  at its corners, and 4-way subdivision of the triangles whose
-  lower bound is below the best value. It is exact to `tol` (1e-7 m) for the true cylinder and cone
-  (no polygon approximation of the circles) and deformed vertices cost nothing extra.
+  lower bound is below the best value. It is exact to model.tol (1e-6 m) for the true cylinder and
+  cone (no polygon approximation of the circles) below the refine band, to far_tol (1 mm, a
+  certified lower bound) above it, and deformed vertices cost nothing extra (~2-5 ms per call for
+  the three sectors, 1500 vertices each).
 * sector vs sector: coal. A lower bound first from the two sectors' convex hulls (coal.Convex GJK,
   ~5 µs; hull ⊇ sector), and the exact BVHModelOBBRSS-vs-BVHModelOBBRSS distance (~0.6 ms) only when
   that bound is within the refine band (refine_factor × required clearance). For deformed sectors
@@ -37,13 +39,17 @@ point lies within  b = Σ_k |Q_k| max_v |φ_k(v)|  of the rigid mesh (a deformed
 barycentric mean of displaced corners), so  d_flex ≥ d_rigid - b  (two sectors: - b_i - b_j).
 The bound is used as a margin while d_rigid - b ≥ refine_factor × required clearance, and the
 exact deformed geometry otherwise (issue 6).
+
+Between samples, certify() bounds the clearance with the relative speed (d(t) ≥ d_k - V |t - t_k|)
+and bisects where that does not exclude a contact; pairs in contact at the start (the joints, the
+base ring on the booster) count only once they have opened to the required clearance.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
@@ -342,7 +348,9 @@ class ClearanceModel:
         self._body_index = {b.name: k for k, b in enumerate(self.bodies)}
         # coal objects for the sector–sector pairs; the rigid ones are never modified
         self._bvh = tuple(_bvh(v, f) for v, f in zip(self.vertices, self.faces))
-        self._hull = tuple(_convex(v) for v in self.vertices)
+        # hulls only where a sector–sector pair needs them, and never of a flat point set (qhull crashes)
+        in_pair = {q.sector for q in self.pairs if q.other >= 0} | {q.other for q in self.pairs if q.other >= 0}
+        self._hull = tuple(_convex(v) if i in in_pair and _solid(v) else None for i, v in enumerate(self.vertices))
         # workspace (Pinocchio's Data): BVHs whose vertices are replaced by the deformed ones
         self._scratch = [None] * ns
         self._coal = coal
@@ -402,6 +410,13 @@ def _bvh(vertices: np.ndarray, faces: np.ndarray):
     return m
 
 
+def _solid(points: np.ndarray) -> bool:
+    """True if the points span three dimensions (a convex hull exists)."""
+    c = points - points.mean(0)
+    sv = np.linalg.svd(c, compute_uv=False)
+    return bool(sv[-1] > 1e-9 * max(sv[0], 1e-300))
+
+
 def _convex(points: np.ndarray):
     from .geometry import coal_convex
 
@@ -438,13 +453,16 @@ def distances(model: ClearanceModel, sector_R, sector_p, vehicle_p, vertex_displ
 
 
 def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, vertex_displacement=None, *,
-                       modal_amplitudes=None, vehicle_R=None, elastic: str = "auto") -> PairDistances:
+                       modal_amplitudes=None, vehicle_R=None, elastic: str = "auto",
+                       far_tol: float | None = None) -> PairDistances:
     """distances() with the exact flags and elastic margins.
 
     modal_amplitudes (ns, nmodes) with model.modes: elastic = 'auto' uses the margin
     b_s = Σ|Q_k| max|φ_k| while d_rigid - b ≥ refine band, the exact deformed vertices otherwise;
     'exact' always deforms; 'bound' always uses the margin; 'off' ignores flexibility.
+    far_tol (m) overrides model.far_tol, the accuracy of sector–body distances above the band.
     """
+    far = model.far_tol if far_tol is None else float(far_tol)
     ns = len(model.sector_names)
     sector_R = np.asarray(sector_R, dtype=float).reshape(ns, 3, 3)
     sector_p = np.asarray(sector_p, dtype=float).reshape(ns, 3)
@@ -497,7 +515,7 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
         i = pair.sector
         if pair.other < 0:
             body = model.bodies[model._body_index[pair.body]]
-            lo, hi, w_m, w_b = mesh_revolution_distance(body, Xv[i], model.faces[i], model.tol, model.far_tol, band)
+            lo, hi, w_m, w_b = mesh_revolution_distance(body, Xv[i], model.faces[i], model.tol, far, band)
             if bound[i] > 0 and (elastic == "bound" or lo - bound[i] >= band):
                 d[k], margin[k], exact[k] = lo - bound[i], bound[i], False
             elif bound[i] > 0:
@@ -505,7 +523,7 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
                 disp[i] = modal_displacement(model.modes[i], modal_amplitudes[i])
                 bound[i] = 0.0
                 Xv[i] = to_vehicle(world(i, disp[i]))
-                lo, hi, w_m, w_b = mesh_revolution_distance(body, Xv[i], model.faces[i], model.tol, model.far_tol, band)
+                lo, hi, w_m, w_b = mesh_revolution_distance(body, Xv[i], model.faces[i], model.tol, far, band)
                 d[k] = lo
             else:
                 d[k] = lo
@@ -528,9 +546,12 @@ def _sector_sector(model, i, j, sector_R, sector_p, disp, bound, band, elastic, 
     # deformed points lie within max|u| of the rigid mesh, hence within that of its hull
     u_i = _umax(disp[i]) + bound[i]
     u_j = _umax(disp[j]) + bound[j]
-    d_hull = coal.distance(model._hull[i], tf_i, model._hull[j], tf_j, req, res) - u_i - u_j
+    if model._hull[i] is None or model._hull[j] is None:
+        d_hull = -math.inf
+    else:
+        d_hull = coal.distance(model._hull[i], tf_i, model._hull[j], tf_j, req, res) - u_i - u_j
     if d_hull >= band:
-        return d_hull, res.getNearestPoint1(), res.getNearestPoint2(), False, u_i + u_j
+        return d_hull, np.array(res.getNearestPoint1()), np.array(res.getNearestPoint2()), False, u_i + u_j
     margin = 0.0
     if elastic == "bound" and (bound[i] > 0 or bound[j] > 0):
         margin = bound[i] + bound[j]
@@ -543,7 +564,7 @@ def _sector_sector(model, i, j, sector_R, sector_p, disp, bound, band, elastic, 
         bi, bj = _deformed_bvh(model, i, disp[i]), _deformed_bvh(model, j, disp[j])
     res.clear()
     dist = coal.distance(bi, tf_i, bj, tf_j, req, res) - margin
-    return dist, res.getNearestPoint1(), res.getNearestPoint2(), margin == 0.0, margin
+    return dist, np.array(res.getNearestPoint1()), np.array(res.getNearestPoint2()), margin == 0.0, margin
 
 
 def _umax(u) -> float:
@@ -590,11 +611,20 @@ class State:
 
 @dataclass
 class CertifiedClearance:
-    """Result of certify(). Per sample (nt): times, d, witness points (world), exact flags. Per pair:
-    armed time (first sample with d ≥ required; earlier contact is the attachment, not a recontact),
-    retirement time, min clearance (a sample value), its time, its certified lower bound over the
-    whole checked span, recontact flag, certified earliest recontact time, and whether the recontact
-    is confirmed by a sample (False: only not excluded within t_tol). Overall: the worst pair."""
+    """Result of certify(), all SI. Per sample (nt, sorted): times, d (nt, npairs), witness points
+    (world), exact flags (False: d is a certified lower bound, only above the refine band).
+
+    Per pair: armed_time, the first sample with d ≥ required (a pair in contact at t0 — a sector
+    against its neighbours or the booster it sits on — is attached, not in recontact); watch_time,
+    the start of the min statistics (t0 for a pair clear at t0; for an attached pair the first
+    sample from which its clearance decreases: the separation itself is not the min clearance; NaN
+    if it never comes closer before it retires); pair_min / pair_min_time, the smallest sampled
+    clearance while watched; pair_lower_bound, its certified lower bound over the watched span
+    (pair_min - pair_lower_bound ≤ d_tol + tol unless stopped by t_tol); recontact: some time after
+    arming with clearance < required is not excluded; pair_recontact_time: a certified lower bound
+    of the first such time (within t_tol of it when the contact is confirmed); pair_confirmed: a
+    sample is below the required clearance (exact geometry), not only "not excluded".
+    """
 
     pair_sector: tuple
     pair_body: tuple
@@ -605,6 +635,7 @@ class CertifiedClearance:
     witness_body: np.ndarray
     exact: np.ndarray
     armed_time: np.ndarray
+    watch_time: np.ndarray
     retired_time: np.ndarray
     pair_min: np.ndarray
     pair_min_time: np.ndarray
@@ -619,9 +650,27 @@ class CertifiedClearance:
 
     @property
     def worst(self) -> int:
-        """Index of the pair with the smallest min clearance (armed pairs only)."""
-        m = np.where(np.isfinite(self.pair_min), self.pair_min, np.inf)
-        return int(np.argmin(m))
+        """Index of the pair of the overall min clearance: a recontacting pair if any (earliest),
+        else the smallest watched min; if no pair was ever watched, the smallest armed sample."""
+        if self.pair_recontact.any():
+            t = np.where(self.pair_recontact, self.pair_recontact_time, np.inf)
+            m = np.where(t == t.min(), np.nan_to_num(self.pair_min, nan=np.inf), np.inf)
+            return int(np.argmin(m)) if np.isfinite(m).any() else int(np.argmin(t))
+        if np.isfinite(self.pair_min).any():
+            return int(np.nanargmin(self.pair_min))
+        return int(np.argmin(self._armed_min()[0]))
+
+    def _armed_min(self):
+        after = self.times[:, None] >= np.nan_to_num(self.armed_time, nan=np.inf)[None, :]
+        dd = np.where(after, self.d, np.inf)
+        n = dd.argmin(axis=0)
+        return dd.min(axis=0), self.times[n]
+
+    def _min_of(self, k: int) -> tuple[float, float]:
+        if np.isfinite(self.pair_min[k]):
+            return float(self.pair_min[k]), float(self.pair_min_time[k])
+        m, t = self._armed_min()
+        return float(m[k]), float(t[k])
 
     @property
     def recontact(self) -> bool:
@@ -629,7 +678,7 @@ class CertifiedClearance:
 
     @property
     def min_m(self) -> float:
-        return float(self.pair_min[self.worst])
+        return self._min_of(self.worst)[0]
 
     @property
     def recontact_time(self) -> float:
@@ -639,20 +688,21 @@ class CertifiedClearance:
     def witness(self) -> tuple[np.ndarray, np.ndarray]:
         """Witness points (world, m) of the overall min clearance."""
         k = self.worst
-        n = int(np.argmin(np.abs(self.times - self.pair_min_time[k])))
+        n = int(np.argmin(np.abs(self.times - self._min_of(k)[1])))
         return self.witness_sector[n, k], self.witness_body[n, k]
 
     def summary(self) -> dict:
         """The DESIGN 4 summary.json 'clearance' block."""
         k = self.worst
-        return {"min_m": float(self.pair_min[k]), "time_s": float(self.pair_min_time[k]),
+        m, t = self._min_of(k)
+        return {"min_m": m, "time_s": t,
                 "sector": self.pair_sector[k], "body": self.pair_body[k], "required_m": self.required,
                 "recontact": self.recontact}
 
 
 def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float, t_end: float,
             speed_bound, *, dt: float = 0.01, t_tol: float = 1e-5, d_tol: float = 1e-3,
-            relative_acceleration=None, reach_margin=0.0, elastic: str = "auto",
+            relative_acceleration=None, reach_margin=0.0, elastic: str = "auto", arm_factor: float = 2.0,
             max_evaluations: int = 200_000) -> CertifiedClearance:
     """Certified clearance check on [t0, t_end] (s).
 
@@ -661,8 +711,9 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
     D of a sector–body pair is then V-Lipschitz (V_i + V_j for two sectors), so between samples
     D(t) ≥ max(d_a - V (t - t_a), d_b - V (t_b - t)) ≥ L = (d_a + d_b - V h)/2 (or min(d_a, d_b)).
     Intervals of a base step dt are bisected while, for an armed pair, L < required (down to t_tol:
-    a contact between samples cannot be missed) or L < (the pair's min so far) - d_tol (so the
-    reported min is within d_tol of the certified lower bound).
+    a contact between samples cannot be missed) or, for a watched pair, L < (its min so far) - d_tol
+    (so the reported min is within d_tol of the certified lower bound). See CertifiedClearance for
+    arming and watching.
 
     Retirement (free flight only, when relative_acceleration — the uniform acceleration (3,) of every
     sector c.g. relative to the vehicle, m/s², along e_z — and State.sector_v are given): a sector
@@ -673,9 +724,14 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
     beyond the body's radius, or below the body's lowest point, by the required clearance and
     moving away; a sector–sector pair when the two spheres are apart by it and separating (equal
     accelerations: |Δp + Δv t| is convex). The check ends when every pair retired, or at t_end.
+
+    Arming has hysteresis: a pair in contact at t0 arms once its clearance reaches arm_factor ×
+    required (default 2), so a sector still sliding off its seat, or vibrating about the threshold
+    while it separates, is not a recontact; from then on any clearance below the required one is.
     """
     wall0 = time.perf_counter()
     ns = len(model.sector_names)
+    arm = max(1.0, float(arm_factor)) * model.required
     npairs = len(model.pairs)
     req = model.required
     pairs = model.pairs
@@ -703,7 +759,8 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
         v = np.broadcast_to(np.asarray(v, dtype=float), (ns,))
         return np.where(sec_j >= 0, v[sec_i] + v[np.maximum(sec_j, 0)], v[sec_i])
 
-    armed = np.full(npairs, np.nan)
+    armed = np.full(npairs, np.nan)     # first sample with d ≥ required: recontact counted from here
+    watch = np.full(npairs, np.nan)     # start of the min statistics (see below)
     retired = np.full(npairs, np.nan)
     pmin = np.full(npairs, np.inf)
     pmin_t = np.full(npairs, np.nan)
@@ -713,42 +770,45 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
     confirmed = np.zeros(npairs, dtype=bool)
     tol = model.tol
 
-    def note_sample(t: float, s: PairDistances):
-        live = np.isnan(retired)
-        # armed from the earliest sample with d ≥ required (refinement can add earlier samples)
-        newly = live & (s.d >= req) & (np.isnan(armed) | (t < armed))
-        armed[newly] = t
-        on = live & (armed <= t)
-        better = on & (s.d < pmin)
-        pmin[better], pmin_t[better] = s.d[better], t
-        plb[on] = np.minimum(plb[on], s.d[on] - tol)
-        hit = on & (s.d < req)
-        rc[hit] = True
-        confirmed[hit] = True
-        rc_t[hit] = np.minimum(rc_t[hit], t)
-
     def interval(ta: float, tb: float):
-        # depth-first bisection, left half first, so the first recontact is located first
+        """Certify [ta, tb] by depth-first bisection, left half first: leaves are accepted in time
+        order, so arming, the start of the watch and the first recontact are found in order."""
         stack = [(ta, tb)]
         while stack:
             a, b = stack.pop()
             sa, sb = evaluate(a), evaluate(b)
             h = b - a
             V = pair_speed(a, b)
-            on = (armed <= a) & np.isnan(retired)
+            live = np.isnan(retired)
+            armed_a = live & (~np.isnan(armed) | (sa.d >= arm))
+            # a pair attached at t0 is departing until its clearance first decreases; its min is taken
+            # from then on (the separation itself is no recontact); pairs clear at t0 are watched from t0
+            watch_a = live & (~np.isnan(watch) | (armed_a & (sb.d < sa.d)))
             lo_end = np.minimum(sa.d, sb.d)
             # min over [a, b] of max(d_a - V (t - a), d_b - V (b - t)), less the kernel tolerance
             L = np.where(np.abs(sa.d - sb.d) >= V * h, lo_end, 0.5 * (sa.d + sb.d - V * h)) - tol
             # the first contact may lie here: clear at a, no earlier contact known, not excluded
-            need_verdict = on & (L < req) & (sa.d >= req) & (a < rc_t)
-            need_min = on & (L < pmin - d_tol)
+            need_verdict = armed_a & (L < req) & (sa.d >= req) & (a < rc_t)
+            pm = np.minimum(pmin, np.where(watch_a, lo_end, np.inf))
+            need_min = watch_a & (L < pm - d_tol)
             if (need_verdict.any() or need_min.any()) and h > t_tol:
                 m = 0.5 * (a + b)
-                note_sample(m, evaluate(m))
+                evaluate(m)
                 stack.append((m, b))
                 stack.append((a, m))
                 continue
-            plb[on] = np.minimum(plb[on], L[on])
+            # accept the leaf [a, b]
+            armed[armed_a & np.isnan(armed)] = a
+            newly = watch_a & np.isnan(watch)
+            watch[newly] = a
+            for t_s, d_s, use in ((a, sa.d, newly), (b, sb.d, watch_a)):
+                better = use & (d_s < pmin)
+                pmin[better], pmin_t[better] = d_s[better], t_s
+            plb[watch_a] = np.minimum(plb[watch_a], L[watch_a])
+            hit = armed_a & (sb.d < req)
+            rc[hit] = True
+            confirmed[hit] = True
+            rc_t[hit] = np.minimum(rc_t[hit], b)
             if need_verdict.any():
                 # not excluded within t_tol: a contact, no earlier than the left tent allows
                 t_first = a + np.maximum(sa.d - req, 0.0) / np.maximum(V, 1e-300)
@@ -782,26 +842,37 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
                     retired[k] = t
 
     ta = float(t0)
-    note_sample(ta, evaluate(ta))
+    s0 = evaluate(ta)
+    clear0 = s0.d >= req
+    armed[clear0] = ta
+    watch[clear0] = ta
+    pmin[clear0], pmin_t[clear0], plb[clear0] = s0.d[clear0], ta, s0.d[clear0] - tol
     retire(ta, states[ta])
     reason = "t_end"
     while ta < t_end and np.isnan(retired).any():
         tb = min(ta + dt, float(t_end))
-        note_sample(tb, evaluate(tb))
         interval(ta, tb)
         retire(tb, states[tb])
         ta = tb
     if not np.isnan(retired).any():
         reason = "all pairs out of reach"
     times = np.array(sorted(samples))
+    # polish: each pair's min sample to full accuracy (above the band it was a lower bound within far_tol)
+    for t in {float(x) for x in pmin_t[np.isfinite(pmin_t)]}:
+        st = states[t]
+        samples[t] = distances_detailed(model, st.sector_R, st.sector_p, st.vehicle_p, st.vertex_displacement,
+                                        modal_amplitudes=st.modal_amplitudes, vehicle_R=st.vehicle_R,
+                                        elastic=elastic, far_tol=model.tol)
+        sel = pmin_t == t
+        pmin[sel] = np.maximum(pmin[sel], samples[t].d[sel])
     d = np.array([samples[t].d for t in times])
     ws = np.array([samples[t].witness_sector for t in times])
     wb = np.array([samples[t].witness_body for t in times])
     ex = np.array([samples[t].exact for t in times])
-    never = np.isnan(armed)
+    never = np.isnan(watch)
     pmin[never] = np.nan
     plb[never] = np.nan
     rc_t[~rc] = np.nan
-    return CertifiedClearance(model.pair_sector, model.pair_body, req, times, d, ws, wb, ex, armed, retired,
+    return CertifiedClearance(model.pair_sector, model.pair_body, req, times, d, ws, wb, ex, armed, watch, retired,
                               pmin, pmin_t, plb, rc, rc_t, confirmed, ta, reason, len(samples),
                               time.perf_counter() - wall0)

@@ -229,6 +229,40 @@ def cmd_gas(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("runs/gas"), set_: 
                   f"wall {res['wall_s']:.1f} s", highlight=False)
 
 
+RunDirArg = Annotated[Path, typer.Argument(help="a saved run directory (summary.json, timeseries.nc)")]
+
+
+@app.command("replay")
+def cmd_replay(run_dir: RunDirArg) -> None:
+    """Rebuild replay.html and plots/ of a saved run directory (no re-simulation)."""
+    from plfsep_mb.plots import make_plots
+    from plfsep_mb.replay import RunDataError, build_replay
+
+    try:
+        files = [build_replay(run_dir)] + make_plots(run_dir)
+    except RunDataError as exc:
+        raise UsageError(str(exc)) from None
+    for f in files:
+        console.print(f"wrote {f}", highlight=False)
+
+
+@app.command("show")
+def cmd_show(run_dir: RunDirArg) -> None:
+    """Print a saved run's summary as tables."""
+    from plfsep_mb.replay import RunDataError
+    from plfsep_mb.report import show_summary
+
+    try:
+        show_summary(run_dir, console)
+    except RunDataError as exc:
+        raise UsageError(str(exc)) from None
+
+
+from plfsep_mb.study import study_app  # noqa: E402  (issue 9: `plfsep study montecarlo ...`)
+
+app.add_typer(study_app, name="study")
+
+
 def main() -> None:
     """Console entry point: turn CaseError / UsageError into exit code 2 with one message."""
     try:

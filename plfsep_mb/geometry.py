@@ -316,20 +316,24 @@ def joint_line(profile: Profile, theta: float, s: np.ndarray) -> np.ndarray:
 
 def sector_mass_properties_from(profile: Profile, span: tuple[float, float], areal_mass: float,
                                 rail_line_mass: float, frame_line_mass: float, frame_spacing: float,
-                                n_theta: int = 96, n_s: int = 400) -> MassProperties:
-    """Sector = shell (areal mass) + one rail along each edge + ring-frame arcs at frame_heights."""
+                                n_theta: int = 96, n_s: int = 400,
+                                base_frame_line_mass: float | None = None) -> MassProperties:
+    """Sector = shell (areal mass) + one rail along each edge + ring-frame arcs at frame_heights;
+    the base frame (z = 0) has its own line mass (default: frame_line_mass)."""
     v, f = sector_mesh(profile, span, n_theta, n_s)
     total = shell_mass_properties(v, f, areal_mass)
     s = meridian_grid(profile, n_s)
     if rail_line_mass > 0:
         for theta in span:
             total = total + polyline_mass_properties(joint_line(profile, theta, s), rail_line_mass)
-    if frame_line_mass > 0:
-        theta = np.linspace(span[0], span[1], n_theta + 1)
-        for zf in frame_heights(profile, frame_spacing):
+    base = frame_line_mass if base_frame_line_mass is None else base_frame_line_mass
+    theta = np.linspace(span[0], span[1], n_theta + 1)
+    for zf in frame_heights(profile, frame_spacing):
+        mu = base if zf == 0.0 else frame_line_mass
+        if mu > 0:
             r, _ = profile.rz(profile.s_at_height(zf))
             pts = np.stack([r * np.cos(theta), r * np.sin(theta), np.full_like(theta, zf)], axis=1)
-            total = total + polyline_mass_properties(pts, frame_line_mass)
+            total = total + polyline_mass_properties(pts, mu)
     return total
 
 
@@ -337,7 +341,8 @@ def sector_mass_properties(case, sector: str) -> MassProperties:
     """Mass properties of one sector of a validated Case (world axes, c.g. about which inertia is taken)."""
     f = case.fairing
     return sector_mass_properties_from(profile_from_case(case), SECTOR_SPANS[sector], f.areal_mass,
-                                       f.rail_line_mass, f.frame_line_mass, f.frame_spacing)
+                                       f.rail_line_mass, f.frame_line_mass, f.frame_spacing,
+                                       base_frame_line_mass=f.base_frame_line_mass)
 
 
 def sector_axes(sector: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -77,12 +77,13 @@ def fig_sector_rates(ds, summary):
     import matplotlib.pyplot as plt
 
     t_ms = 1e3 * ds["time"].values
+    win = t_ms <= _push_window_ms(ds)  # later the relative velocity only grows with the vehicle's acceleration
     release = {s["name"]: s.get("release_time_s") for s in summary.get("sectors", [])}
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
     for sec in ds["sector"].values:
         sec = str(sec)
-        a1.plot(t_ms, ds["cg_velocity"].sel(sector=sec).values, color=_color(sec), label=sec)
-        a2.plot(t_ms, np.degrees(ds["pitch_rate"].sel(sector=sec).values), color=_color(sec), label=sec)
+        a1.plot(t_ms[win], ds["cg_velocity"].sel(sector=sec).values[win], color=_color(sec), label=sec)
+        a2.plot(t_ms[win], np.degrees(ds["pitch_rate"].sel(sector=sec).values[win]), color=_color(sec), label=sec)
         if release.get(sec) is not None:
             for ax in (a1, a2):
                 ax.axvline(1e3 * release[sec], color=_color(sec), ls=":", lw=1)
@@ -159,6 +160,7 @@ def fig_clearance(ds, summary):
     hi = max(lo + 0.3, 10.0 * (required or 0.0))
     a2.set_ylim(1e3 * (lo - 0.05 * (hi - lo)), 1e3 * hi)
     a2.set_xscale("symlog", linthresh=max(push_end_time(ds) - t[0], 1e-4))
+    a2.set_xlim(t[0], t[-1])
     a2.set_xlabel("time (s)  (linear over the push phase, logarithmic after)")
     a2.set_ylabel("clearance (mm)")
     a2.set_title("close approach", fontsize=10)

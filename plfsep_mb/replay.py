@@ -17,10 +17,14 @@ with pre-deformed copies of each sector whose `visible` property is switched by 
 from __future__ import annotations
 
 import base64
+import contextlib
+import gc
 import html
 import json
 import math
 import os
+import signal
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -179,11 +183,29 @@ def load_run(run_dir: Path) -> results.Result:
         raise RunDataError(f"{run_dir}: not a directory (expected a run directory with "
                            f"{results.SUMMARY_FILE} and {results.TIMESERIES_FILE})")
     try:
-        return results.load(run_dir)
+        with _sigint_deferred():
+            res = results.load(run_dir)
+            gc.collect()  # free h5py's leftovers now, while SIGINT is held, not at a random later point
+            return res
     except FileNotFoundError as exc:
         raise RunDataError(str(exc)) from None
     except (OSError, ValueError) as exc:  # unreadable NetCDF (h5py: OSError) or JSON (ValueError)
         raise RunDataError(f"{run_dir}: cannot read the run ({type(exc).__name__}: {exc})") from None
+
+
+@contextlib.contextmanager
+def _sigint_deferred():
+    """Hold SIGINT (Ctrl-C) back while h5py reads: a KeyboardInterrupt raised inside h5py's weakref
+    callbacks can leave its global lock taken, and the process then hangs instead of stopping. The
+    signal stays pending and is delivered, as a KeyboardInterrupt, right after the read."""
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def require(ds, names: tuple[str, ...], what: str, run_dir: Path) -> None:

@@ -29,6 +29,21 @@ static:
   mode_frequency_hz (mode)                        final modal frequencies of a sector
   snapshot_time (snapshot), snapshot_displacement (snapshot, sector, vertex, xyz)
                                                   elastic displacement of the mesh vertices, body frame, m
+  payload_envelope_points (envelope_point, xyz), booster_points (booster_point, xyz)
+                                                  vehicle-frame points whose convex hulls are the payload
+                                                  envelope and the booster (geometry.Envelope.payload_points /
+                                                  booster_points), drawn by the replay; without them the replay
+                                                  rebuilds them from case_json
+notes for the replay and the plots:
+  * sector_mesh_rotation: xarray/netCDF cannot repeat a dimension name, so its second xyz axis is
+    named xyz2.
+  * energy_<term>: the plots stack every term except charge and closure_error, so the terms should
+    partition the charge: charge = (sum of the other terms) + closure_error at every time (e.g.
+    ignition_loss and damping are terms of their own).
+  * positions, witness points and vehicle_position are in the world frame; the replay draws
+    sector_position + R(sector_quaternion) (sector_mesh_rotation · mesh_vertices + amplified
+    snapshot_displacement).
+  * phase: the replay slows down the samples with phase 0 and plays those with phase 1 in real time.
 attributes: case (name), strands, case_json (the resolved case), summary_json
 """
 

@@ -120,13 +120,16 @@ def to_dataset(cm: CoupledModel, case, rec: Recorder, st: PushState, snapshots: 
 
 
 def run_case(case, out_dir: Path | None, progress=None, elastic: bool = True, free_flight: bool = True,
-             clearance: bool = True) -> results.Result:
+             clearance: bool = True, modal=None, sector_mass_scale=None, sector_cg_offset=None) -> results.Result:
     """Run a validated case end to end; write the run directory if `out_dir` is given.
 
-    progress(phase: str, t: float, t_end: float) is called as the run advances.
+    progress(phase: str, t: float, t_end: float) is called as the run advances. `modal` (a
+    ModalModel), `sector_mass_scale` and `sector_cg_offset` go to `build_coupled` (studies share one
+    modal model and disperse the rigid mass properties).
     """
     t_start = time.perf_counter()
-    cm = build_coupled(case, elastic=elastic)
+    cm = build_coupled(case, elastic=elastic, modal=modal, sector_mass_scale=sector_mass_scale,
+                       sector_cg_offset=sector_cg_offset)
     rec = Recorder()
     cb = (lambda t, tend: progress("push", t, tend)) if progress else None
     st, data, info = run_push(cm, rec, cb)

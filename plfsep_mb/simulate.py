@@ -110,11 +110,14 @@ class CoupledModel:
 
 
 def build_coupled(case, *, modal: ModalModel | None = None, elastic: bool = True,
-                  cells: int | None = None) -> CoupledModel:
+                  cells: int | None = None, sector_mass_scale=None, sector_cg_offset=None) -> CoupledModel:
     """Build the immutable coupled model of a validated Case.
 
     `modal`: a prebuilt ModalModel (else from the structure cache); `elastic=False` drops the
     modal DOFs (rigid sectors); `cells` overrides joint.cells (convergence studies).
+    `sector_mass_scale` (3,) and `sector_cg_offset` (3, 3) m (world) disperse the rigid mass
+    properties of each sector (Monte Carlo) without rebuilding the modes: the inertia about the
+    c.g. scales with the mass, the c.g. moves by the offset (the joint lines stay where they are).
     """
     from plfsep_mb.case import rivet_curve_path
     from plfsep_mb.structure.build import modal_model_from_case
@@ -130,6 +133,12 @@ def build_coupled(case, *, modal: ModalModel | None = None, elastic: bool = True
     cg0 = np.stack([rot_z(2.0 * math.pi / 3.0 * k) @ mm.cg_vehicle for k in range(3)])
     inertia = np.stack([R0[k] @ mm.inertia @ R0[k].T for k in range(3)])
     masses = np.full(3, float(mm.mass))
+    if sector_mass_scale is not None:
+        scale = np.asarray(sector_mass_scale, dtype=float).reshape(3)
+        masses = masses * scale
+        inertia = inertia * scale[:, None, None]
+    if sector_cg_offset is not None:
+        cg0 = cg0 + np.asarray(sector_cg_offset, dtype=float).reshape(3, 3)
     g = environment_gravity(case.environment.kind, case.environment.gravity)
     pm = build_sector_model(masses, cg0, inertia, g)
     accel = case.environment.vehicle_acceleration if case.environment.kind == "flight" else 0.0
@@ -199,6 +208,7 @@ class PushState:
     damping_loss: float = 0.0        # J, modal damping dissipation
     gravity_work: float = 0.0        # J, work of gravity on the sectors
     impulse: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  # N s, Σ F_joint dt per sector
+    angular_impulse: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  # N m s, Σ M_cg dt (world)
     steps: int = 0
 
 
@@ -291,6 +301,7 @@ def push_step(cm: CoupledModel, data: pin.Data, st: PushState) -> dict:
     F, M, f_modal = joint_loads(cm, R, p, xc, xr, f_bellows, -f_riv)
     fext = world_wrenches_to_fext(cm.pin_model, st.q, F, M, p)
     st.impulse += F * dt
+    st.angular_impulse += M * dt
     q1, v1 = rigid_step_momentum(cm.pin_model, data, st.q, st.v, fext, dt)
     if cm.elastic:
         V0 = st.V
@@ -378,8 +389,9 @@ class Recorder:
     vehicle: list = field(default_factory=list)       # (3,)
     energy: list = field(default_factory=list)        # (len(ENERGY_TERMS),)
     Q: list = field(default_factory=list)             # modal coordinates (3, m)
+    V: list = field(default_factory=list)             # modal velocities (3, m)
 
-    def sample(self, cm: CoupledModel, t: float, phase: int, q, v, Q, pressures, energy: dict) -> None:
+    def sample(self, cm: CoupledModel, t: float, phase: int, q, v, Q, V, pressures, energy: dict) -> None:
         p, _ = sector_poses(q)
         r = sector_rates(cm, q, v, t)
         self.t.append(t)
@@ -394,6 +406,7 @@ class Recorder:
         self.vehicle.append(cm.vehicle.position(t))
         self.energy.append([energy.get(k, np.nan) for k in ENERGY_TERMS])
         self.Q.append(np.asarray(Q).reshape(3, -1).copy())
+        self.V.append(np.asarray(V).reshape(3, -1).copy())
 
 
 def station_pressures(cm: CoupledModel, st: PushState) -> np.ndarray:
@@ -413,14 +426,14 @@ def run_push(cm: CoupledModel, rec: Recorder | None = None, progress=None) -> tu
     n_max = int(math.ceil(cm.push_t_max / cm.dt - 1e-9))
     t0 = time.perf_counter()
     if rec is not None:
-        rec.sample(cm, st.t, 0, st.q, st.v, st.Q, station_pressures(cm, st), energies(cm, data, st))
+        rec.sample(cm, st.t, 0, st.q, st.v, st.Q, st.V, station_pressures(cm, st), energies(cm, data, st))
     released = False
     for n in range(1, n_max + 1):
         push_step(cm, data, st)
         released = push_finished(cm, st)
         if rec is not None and (n % every == 0 or released or n == n_max):
             e = energies(cm, data, st)
-            rec.sample(cm, st.t, 0, st.q, st.v, st.Q, station_pressures(cm, st), e)
+            rec.sample(cm, st.t, 0, st.q, st.v, st.Q, st.V, station_pressures(cm, st), e)
             if not np.isfinite(e["closure_error"]):
                 raise SimulationError(f"t = {st.t:.6f} s: non-finite energy ledger")
         if progress is not None and n % every == 0:
@@ -462,7 +475,7 @@ def run_free_flight(cm: CoupledModel, st: PushState, rec: Recorder | None = None
             e["kinetic"] = float(pin.computeKineticEnergy(cm.pin_model, data, q, v))
             e["strain"] = 0.5 * float(np.sum((cm.rec_push.omega * Q) ** 2))
             e["modal_kinetic"] = 0.5 * float(np.sum(V ** 2))
-            rec.sample(cm, t, 1, q, v, Q, p_final, e)
+            rec.sample(cm, t, 1, q, v, Q, V, p_final, e)
         if progress is not None:
             progress(t, cm.t_end)
     st.q, st.v, st.Q, st.V, st.t = q, v, Q, V, t

@@ -17,15 +17,41 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import xarray as xr
 
 from plfsep_mb import results
-from plfsep_mb.case import case_to_dict, load_case
 from plfsep_mb.geometry import (JOINTS, SECTOR_JOINTS, SECTOR_SPANS, SECTORS, envelope_from_case,
-                                profile_from_case, rivet_positions, sector_axes, sector_mass_properties,
+                                profile_from_case, rivet_positions, sector_axes, sector_mass_properties_from,
                                 sector_mesh, station_labels)
+
+INCH, FOOT, GRAIN = 0.0254, 0.3048, 64.79891e-6
+#: SI values of assets/cases/titan4-flight.toml that the synthetic run uses, held here so that the
+#: helper does not follow every change of the case schema (it tests replay and plots, not cases)
+TITAN4 = {
+    "name": "titan4-flight",
+    "fairing": {"length": 56 * FOOT, "diameter": 200 * INCH, "cone1_half_angle": math.radians(15.0),
+                "cone_break_radius": 1.30, "cone2_half_angle": math.radians(25.0), "cap_radius": 0.45,
+                "areal_mass": 14.0, "rail_line_mass": 3.4, "frame_line_mass": 1.7, "frame_spacing": 1.5},
+    "joint": {"charge": {"strands": 3, "core_load": 10 * GRAIN / FOOT, "detonation_velocity": 7000.0,
+                         "explosion_energy": 5.81e6},
+              "rivets": {"pitch": 0.025}},
+    "structure": {"damping_ratio": 0.02},
+    "environment": {"kind": "ground", "gravity": 9.80665, "vehicle_acceleration": 0.0, "ambient_pressure": 1100.0,
+                    "ambient_temperature": 294.0},
+    "vehicle": {"payload_envelope_diameter": 180 * INCH, "payload_envelope_cylinder_length": 9.5,
+                "payload_envelope_cone_length": 4.5, "payload_envelope_tip_diameter": 1.0,
+                "booster_diameter": 200 * INCH, "booster_length": 10.0, "required_clearance": 0.025},
+    "solver": {"dt": 2e-6},
+    "outputs": {"stations": [0.0, 52 * INCH, 437 * INCH, 653 * INCH]},
+}
+
+
+def _namespace(d):
+    return SimpleNamespace(**{k: _namespace(v) if isinstance(v, dict) else v for k, v in d.items()})
+
 
 RIVET_ENERGY_J = 2.6        # area under the 1/8-in 2117-T4 shear curve (≈ 1.7 kN over ≈ 1.5 mm)
 BREATHING_AMPLITUDE_M = 0.06
@@ -80,7 +106,7 @@ def _breathing_shape(vertices: np.ndarray, cg: np.ndarray, height: float, span: 
     return np.stack([w * np.cos(theta), w * np.sin(theta), np.zeros_like(w)], axis=1)
 
 
-def make_synthetic_run(out_dir, *, case: str = "titan4-flight", t_end: float = 3.0, push_dt: float = 50e-6,
+def make_synthetic_run(out_dir, *, t_end: float = 3.0, push_dt: float = 50e-6,
                        free_dt: float = 1e-3, n_theta: int = 48, n_s: int = 120, n_snapshots: int = 8,
                        n_modes: int = 24, vehicle_acceleration: float = 15.0, pressure_scale: float = 1.0,
                        velocity_scale: float = 1.0, seed: int = 0) -> Path:
@@ -90,11 +116,10 @@ def make_synthetic_run(out_dir, *, case: str = "titan4-flight", t_end: float = 3
     to 3 s, the sector mesh at twice the structure's element density)."""
     out = Path(out_dir)
     rng = np.random.default_rng(seed)
-    overrides = []
-    if vehicle_acceleration > 0:
-        overrides = ["environment.kind=flight", f"environment.vehicle_acceleration={vehicle_acceleration} m/s^2",
-                     "environment.gravity=0 m/s^2"]
-    c = load_case(case, overrides)
+    params = json.loads(json.dumps(TITAN4))
+    if vehicle_acceleration > 0:  # flight: the vehicle accelerates, sectors and vehicle fall alike
+        params["environment"].update(kind="flight", vehicle_acceleration=vehicle_acceleration, gravity=0.0)
+    c = _namespace(params)
     profile = profile_from_case(c)
     env = envelope_from_case(c)
     L, V = profile.length, c.joint.charge.detonation_velocity
@@ -133,7 +158,9 @@ def make_synthetic_run(out_dir, *, case: str = "titan4-flight", t_end: float = 3
 
     # --- rigid motion: thrust ∝ the sector's joints' mean gauge pressure until release ------------
     mesh_v, mesh_f = sector_mesh(profile, SECTOR_SPANS["S1"], n_theta, n_s)
-    mp = {sec: sector_mass_properties(c, sec) for sec in SECTORS}
+    f_ = c.fairing
+    mp = {sec: sector_mass_properties_from(profile, SECTOR_SPANS[sec], f_.areal_mass, f_.rail_line_mass,
+                                           f_.frame_line_mass, f_.frame_spacing) for sec in SECTORS}
     cg1 = mp["S1"].cg
     rot = {sec: _rz(2.0 * math.pi / 3.0 * i) for i, sec in enumerate(SECTORS)}
     shared = mesh_v - cg1
@@ -294,7 +321,7 @@ def make_synthetic_run(out_dir, *, case: str = "titan4-flight", t_end: float = 3
         "booster_points": (("booster_point", "xyz"), env.booster_points()),
     }
     ds = xr.Dataset(data, coords=coords)
-    ds.attrs.update(case=c.name, strands=c.joint.charge.strands, case_json=json.dumps(case_to_dict(c)))
+    ds.attrs.update(case=c.name, strands=c.joint.charge.strands, case_json=json.dumps(params))
 
     sectors = []
     for i, sec in enumerate(SECTORS):

@@ -94,3 +94,15 @@ def test_gas_cell_convergence(modal):
     v100, v200, v400 = velocity(100), velocity(200), velocity(400)
     assert abs(v200 / v100 - 1) < 1e-2
     assert abs(v400 / v200 - 1) < 1e-2
+
+
+def test_rigid_limit_angular_momentum_is_angular_impulse():
+    # Euler's second law about the c.g.: d(I ω)/dt = M. Over the short push phase the rotation is
+    # small (< 0.1 deg), so I(t) ≈ I(0) and I ω ≈ ∫ M dt; this checks the moment arms and the
+    # local-frame wrench handed to pin.aba (a wrong frame or lever would break it).
+    cm, st, _, _ = push(elastic=False)
+    _, w_w = sector_world_velocities(st.q, st.v)
+    L = np.einsum("kij,kj->ki", cm.inertia_world, w_w)
+    pitch_axis = np.array([sector_axes(n)[1] for n in ("S1", "S2", "S3")])
+    assert np.all(np.abs(np.einsum("ki,ki->k", st.angular_impulse, pitch_axis)) > 100.0)  # N m s
+    assert np.all(np.linalg.norm(L - st.angular_impulse, axis=1) < 2e-3 * np.linalg.norm(st.angular_impulse, axis=1))

@@ -86,6 +86,16 @@ def test_external_model_round_trip(tmp_path, monkeypatch):
              coords=fe.coords, dof_map=perm.reshape(n, 6),
              joint_nodes_0=fe.joint_nodes[0], joint_nodes_1=fe.joint_nodes[1])
     fe3 = load_external(tmp_path / "shuffled.npz")
+    # format B: Matrix Market K.mtx, M.mtx + model.npz in a directory
+    import scipy.io
+    d = tmp_path / "mm_model"
+    d.mkdir()
+    scipy.io.mmwrite(d / "K.mtx", fe.K)
+    scipy.io.mmwrite(d / "M.mtx", fe.M)
+    np.savez(d / "model.npz", coords=fe.coords, joint_nodes_0=fe.joint_nodes[0],
+             joint_nodes_1=fe.joint_nodes[1])
+    fe4 = load_external(d)
+    assert abs(fe4.K - fe.K).max() < 1e-6 * abs(fe.K).max()
     assert abs(fe3.K - fe.K).max() < 1e-6 * abs(fe.K).max()
     assert np.allclose(fe3.joint_dirs[0], fe.joint_dirs[0], atol=1e-12)
     case = load_case("titan4-flight", overrides=(f"structure.model={tmp_path / 'shuffled.npz'}",))
@@ -133,3 +143,10 @@ def test_sector_placement_matches_geometry_for_all_sectors(tmp_path, monkeypatch
     ref = sector_mass_properties(case, "S1")
     R1 = mm.body_rotation
     assert np.allclose(np.diag(mm.inertia), np.diag(R1.T @ ref.inertia @ R1), rtol=0.02)
+
+
+def test_missing_external_model_is_a_case_error():
+    from plfsep_mb.case import CaseError
+    case = load_case("titan4-flight", overrides=("structure.model=/nonexistent/sector.npz",))
+    with pytest.raises(CaseError, match="structure.model"):
+        modal_model_and_hit(case)

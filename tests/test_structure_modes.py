@@ -6,9 +6,8 @@ import scipy.linalg as sla
 
 from plfsep_mb.structure.fe import DOF, SectorFEParams, build_sector_fe
 from plfsep_mb.structure.modes import (attachment_modes, joint_load_vectors, modal_model,
-                                       normal_modes, reduce_model, reduced_modes,
-                                       rigid_body_modes, rigid_mass_properties,
-                                       sturm_count)
+                                       reduced_modes, rigid_body_modes,
+                                       rigid_mass_properties, sturm_count)
 
 R, ZC, RT, ZT = 2.54, 6.0, 1.3, 4.6     # cylinder radius/length, cone top radius/height (m)
 SPAN = (0.0, 2 * np.pi / 3)
@@ -149,3 +148,17 @@ def test_attachment_modes_earn_their_place(fe):
     assert err_red < 0.01
     assert err_red < 1e-3 * err_nm
     assert mom < 1e-9
+
+
+def test_joint_helpers_are_adjoint(mm):
+    # Work identity: f . (Psi Q) = (Psi^T f) . Q at the joint nodes (Eqs 13-14), and the
+    # strain energy of a mode with unit coordinate is Omega^2/2.
+    rng = np.random.default_rng(3)
+    Q = rng.normal(size=mm.n_modes)
+    f0 = rng.normal(size=(len(mm.joint_s[0]), 3))
+    f1 = rng.normal(size=(len(mm.joint_s[1]), 3))
+    u0, u1 = mm.joint_displacements(Q)
+    assert np.isclose(np.sum(f0 * u0) + np.sum(f1 * u1), mm.modal_forces(f0, f1) @ Q)
+    e = np.zeros(mm.n_modes)
+    e[2] = 1.0
+    assert np.isclose(mm.strain_energy(e), 0.5 * mm.omega[2] ** 2)

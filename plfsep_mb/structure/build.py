@@ -37,6 +37,11 @@ def meridian_stations(profile, n_elements, required_s):
     Largest-remainder rounding keeps the total element count close to the target."""
     req = np.unique(np.asarray(required_s, float))
     h = profile.length / n_elements
+    # stations closer than h/10 (e.g. a frame next to a profile break) share one row, so no
+    # sliver elements appear; the later station (a break) wins
+    keep = np.r_[np.diff(req) > 0.1 * h, True]
+    keep[0] = True
+    req = req[keep]
     seg = np.diff(req)
     want = seg / h
     k = np.maximum(1, np.floor(want).astype(int))
@@ -77,7 +82,8 @@ def fe_params_from_case(case, sector="S1") -> SectorFEParams:
         areal_mass=f.areal_mass, rail_area=st.rail_area, rail_inertia=st.rail_inertia,
         rail_line_mass=f.rail_line_mass, frame_area=st.frame_area,
         frame_inertia=st.frame_inertia, frame_line_mass=f.frame_line_mass,
-        frame_rows=frame_rows, nsm_top=float(nsm))
+        frame_rows=frame_rows, nsm_top=float(nsm),
+        base_frame_line_mass=getattr(f, "base_frame_line_mass", None))
 
 
 def _inputs(case):
@@ -86,11 +92,27 @@ def _inputs(case):
     if st.model == "builtin":
         p = fe_params_from_case(case)
         import dataclasses
-        return {"builtin": dataclasses.asdict(p), **common}, p
+
+        import pyfe3d
+        return {"builtin": dataclasses.asdict(p), "pyfe3d": pyfe3d.__version__, **common}, p
     path = Path(st.model)
+    if not (path.is_file() or (path / "model.npz").is_file()):
+        from ..case import CaseError
+        raise CaseError(f"{getattr(case, 'name', 'case')}: structure.model: expected \"builtin\" "
+                        f"or an existing external model (.npz file, or a directory with K.mtx, "
+                        f"M.mtx, model.npz; see structure/external.py), given {st.model!r}")
     digest = hashlib.sha256(path.read_bytes() if path.is_file() else b"".join(
         (path / n).read_bytes() for n in ("K.mtx", "M.mtx", "model.npz"))).hexdigest()
     return {"external": digest, **common}, path
+
+
+def _load_external(case, path):
+    try:
+        return load_external(path)
+    except (ValueError, KeyError) as exc:  # a malformed user file is bad input (exit 2)
+        from ..case import CaseError
+        raise CaseError(f"{getattr(case, 'name', 'case')}: structure.model {str(path)!r}: "
+                        f"expected the format of plfsep_mb/structure/external.py; {exc}") from None
 
 
 def modal_model_from_case(case, use_cache=True, cache_dir=None):
@@ -109,7 +131,7 @@ def modal_model_and_hit(case, use_cache=True, cache_dir=None):
 
     def build():
         t0 = time.perf_counter()
-        fe = build_sector_fe(src) if isinstance(src, SectorFEParams) else load_external(src)
+        fe = build_sector_fe(src) if isinstance(src, SectorFEParams) else _load_external(case, src)
         mm = modal_model(fe, st.cutoff, st.damping_ratio, theta_span=SECTOR_SPANS["S1"])
         mm.info["build_s"] = time.perf_counter() - t0
         return mm

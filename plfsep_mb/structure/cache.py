@@ -19,7 +19,7 @@ import numpy as np
 from .modes import ModalModel
 
 #: bump when the ModalModel layout or the way it is computed changes
-SCHEMA = "plfsep_mb.structure/1"
+SCHEMA = "plfsep_mb.structure/2"
 
 
 def cache_dir() -> Path:
@@ -65,6 +65,7 @@ def save(mm: ModalModel, path) -> None:
     # write-then-rename: a concurrent reader never sees a half-written file
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
     os.close(fd)
+    os.chmod(tmp, 0o644)  # mkstemp makes 0600; a shared cache must stay readable
     with open(tmp, "wb") as fh:
         np.savez(fh, **arrays)
     os.replace(tmp, path)

@@ -160,6 +160,8 @@ class SectorFEParams:
     ``theta_start``/``theta_end`` (rad): the sector's joint edges; ``n_circ`` skin elements
     across. ``frame_rows``: node-row indices carrying a ring frame. ``nsm_top`` (kg): mass
     lumped on the top row (the cap), spread by tributary arc length.
+    ``base_frame_line_mass`` (kg/m): line mass of a frame on row 0 (the base ring; default:
+    ``frame_line_mass``); its section stiffness is the frames' one.
     """
     s: tuple
     r: tuple
@@ -180,6 +182,7 @@ class SectorFEParams:
     frame_line_mass: float
     frame_rows: tuple
     nsm_top: float = 0.0
+    base_frame_line_mass: float | None = None
 
 
 @dataclass(frozen=True)
@@ -273,8 +276,11 @@ def build_sector_fe(p: SectorFEParams) -> FEModel:
     arc_over_chord = (dth) / (2 * np.sin(dth / 2))
     bprops.append(beam_prop(p.E, p.nu, p.frame_area, p.frame_inertia,
                             p.frame_line_mass * arc_over_chord))
+    base_mu = p.frame_line_mass if p.base_frame_line_mass is None else p.base_frame_line_mass
+    bprops.append(beam_prop(p.E, p.nu, p.frame_area, p.frame_inertia, base_mu * arc_over_chord))
     for i in p.frame_rows:
         i = int(i)
+        pid = 2 if i == 0 else 1
         k = min(i, nrow - 2)
         tvec = np.array([0.0, 0.0, 0.0])
         for j in range(nc):
@@ -283,7 +289,7 @@ def build_sector_fe(p: SectorFEParams) -> FEModel:
             tvec = np.array([dr * np.cos(tm), dr * np.sin(tm), dz])
             beams.append((i * ncol + j, i * ncol + j + 1))
             bvxy.append(tvec)
-            bpi.append(1)
+            bpi.append(pid)
     beams = np.array(beams, int)
     bvxy = np.array(bvxy, float)
 

@@ -10,8 +10,8 @@ Kernel module (NumPy/SciPy, SI units, no I/O). Pipeline of :func:`modal_model`:
    span the geometric rigid-body space (translations, rotations about the c.g.), which is then
    used exactly; rigid mass, c.g. and inertia come from ``Phi_r^T M Phi_r``.
 3. One attachment mode per joint node (paper Eq 9), load = unit force in the separation
-   direction, with inertia relief ``f_e = (I - M Phi_r Phi_r^T) f`` (Craig & Bampton /
-   MacNeal 1971 residual flexibility, free-free form), solved for the M-orthogonal-to-rigid
+   direction, with inertia relief ``f_e = (I - M Phi_r Phi_r^T) f`` (free-interface residual
+   flexibility: MacNeal 1971, Craig & Chang 1977), solved for the M-orthogonal-to-rigid
    displacement, then minus the retained normal modes' static part
    ``Phi_n Lambda_n^-1 Phi_n^T f`` (residual-flexibility attachment mode).
 4. Reduced matrices in ``[phi_n phi_a]`` (Eq 11), small eigenproblem -> Omega^2, Phi (Eq 12),
@@ -91,8 +91,10 @@ def _eigsh(K, M, k, sigma):
     # the default column-pivoted SuperLU that eigsh would build)
     lu = factor_symmetric(K - sigma * M)
     opinv = spla.LinearOperator(K.shape, matvec=lu.solve, dtype=float)
+    # fixed start vector: the same inputs give the same modes (and signs) on every build
+    v0 = np.random.default_rng(12345).standard_normal(K.shape[0])
     lam, vec = spla.eigsh(K, k=k, M=M, sigma=sigma, which="LM", ncv=ncv, tol=1e-10,
-                          OPinv=opinv)
+                          OPinv=opinv, v0=v0)
     o = np.argsort(lam)
     return lam[o], vec[:, o]
 
@@ -218,7 +220,23 @@ class ModalModel:
 
     @property
     def n_modes(self):
+        """Number of final modes (normal + attachment)."""
         return len(self.omega)
+
+    def joint_displacements(self, Q):
+        """Elastic joint-node displacements (m, body axes) for modal coordinates Q (m,):
+        u = Psi Q (Eq 14), as (edge-0 (n0, 3), edge-1 (n1, 3))."""
+        return tuple(a @ Q for a in self.joint_shapes)
+
+    def modal_forces(self, f0, f1):
+        """Generalised forces Psi^T F (N, the right-hand side of Eq 13/15) of joint-node
+        forces f0 (n0, 3), f1 (n1, 3) in body axes."""
+        return (np.einsum("jcm,jc->m", self.joint_shapes[0], f0)
+                + np.einsum("jcm,jc->m", self.joint_shapes[1], f1))
+
+    def strain_energy(self, Q):
+        """Elastic strain energy (J) 1/2 sum Omega_k^2 Q_k^2 (mass-normalised modes)."""
+        return 0.5 * float(np.sum((self.omega * Q) ** 2))
 
 
 def body_rotation_for_span(theta_start, theta_end):
@@ -242,7 +260,12 @@ def reduce_model(K, M, Phi_n, lam_n, psi_a):
     Kr = 0.5 * (Kr + Kr.T)
     Mr = 0.5 * (Mr + Mr.T)
     w2, Phi = sla.eigh(Kr, Mr)
-    return w2, T @ Phi
+    return w2, _sign_convention(T @ Phi)
+
+
+def _sign_convention(Psi):
+    """Make the largest-magnitude entry of each mode positive (reproducible mode signs)."""
+    return Psi * np.sign(Psi[np.argmax(np.abs(Psi), axis=0), np.arange(Psi.shape[1])])
 
 
 def reduced_modes(fe, cutoff_hz, with_attachment=True):
@@ -282,7 +305,7 @@ def reduced_modes(fe, cutoff_hz, with_attachment=True):
         w2, Psi = reduce_model(K, M, Phi_n, lam_e, psi_a)
         na = psi_a.shape[1]
     else:
-        w2, Psi, na = lam_e.copy(), Phi_n, 0
+        w2, Psi, na = lam_e.copy(), _sign_convention(Phi_n), 0
     t_att = time.perf_counter() - t1
     if np.any(w2 <= 0):
         raise RuntimeError(f"non-positive reduced eigenvalue {w2.min()}")
