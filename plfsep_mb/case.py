@@ -215,6 +215,7 @@ class Joint(_Section):
     outer_vent_diameter: Length
     outer_vent_pitch: Length
     discharge_coefficient: float = Field(gt=0.0, le=1.0)
+    rail_contact_stiffness: Pressure
     charge: Charge
     bellows: Bellows
     rivets: Rivets

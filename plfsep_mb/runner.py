@@ -71,6 +71,26 @@ def build_summary(cm: CoupledModel, case, rec: Recorder, st: PushState, push_ind
     return summary
 
 
+def energy_partition(energy: np.ndarray):
+    """Energy time series for the results: `energy_*` partition the chemical charge energy,
+    charge = Σ (energy_* sinks) + closure_error at every time; `transfer_*` are internal transfers
+    (not part of the partition). Yields (name, values, note)."""
+    e = {name: energy[:, i] for i, name in enumerate(ENERGY_TERMS)}
+    yield "energy_charge", e["charge"], "chemical energy of the ignited charge (source)"
+    yield "energy_ignition_loss", e["charge"] - e["gas_initial"], "not retained by the gas at ignition (Eqs 1-6)"
+    gas0 = e["gas_internal"][0]
+    yield "energy_gas_internal", e["gas_internal"] - gas0, "gas internal energy (above the initial ambient gas)"
+    for name in ("vented", "heat_loss", "ambient_work", "rivet_work", "contact", "kinetic", "strain", "modal_kinetic",
+                 "damping"):
+        yield f"energy_{name}", e[name], name.replace("_", " ")
+    yield "energy_potential", -e["gravity_work"], "potential energy gained against gravity"
+    # the ambient gas present at t = 0 is a (tiny) source of its own: it is in gas_internal's offset
+    yield "energy_closure_error", e["closure_error"], "charge minus the sum of the energy_* sinks"
+    yield "transfer_gas_initial", e["gas_initial"], "internal energy deposited in the gas at ignition"
+    yield "transfer_gas_work", e["gas_work"], "p dV work of the bellows gas"
+    yield "transfer_bellows_work", e["bellows_work"], "work of the bellows thrust on the rails"
+
+
 def to_dataset(cm: CoupledModel, case, rec: Recorder, st: PushState, snapshots: int = 8,
                clearance_ds: xr.Dataset | None = None) -> xr.Dataset:
     """The results dataset of a run (layout: plfsep_mb.results)."""
@@ -105,8 +125,8 @@ def to_dataset(cm: CoupledModel, case, rec: Recorder, st: PushState, snapshots: 
         coords={"time": ("time", t, {"units": "s"}), "joint": list(JOINTS), "station": labels,
                 "sector": list(SECTORS), "xyz": ["x", "y", "z"], "quat": ["qx", "qy", "qz", "qw"]},
     )
-    for i, name in enumerate(ENERGY_TERMS):
-        ds[f"energy_{name}"] = ("time", energy[:, i], {"units": "J"})
+    for name, values, note in energy_partition(energy):
+        ds[name] = ("time", values, {"units": "J", "note": note})
     push = np.flatnonzero(np.asarray(rec.phase) == 0)
     if cm.elastic and push.size:
         pick = np.unique(np.linspace(0, push[-1], snapshots).round().astype(int))

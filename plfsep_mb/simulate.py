@@ -95,6 +95,8 @@ class CoupledModel:
     cell_length: float               # m
     bellows_width: float             # m
     engage_limit: float              # m, stroke + vent_ramp: the bellows disengages beyond it
+    contact_stiffness: float         # N/m per cell: rails bearing on each other at negative opening
+    min_gas_opening: float           # m, the most negative opening handed to the gas (half the bellows' free depth)
     p_amb: float                     # Pa
     rivet_curve: RivetCurve
     rivet_scale: float
@@ -175,6 +177,8 @@ def build_coupled(case, *, modal: ModalModel | None = None, elastic: bool = True
         side_S_rivets=np.stack(Sr), cell_s=cell_s, rivet_s=rivet_s,
         cell_length=float(gas.model.cell_length[0]), bellows_width=case.joint.bellows.width,
         engage_limit=case.joint.bellows.stroke + case.joint.bellows.vent_ramp,
+        contact_stiffness=case.joint.rail_contact_stiffness * float(gas.model.cell_length[0]),
+        min_gas_opening=-0.5 * case.joint.bellows.initial_area / case.joint.bellows.width,
         p_amb=case.environment.ambient_pressure,
         rivet_curve=load_rivet_curve(rivet_curve_path(case.joint.rivets.curve)),
         rivet_scale=case.joint.rivets.strength_scale, rivets_enabled=case.joint.rivets.enabled,
@@ -286,10 +290,12 @@ def push_step(cm: CoupledModel, data: pin.Data, st: PushState) -> dict:
     gm = cm.gas.model
     dc, dr, xc, xr, p, R = joint_kinematics(cm, st.q, st.Q)
     # Gas sees the opening frozen at the disengagement limit (bellows off the rails past it).
-    d_gas = np.minimum(dc, cm.engage_limit)
+    d_gas = np.clip(dc, cm.min_gas_opening, cm.engage_limit)
     engaged = dc < cm.engage_limit
     p_c = gasnet.bellows_pressure(gm, st.gas)
     f_bellows = np.where(engaged, (p_c - cm.p_amb) * cm.bellows_width * cm.cell_length, 0.0)  # DESIGN 2.5
+    # rails pushed together bear on each other (penalty contact, conservative)
+    f_contact = -cm.contact_stiffness * np.minimum(dc, 0.0)
     if cm.rivets_enabled:
         f_riv, newly = rivet_step(cm.rivet_curve, st.rivets, dr.ravel(), cm.rivet_scale)
         f_riv = f_riv.reshape(dr.shape)
@@ -298,7 +304,7 @@ def push_step(cm: CoupledModel, data: pin.Data, st: PushState) -> dict:
     else:
         f_riv = np.zeros_like(dr)
     # Work of the bellows on the rails over the last step: F(δ_n-1) (δ_n - δ_n-1), explicit coupling.
-    F, M, f_modal = joint_loads(cm, R, p, xc, xr, f_bellows, -f_riv)
+    F, M, f_modal = joint_loads(cm, R, p, xc, xr, f_bellows + f_contact, -f_riv)
     fext = world_wrenches_to_fext(cm.pin_model, st.q, F, M, p)
     st.impulse += F * dt
     st.angular_impulse += M * dt
@@ -314,6 +320,9 @@ def push_step(cm: CoupledModel, data: pin.Data, st: PushState) -> dict:
     rate = (d_gas - st.delta_gas_prev) / dt if st.steps > 0 else np.zeros_like(d_gas)
     gasnet.step(gm, st.gas, st.t, dt, d_gas, rate)
     st.bellows_work += float(np.sum(f_bellows * (dc - st.delta_cells)))
+    if dc.min() < cm.min_gas_opening:
+        raise SimulationError(f"t = {st.t:.6f} s: rails interpenetrate by {-dc.min() * 1e3:.2f} mm "
+                              f"(joint {int(np.argmin(dc.min(axis=1))) + 1}); raise joint.rail_contact_stiffness")
     st.delta_gas_prev = d_gas
     st.delta_cells = dc
     st.delta_rivets = dr
@@ -336,16 +345,34 @@ def energies(cm: CoupledModel, data: pin.Data, st: PushState) -> dict:
     modal_kinetic = 0.5 * float(np.sum(st.V ** 2))
     ambient = cm.p_amb * float(np.sum(cm.bellows_width * cm.cell_length * st.delta_gas_prev))
     rivet = st.rivets.total_work
+    contact = 0.5 * cm.contact_stiffness * float(np.sum(np.minimum(st.delta_cells, 0.0) ** 2))
     gas_initial = audit["charge_energy_J"]
     # the ambient gas the network starts with is in the ledger too
     closure = gas_initial + audit["initial_energy_J"] + st.gravity_work - (audit["gas_energy_J"] + audit["vented_energy_J"]
-                                               + audit["heat_loss_J"] + ambient + rivet + kinetic
+                                               + audit["heat_loss_J"] + ambient + rivet + contact + kinetic
                                                + strain + modal_kinetic + st.damping_loss)
     return {"charge": audit["chemical_energy_J"], "gas_initial": gas_initial, "gas_internal": audit["gas_energy_J"],
             "vented": audit["vented_energy_J"], "heat_loss": audit["heat_loss_J"], "gas_work": audit["work_J"],
-            "bellows_work": st.bellows_work, "ambient_work": ambient, "rivet_work": rivet, "kinetic": kinetic,
+            "bellows_work": st.bellows_work, "ambient_work": ambient, "rivet_work": rivet, "contact": contact,
+            "kinetic": kinetic,
             "strain": strain, "modal_kinetic": modal_kinetic, "damping": st.damping_loss,
             "gravity_work": st.gravity_work, "closure_error": closure}
+
+
+def free_flight_energies(cm: CoupledModel, data: pin.Data, e_push: dict, p_push, q, v, Q, V) -> dict:
+    """Ledger in the free flight: the gas terms are frozen at the end of the push; gravity does work
+    on the falling sectors; modal damping dissipates the vibration energy."""
+    e = dict(e_push)
+    p, _ = sector_poses(q)
+    e["gravity_work"] = e_push["gravity_work"] + float(np.sum(cm.masses[:, None] * cm.gravity[None, :] * (p - p_push)))
+    e["kinetic"] = float(pin.computeKineticEnergy(cm.pin_model, data, q, v))
+    e["strain"] = 0.5 * float(np.sum((cm.rec_push.omega * Q) ** 2))
+    e["modal_kinetic"] = 0.5 * float(np.sum(V ** 2))
+    modal_push = e_push["strain"] + e_push["modal_kinetic"]
+    e["damping"] = e_push["damping"] + modal_push - (e["strain"] + e["modal_kinetic"])
+    e["closure_error"] = (e_push["closure_error"] - (e["kinetic"] - e_push["kinetic"])
+                          + (e["gravity_work"] - e_push["gravity_work"]))
+    return e
 
 
 def sector_rates(cm: CoupledModel, q, v, t: float) -> dict:
@@ -370,7 +397,7 @@ def sector_rates(cm: CoupledModel, q, v, t: float) -> dict:
 
 
 ENERGY_TERMS = ("charge", "gas_initial", "gas_internal", "vented", "heat_loss", "gas_work", "bellows_work",
-                "ambient_work", "rivet_work", "kinetic", "strain", "modal_kinetic", "damping", "gravity_work",
+                "ambient_work", "rivet_work", "contact", "kinetic", "strain", "modal_kinetic", "damping", "gravity_work",
                 "closure_error")
 
 
@@ -456,6 +483,7 @@ def run_free_flight(cm: CoupledModel, st: PushState, rec: Recorder | None = None
     rec_free = modal_recurrence(cm.rec_push.omega, cm.rec_push.zeta, h) if cm.elastic else None
     q, v, Q, V = st.q.copy(), st.v.copy(), st.Q.copy(), st.V.copy()
     e_push = energies(cm, data, st)
+    p_push, _ = sector_poses(q)
     t, steps, t0 = st.t, 0, time.perf_counter()
     zero_f = np.zeros_like(Q)
     p_final = station_pressures(cm, st)
@@ -471,11 +499,7 @@ def run_free_flight(cm: CoupledModel, st: PushState, rec: Recorder | None = None
         if on_sample is not None:
             on_sample(t, q, v, Q, V)
         if rec is not None:
-            e = dict(e_push)
-            e["kinetic"] = float(pin.computeKineticEnergy(cm.pin_model, data, q, v))
-            e["strain"] = 0.5 * float(np.sum((cm.rec_push.omega * Q) ** 2))
-            e["modal_kinetic"] = 0.5 * float(np.sum(V ** 2))
-            rec.sample(cm, t, 1, q, v, Q, V, p_final, e)
+            rec.sample(cm, t, 1, q, v, Q, V, p_final, free_flight_energies(cm, data, e_push, p_push, q, v, Q, V))
         if progress is not None:
             progress(t, cm.t_end)
     st.q, st.v, st.Q, st.V, st.t = q, v, Q, V, t

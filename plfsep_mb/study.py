@@ -7,6 +7,8 @@ statistics (stats.json), a Markdown report and plots.
 Layout of DIR::
 
     study.json          what the study is (case, overrides, seed, dispersions); a resumed study must match
+    case.toml           the base case (with the --set overrides) as resolved when the study started; every
+                        run is this snapshot plus its sampled overrides
     runs/run-000017.parquet   one row per finished run, written atomically as soon as the run finishes
     results.parquet     all finished runs with index < N, sorted by index (rewritten at the end and on
                         interrupt)
@@ -15,7 +17,7 @@ Layout of DIR::
 How the work is shared: the client (this process) loads the base case and the dispersions, builds the
 sector modal model ONCE and scatters it to every worker (broadcast); for each pending run it draws the
 sample of run i from `default_rng([seed, i])` (plfsep_mb.dispersions), validates the perturbed case
-with load_case (same checks as `--set`), and submits (case, modal future, mass scale, c.g. offset) to
+with load_case on DIR/case.toml (same checks as `--set`), and submits (case, modal future, mass scale, c.g. offset) to
 the cluster. Only a small window of runs is in flight, so an interrupt wastes little work and the
 client's memory does not grow with N. Results come back to the client, which writes the Parquet rows:
 workers need no shared file system, so any dask cluster works (`dask scheduler` + `dask worker ADDR`).
@@ -28,10 +30,12 @@ NONDETERMINISTIC_COLUMNS (wall time, worker address).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
 import os
+import signal
 import sys
 import time
 import traceback
@@ -482,6 +486,44 @@ class StudyOutcome:
     files: list[Path] = field(default_factory=list)
 
 
+def case_snapshot_toml(case: Case) -> str:
+    """The validated case as TOML that load_case reads back to the same Case: every quantity written
+    as its SI float (repr, exact) with its SI unit (a conversion factor of 1). A study runs from this
+    snapshot, so an edit of the case file during a long study cannot mix two cases in one table."""
+    from plfsep_mb.case import field_units
+
+    units = field_units()
+
+    def value(key: str, v) -> str:
+        unit = units.get(key)
+        if isinstance(v, list):
+            return "[" + ", ".join(value(key, x) for x in v) + "]"
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)  # a JSON string is a valid TOML basic string
+        if unit is not None:
+            return json.dumps(f"{float(v)!r} {unit}")
+        return repr(v)
+
+    def table(prefix: str, data: dict, header: str | None, lines: list[str]) -> None:
+        scalars = {k: v for k, v in data.items() if not isinstance(v, dict)
+                   and not (isinstance(v, list) and v and isinstance(v[0], dict))}
+        if header:
+            lines += ["", header]
+        lines += [f"{k} = {value(prefix + k, v)}" for k, v in scalars.items() if v is not None]
+        for k, v in data.items():
+            if isinstance(v, dict):
+                table(f"{prefix}{k}.", v, f"[{prefix}{k}]", lines)
+            elif isinstance(v, list) and v and isinstance(v[0], dict):
+                for item in v:
+                    table(f"{prefix}{k}.*.", item, f"[[{prefix}{k}]]", lines)
+
+    lines = [f"# snapshot of case {case.name!r} in SI, written by plfsep_mb.study"]
+    table("", case_to_dict(case), None, lines)
+    return "\n".join(lines) + "\n"
+
+
 def _identity(case_spec: str, overrides: tuple[str, ...], base: Case, disp_path: Path, seed: int) -> dict:
     """What makes two invocations the same study (N aside: extending N is a resume)."""
     case_hash = hashlib.sha256(json.dumps(case_to_dict(base), sort_keys=True).encode()).hexdigest()
@@ -491,17 +533,32 @@ def _identity(case_spec: str, overrides: tuple[str, ...], base: Case, disp_path:
 
 
 def _check_identity(out: Path, ident: dict) -> None:
+    """Refuse to resume into DIR a study with other inputs (its rows would mix two studies)."""
     path = out / "study.json"
-    if path.is_file():
-        old = json.loads(path.read_text())
-        for key, what in (("case_sha256", "resolved case"), ("seed", "seed"),
-                          ("dispersions_sha256", "dispersion file content")):
-            if old.get(key) != ident[key]:
-                shown = (f"{old.get(key)} / {ident[key]}" if key == "seed" else
-                         f"{old.get('case' if key == 'case_sha256' else 'dispersions')} with a different "
-                         f"{what} / {ident['case'] if key == 'case_sha256' else ident['dispersions']}")
-                raise StudyError(f"{out}: expected the same {what} as the study already in this directory "
-                                 f"(to resume it); given a different one ({shown}); use another --out")
+    if not path.is_file():
+        return
+    old = json.loads(path.read_text())
+    for key, what, shown in (("seed", "seed", "seed"), ("case_sha256", "resolved case", "case"),
+                             ("dispersions_sha256", "dispersion file content", "dispersions")):
+        if old.get(key) != ident[key]:
+            raise StudyError(f"{out}: expected the same {what} as the study already in this directory (to "
+                             f"resume it: {shown} {old.get(shown)!r}, overrides {old.get('overrides')}); given "
+                             f"a different one ({shown} {ident[shown]!r}, overrides {ident['overrides']}); "
+                             f"use another --out")
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    """Ignore SIGINT inside the block (no-op outside the main thread, where signals cannot be set)."""
+    try:
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _open_client(workers: int | None, scheduler: str | None, processes: bool):
@@ -517,8 +574,12 @@ def _open_client(workers: int | None, scheduler: str | None, processes: bool):
         except (OSError, TimeoutError) as exc:
             raise StudyError(f"--scheduler: expected a reachable dask scheduler address "
                              f"(e.g. tcp://host:8786); given {scheduler!r} ({exc})") from None
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
-                           dashboard_address=None, silence_logs=logging.ERROR)
+    # A terminal's Ctrl-C goes to the whole process group: worker processes that inherit an ignored
+    # SIGINT leave the interrupt to this process, which then closes the cluster in order (otherwise the
+    # workers die mid-run, the nannies restart them, and the shutdown races the restarts).
+    with _sigint_ignored():
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
+                               dashboard_address=None, silence_logs=logging.ERROR)
     try:
         return Client(cluster), cluster
     except BaseException:
@@ -568,6 +629,10 @@ def run_study(case: str | Path, n: int, out: str | Path, *, seed: int = 0, worke
     _check_identity(out, ident)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     (out / "study.json").write_text(json.dumps({**ident, "n": int(n)}, indent=2) + "\n")
+    snapshot = out / "case.toml"
+    snapshot.write_text(case_snapshot_toml(base))
+    if load_case(snapshot) != base:  # defensive: the runs must start from exactly the base case
+        raise StudyError(f"{snapshot}: expected the snapshot to read back as case {base.name!r}; it does not")
     schema = _schema(disp)
     import pyarrow as pa
 
@@ -600,7 +665,7 @@ def run_study(case: str | Path, n: int, out: str | Path, *, seed: int = 0, worke
                 for i in todo:
                     sample = disp.sample(base, seed, i)
                     try:
-                        case_i = load_case(case, overrides + sample.overrides)
+                        case_i = load_case(snapshot, sample.overrides)
                     except CaseError as exc:  # a sample outside the schema's ranges is a failed run
                         _record(i, sample, None, f"CaseError: {exc}", 0.0, "")
                         continue
@@ -645,13 +710,17 @@ def run_study(case: str | Path, n: int, out: str | Path, *, seed: int = 0, worke
         except KeyboardInterrupt:
             interrupted = True
         finally:
-            for fut in futures.values():
-                fut.cancel()
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            # a second Ctrl-C must not cut the shutdown short (it would leave worker processes behind)
+            with _sigint_ignored():
+                for fut in futures.values():
+                    fut.cancel()
+                client.close(timeout=30)
+                if cluster is not None:
+                    cluster.close(timeout=30)
+                outcome.table = consolidate(out, n, schema)
     outcome.elapsed_s = time.perf_counter() - t_start
-    outcome.table = consolidate(out, n, schema)
+    if outcome.table is None:
+        outcome.table = consolidate(out, n, schema)
     if interrupted:
         raise KeyboardInterrupt
     meta = {**ident, "n": int(n), "session": {"ran": outcome.ran, "failed": outcome.failed,

@@ -77,12 +77,16 @@ def main(argv: list[str]) -> int:
 
     print("fit from the priors (bounded least squares on the relative misfits):")
 
-    def fun(x):
-        return residuals(evaluate(overrides(x), cache))
+    # unknowns mapped to [1, 2] over each range, so that the relative finite-difference step is a
+    # fixed share of the range (the base-frame prior sits at the bottom of its range)
+    to_x = lambda u: lo + (u - 1.0) * (hi - lo)
+    u0 = 1.0 + (priors - lo) / (hi - lo)
 
-    fit = least_squares(fun, priors, bounds=(lo, hi), x_scale=priors, diff_step=0.03, xtol=1e-3, ftol=1e-4,
-                        max_nfev=30)
-    calibrated = fit.x
+    def fun(u):
+        return residuals(evaluate(overrides(np.round(to_x(u), 4)), cache))
+
+    fit = least_squares(fun, u0, bounds=(1.0, 2.0), diff_step=0.03, xtol=1e-4, ftol=1e-4, max_nfev=30)
+    calibrated = np.round(to_x(fit.x), 4)
     final = evaluate(overrides(calibrated), cache)
     case = load_case("titan4-flight", overrides(calibrated))
     mp = sector_mass_properties(case, "S1")

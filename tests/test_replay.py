@@ -235,7 +235,8 @@ def _zmqservers_with(token: str) -> list[int]:
 
 
 BUILD_LOOP = """
-import sys
+import faulthandler, signal, sys
+faulthandler.register(signal.SIGUSR1, all_threads=True)  # lets a hung child show where it is
 from pathlib import Path
 from plfsep_mb.replay import build_replay
 run = Path(sys.argv[1])
@@ -264,7 +265,13 @@ def _interrupt(script: str, args: list[str], sig: int, token: str, delay: float)
         raise AssertionError(proc.communicate()[1].decode()[-2000:])
     time.sleep(delay)
     proc.send_signal(sig)
-    proc.wait(timeout=60)
+    try:
+        proc.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGUSR1)
+        time.sleep(1.0)
+        proc.kill()
+        raise AssertionError("the interrupted process did not stop:\n" + proc.communicate()[1].decode()[-6000:])
     return proc
 
 
