@@ -212,7 +212,8 @@ class Dispersions:
             elif p.key == "detonators.*.delay":
                 if len(draws) != len(case.detonators):
                     raise DispersionError(f"{self.source}: key 'dispersions.detonators.*.delay': expected "
-                                          f"{len(draws)} detonators in the case; given {len(case.detonators)}")
+                                          f"{len(draws)} detonators in the case; given "
+                                          f"{len(case.detonators)}")
                 overrides += _detonator_overrides(case, draws)
             elif p.key in ("joint.inner_vent_area", "joint.outer_vent_area"):
                 field = p.key.replace("_area", "_diameter")
@@ -312,7 +313,8 @@ def _parse_value(raw: RawValue, dimension: str | None, allowed: str | None) -> t
         m = _PERCENT.match(raw)
         if m:
             if allowed == "absolute":
-                raise ValueError(f"expected an absolute {dimension} with units (this key takes no percentage)")
+                raise ValueError(f"expected an absolute {dimension} with units "
+                                 "(this key takes no percentage)")
             return "relative", float(m.group(1)) / 100.0
         if allowed == "relative":
             raise ValueError("expected a percentage of the nominal value, e.g. '5 %'")
@@ -327,7 +329,8 @@ def _parse_value(raw: RawValue, dimension: str | None, allowed: str | None) -> t
         raise ValueError("expected a percentage ('5 %') or a quantity with units")
     if dimension is not None or allowed == "relative":
         what = "a percentage of the nominal value, e.g. '5 %'" if allowed == "relative" or dimension is None \
-            else f"a percentage ('5 %') or a {dimension.replace('_', ' ')} with units (a bare number has no unit)"
+            else (f"a percentage ('5 %') or a {dimension.replace('_', ' ')} with units "
+                  "(a bare number has no unit)")
         raise ValueError(f"expected {what}")
     return "absolute", float(raw)
 
@@ -347,13 +350,13 @@ def _resolve(key: str, spec: _Dist, source: str, n_detonators: int) -> Parameter
                                   f"'detonators.2.delay') or a special key ({specials}); given unknown key "
                                   f"{key!r}") from None
         if key.split(".")[0] in MODAL_SECTIONS:
-            raise DispersionError(f"{where()}: expected a key that leaves the sector modal model unchanged (a "
-                                  f"study builds it once and shares it; {', '.join(MODAL_SECTIONS)} keys would "
-                                  f"need one per run); given {key!r} (disperse the sector mass and c.g. with "
-                                  f"sectors.*.mass / sectors.*.cg)")
+            raise DispersionError(f"{where()}: expected a key that leaves the sector modal model unchanged "
+                                  f"(a study builds it once and shares it; {', '.join(MODAL_SECTIONS)} keys "
+                                  f"would need one per run); given {key!r} (disperse the sector mass and "
+                                  f"c.g. with sectors.*.mass / sectors.*.cg)")
         if not is_float:
-            raise DispersionError(f"{where()}: expected a key holding one number (a quantity or a float); given "
-                                  f"{key!r}, which is not a single float")
+            raise DispersionError(f"{where()}: expected a key holding one number (a quantity or a float); "
+                                  f"given {key!r}, which is not a single float")
         allowed = None
     modes, vals = {}, {}
     for name in ("three_sigma", "low", "high"):
@@ -370,7 +373,8 @@ def _resolve(key: str, spec: _Dist, source: str, n_detonators: int) -> Parameter
     mode = next(iter(modes.values()))
     sigma = vals["three_sigma"] / 3.0 if "three_sigma" in vals else None
     if sigma is not None and not sigma > 0:
-        raise DispersionError(f"{where('three_sigma')}: expected a positive spread; given {spec.three_sigma!r}")
+        raise DispersionError(f"{where('three_sigma')}: expected a positive spread; "
+                              f"given {spec.three_sigma!r}")
     low, high = vals.get("low"), vals.get("high")
     if low is not None and not low < high:
         raise DispersionError(f"{where()}: expected low < high; given low={spec.low!r}, high={spec.high!r}")
@@ -406,12 +410,15 @@ def _format(err: ValidationError, source: str) -> str:
         elif kind == "missing":
             lines.append(f"{source}: key '{dotted}': missing (expected a value); given nothing")
         elif kind.startswith("union_tag"):
+            tag = given.get("distribution") if isinstance(given, dict) else given
             lines.append(f"{source}: key '{dotted}.distribution': expected 'normal', 'uniform' or "
-                         f"'truncnormal'; given {given.get('distribution') if isinstance(given, dict) else given!r}")
+                         f"'truncnormal'; given {tag!r}")
         else:
             lines.append(f"{source}: key '{dotted}': expected {item['msg'][0].lower() + item['msg'][1:]}; "
                          f"given {given!r}")
-    return lines[0] if len(lines) == 1 else lines[0] + f" (and {len(lines) - 1} more: " + "; ".join(lines[1:]) + ")"
+    if len(lines) == 1:
+        return lines[0]
+    return lines[0] + f" (and {len(lines) - 1} more: " + "; ".join(lines[1:]) + ")"
 
 
 def parse_dispersions(data: dict, source: str = "dispersions", n_detonators: int = 6) -> Dispersions:
@@ -436,8 +443,8 @@ def locate_dispersions(spec: str | Path | None) -> Path:
     path = Path(spec)
     if not path.is_file():
         known = ", ".join(sorted(p.stem for p in dispersions_dir().glob("*.toml")))
-        raise DispersionError(f"dispersions: expected a built-in dispersion set ({known}) or an existing TOML "
-                              f"file; given {spec!r} (no such file)")
+        raise DispersionError(f"dispersions: expected a built-in dispersion set ({known}) or an existing "
+                              f"TOML file; given {spec!r} (no such file)")
     return path
 
 

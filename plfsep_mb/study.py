@@ -17,10 +17,11 @@ Layout of DIR::
 How the work is shared: the client (this process) loads the base case and the dispersions, builds the
 sector modal model ONCE and scatters it to every worker (broadcast); for each pending run it draws the
 sample of run i from `default_rng([seed, i])` (plfsep_mb.dispersions), validates the perturbed case
-with load_case on DIR/case.toml (same checks as `--set`), and submits (case, modal future, mass scale, c.g. offset) to
-the cluster. Only a small window of runs is in flight, so an interrupt wastes little work and the
-client's memory does not grow with N. Results come back to the client, which writes the Parquet rows:
-workers need no shared file system, so any dask cluster works (`dask scheduler` + `dask worker ADDR`).
+with load_case on DIR/case.toml (same checks as `--set`), and submits (case, modal future, mass scale,
+c.g. offset) to the cluster. Only a small window of runs is in flight, so an interrupt wastes little
+work and the client's memory does not grow with N. Results come back to the client, which writes the
+Parquet rows: workers need no shared file system, so any dask cluster works (`dask scheduler` +
+`dask worker ADDR`).
 
 A run that raises is recorded with its error text (status "failed"); the study goes on. Running the
 same command again skips every finished index (`retry_failed=True` re-runs the failed ones).
@@ -51,7 +52,7 @@ from plfsep_mb.dispersions import Dispersions, Sample, load_dispersions, locate_
 from plfsep_mb.geometry import SECTORS
 
 #: columns that depend on the machine and the scheduling, not on the inputs
-NONDETERMINISTIC_COLUMNS = ("wall_s", "worker")
+NONDETERMINISTIC_COLUMNS = ("wall_s", "cpu_s", "worker")
 
 #: the statistics reported: column -> (label, unit)
 STAT_OUTPUTS = {
@@ -64,6 +65,7 @@ STAT_OUTPUTS = {
     "release_time_s": ("last release time", "s"),
     "peak_pressure_bar": ("peak bellows pressure", "bar"),
     "wall_s": ("wall time per run", "s"),
+    "cpu_s": ("CPU time per run", "s"),
 }
 #: the outputs ranked by sensitivity
 SENSITIVITY_OUTPUTS = ("cg_velocity_m_s", "pitch_rate_deg_s", "min_clearance_m")
@@ -127,7 +129,7 @@ def surrogate_summary(case: Case, modal, sector_mass_scale, sector_cg_offset) ->
 
 def _run_task(index: int, case: Case, modal, sector_mass_scale, sector_cg_offset, run_fn: RunFn) -> dict:
     """Worker side: run one sample; an exception becomes a value (recorded, never retried by dask)."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     out: dict = {"index": index, "summary": None, "error": None}
     try:
         out["summary"] = run_fn(case, modal, sector_mass_scale, sector_cg_offset)
@@ -135,6 +137,8 @@ def _run_task(index: int, case: Case, modal, sector_mass_scale, sector_cg_offset
         tail = traceback.format_exception(exc)[-3:]
         out["error"] = f"{type(exc).__name__}: {exc}"[:2000] + " | " + "".join(tail).strip()[-1000:]
     out["wall_s"] = time.perf_counter() - t0
+    # CPU time is the cost of a run whatever else shares the machine; wall time is what a study waits
+    out["cpu_s"] = time.process_time() - c0
     try:
         from distributed import get_worker
 
@@ -160,7 +164,7 @@ def _schema(disp: Dispersions):
              ("clearance_sector", pa.string()), ("clearance_body", pa.string()),
              ("required_clearance_m", pa.float64()), ("recontact", pa.bool_()),
              ("released", pa.bool_()), ("push_end_s", pa.float64()), ("peak_pressure_bar", pa.float64()),
-             ("wall_s", pa.float64()), ("worker", pa.string())]
+             ("wall_s", pa.float64()), ("cpu_s", pa.float64()), ("worker", pa.string())]
     return pa.schema(cols)
 
 
@@ -169,10 +173,10 @@ def _f(x) -> float | None:
 
 
 def summary_row(index: int, sample: Sample | None, summary: dict | None, error: str | None,
-                wall_s: float | None = None, worker: str = "") -> dict:
+                wall_s: float | None = None, worker: str = "", cpu_s: float | None = None) -> dict:
     """One table row: sampled inputs + the summary values of a run (None where unavailable)."""
     row: dict = {"index": int(index), "status": "ok" if error is None else "failed", "error": error,
-                 "wall_s": _f(wall_s), "worker": worker}
+                 "wall_s": _f(wall_s), "cpu_s": _f(cpu_s), "worker": worker}
     if sample is not None:
         row.update(sample.values)
     if summary is None:
@@ -401,8 +405,8 @@ def make_plots(table, stats: dict, out: Path, top: int = 3) -> list[Path]:
                 ax.legend()
         ax.set_xlabel(xlabel)
         ax.set_ylabel(f"{STAT_OUTPUTS[target][0]} ({yunit})")
-        ax.set_title(f"{STAT_OUTPUTS[target][0]} vs {name.removeprefix('p.')} (Spearman rho = {item['rho']:+.2f})",
-                     fontsize=10)
+        ax.set_title(f"{STAT_OUTPUTS[target][0]} vs {name.removeprefix('p.')} "
+                     f"(Spearman rho = {item['rho']:+.2f})", fontsize=10)
         fig.tight_layout()
         path = pdir / f"scatter_{target}_{rank}.png"
         fig.savefig(path, dpi=110)
@@ -417,8 +421,9 @@ def _fmt(x: float | None, scale: float = 1.0, digits: int = 4) -> str:
 
 def write_report(stats: dict, plots: list[Path], out: Path, top: int = 8) -> Path:
     """DIR/report.md: inputs, statistics, p_recontact, sensitivity ranking, figures, failures."""
+    sets = ", ".join(f"`{o}`" for o in stats["overrides"]) or "none"
     lines = [f"# Monte Carlo study: {stats['case_name']}", "",
-             f"- case `{stats['case']}` with overrides {', '.join(f'`{o}`' for o in stats['overrides']) or 'none'}",
+             f"- case `{stats['case']}` with overrides {sets}",
              f"- dispersions `{stats['dispersions']}`; seed {stats['seed']}; N = {stats['n']} requested, "
              f"{stats['n_rows']} finished ({stats['n_ok']} ok, {stats['n_failed']} failed)",
              "- run i draws from `numpy.random.default_rng([seed, i])`; percentiles by linear interpolation "
@@ -428,7 +433,7 @@ def write_report(stats: dict, plots: list[Path], out: Path, top: int = 8) -> Pat
              "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for col, d in stats["outputs"].items():
         if d is None:
-            lines.append(f"| {STAT_OUTPUTS[col][0]} | {STAT_OUTPUTS[col][1]} | 0 | – | – | – | – | – | – |")
+            lines.append(f"| {STAT_OUTPUTS[col][0]} | {STAT_OUTPUTS[col][1]} | 0 |" + " – |" * 6)
             continue
         lines.append(f"| {d['label']} | {d['unit']} | {d['n']} | " + " | ".join(
             _fmt(d[k]) for k in ("mean", "std", "min", "max", "p0.135", "p99.865")) + " |")
@@ -444,7 +449,8 @@ def write_report(stats: dict, plots: list[Path], out: Path, top: int = 8) -> Pat
     n_ok = stats["n_ok"]
     if n_ok > 3:
         lines.append(f"With {n_ok} runs, |rho| above ≈ {1.96 / math.sqrt(n_ok - 1):.2f} is significant at "
-                     "the 5 % level (one parameter at a time; with many parameters some will cross it by chance).")
+                     "the 5 % level (one parameter at a time; with many parameters some cross it by "
+                     "chance).")
     for col in SENSITIVITY_OUTPUTS:
         ranking = stats["sensitivity"].get(col) or []
         lines += ["", f"### {STAT_OUTPUTS[col][0]}", ""]
@@ -455,6 +461,16 @@ def write_report(stats: dict, plots: list[Path], out: Path, top: int = 8) -> Pat
         for r, item in enumerate(ranking[:top], start=1):
             lines.append(f"| {r} | {item['parameter'].removeprefix('p.')} | {item['rho']:+.3f} | "
                          f"{item['p_value']:.3g} |")
+    lines += ["", "## Cost", ""]
+    wall, cpu, sess = stats["outputs"].get("wall_s"), stats["outputs"].get("cpu_s"), stats.get("session", {})
+    if wall is not None:
+        lines.append(f"Wall time per run {wall['mean']:.1f} s (σ {wall['std']:.1f} s)" +
+                     (f", CPU time per run {cpu['mean']:.1f} s" if cpu is not None else "") + ".")
+    if sess.get("ran"):
+        lines.append(f"This session: {sess['ran']} runs on {sess['workers']} workers in "
+                     f"{sess['elapsed_s']:.0f} s ({sess['elapsed_s'] / sess['ran']:.1f} s per run of elapsed "
+                     "time, cluster start "
+                     "and modal model included).")
     if plots:
         lines += ["", "## Figures", ""]
         lines += [f"![{p.stem}](plots/{p.name})" for p in plots]
@@ -541,10 +557,10 @@ def _check_identity(out: Path, ident: dict) -> None:
     for key, what, shown in (("seed", "seed", "seed"), ("case_sha256", "resolved case", "case"),
                              ("dispersions_sha256", "dispersion file content", "dispersions")):
         if old.get(key) != ident[key]:
-            raise StudyError(f"{out}: expected the same {what} as the study already in this directory (to "
-                             f"resume it: {shown} {old.get(shown)!r}, overrides {old.get('overrides')}); given "
-                             f"a different one ({shown} {ident[shown]!r}, overrides {ident['overrides']}); "
-                             f"use another --out")
+            raise StudyError(f"{out}: expected the same {what} as the study already in this directory "
+                             f"(to resume it: {shown} {old.get(shown)!r}, overrides {old.get('overrides')}); "
+                             f"given a different one ({shown} {ident[shown]!r}, overrides "
+                             f"{ident['overrides']}); use another --out")
 
 
 @contextlib.contextmanager
@@ -578,8 +594,11 @@ def _open_client(workers: int | None, scheduler: str | None, processes: bool):
     # SIGINT leave the interrupt to this process, which then closes the cluster in order (otherwise the
     # workers die mid-run, the nannies restart them, and the shutdown races the restarts).
     with _sigint_ignored():
+        # no dashboard, and the scheduler's HTTP endpoint on a free port: several studies (or other
+        # engineers' clusters) can share a machine without fighting over port 8787
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
-                               dashboard_address=None, silence_logs=logging.ERROR)
+                               dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"},
+                               silence_logs=logging.ERROR)
     try:
         return Client(cluster), cluster
     except BaseException:
@@ -667,7 +686,7 @@ def run_study(case: str | Path, n: int, out: str | Path, *, seed: int = 0, worke
                     try:
                         case_i = load_case(snapshot, sample.overrides)
                     except CaseError as exc:  # a sample outside the schema's ranges is a failed run
-                        _record(i, sample, None, f"CaseError: {exc}", 0.0, "")
+                        _record(i, sample, None, f"CaseError: {exc}", 0.0, "", 0.0)
                         continue
                     samples[i] = sample
                     fut = client.submit(_run_task, i, case_i, modal_f, sample.sector_mass_scale,
@@ -678,8 +697,8 @@ def run_study(case: str | Path, n: int, out: str | Path, *, seed: int = 0, worke
                     return True
                 return False
 
-            def _record(i, sample, summary, error, wall, worker):
-                row = summary_row(i, sample, summary, error, wall, worker)
+            def _record(i, sample, summary, error, wall, worker, cpu=None):
+                row = summary_row(i, sample, summary, error, wall, worker, cpu)
                 _write_atomic(pa.Table.from_pylist([row], schema=schema), run_file(out, i))
                 outcome.ran += 1
                 outcome.failed += error is not None
@@ -698,7 +717,8 @@ def run_study(case: str | Path, n: int, out: str | Path, *, seed: int = 0, worke
                     i = int(fut.key.rsplit("-", 1)[1])
                     if fut.status == "finished":
                         res = fut.result()
-                        _record(i, samples.pop(i), res["summary"], res["error"], res["wall_s"], res["worker"])
+                        _record(i, samples.pop(i), res["summary"], res["error"], res["wall_s"], res["worker"],
+                                res["cpu_s"])
                     else:  # the worker died (e.g. out of memory) or the task was lost
                         try:
                             fut.result()
@@ -747,7 +767,8 @@ def _make_cli():
         case: Annotated[str, typer.Argument(help="built-in case name or a TOML path")],
         n: Annotated[int, typer.Option("-n", help="number of runs (indices 0..N-1)")],
         out: Annotated[Path, typer.Option("--out", help="study directory (re-run to resume)")],
-        seed: Annotated[int, typer.Option("--seed", help="run i draws from numpy default_rng((seed, i))")] = 0,
+        seed: Annotated[int, typer.Option("--seed", help="run i draws from numpy "
+                                          "default_rng((seed, i))")] = 0,
         workers: Annotated[Optional[int], typer.Option("--workers", help="local worker processes "
                                                        "(default: CPU count)")] = None,
         scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="address of an existing dask "
@@ -756,7 +777,8 @@ def _make_cli():
                                                            "titan4-default)")] = None,
         set_: Annotated[Optional[list[str]], typer.Option("--set", help="override of the base case: "
                                                           "dotted.key=value (repeatable)")] = None,
-        retry_failed: Annotated[bool, typer.Option("--retry-failed", help="re-run runs recorded as failed")] = False,
+        retry_failed: Annotated[bool, typer.Option("--retry-failed",
+                                                   help="re-run runs recorded as failed")] = False,
     ) -> None:
         """Monte Carlo of CASE under dispersions: Parquet table, stats.json, report.md, plots/."""
         try:
@@ -774,13 +796,15 @@ def _make_cli():
 def print_outcome(res: StudyOutcome) -> None:
     """A few lines on stdout: counts, the main statistics, p_recontact, the files written."""
     s = res.stats
-    print(f"{s['case_name']}: {s['n_rows']} of {s['n']} runs finished ({s['n_ok']} ok, {s['n_failed']} failed); "
-          f"this session ran {res.ran} on {res.workers} workers in {res.elapsed_s:.1f} s, skipped {res.skipped}")
+    print(f"{s['case_name']}: {s['n_rows']} of {s['n']} runs finished ({s['n_ok']} ok, {s['n_failed']} "
+          f"failed); this session ran {res.ran} on {res.workers} workers in {res.elapsed_s:.1f} s, "
+          f"skipped {res.skipped}")
     for col in ("cg_velocity_m_s", "pitch_rate_deg_s", "min_clearance_m"):
         d = s["outputs"][col]
         if d is not None:
             print(f"  {d['label']:22s} mean {d['mean']:.4g} {d['unit']}, sigma {d['std']:.3g}, "
-                  f"[{d['min']:.4g}, {d['max']:.4g}], P0.135..P99.865 [{d['p0.135']:.4g}, {d['p99.865']:.4g}]")
+                  f"[{d['min']:.4g}, {d['max']:.4g}], "
+                  f"P0.135..P99.865 [{d['p0.135']:.4g}, {d['p99.865']:.4g}]")
         else:
             print(f"  {STAT_OUTPUTS[col][0]:22s} not available")
     p = s["p_recontact"]

@@ -34,7 +34,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--case", default=DEFAULT_CASE)
     ap.add_argument("--dispersions", default=None, help="dispersion TOML (default titan4-default)")
     group = ap.add_mutually_exclusive_group()
-    group.add_argument("--workers", type=int, default=None, help="local worker processes (default: CPU count)")
+    group.add_argument("--workers", type=int, default=None,
+                       help="local worker processes (default: CPU count)")
     group.add_argument("--scheduler", default=None, help="address of a running dask scheduler")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)

@@ -86,13 +86,15 @@ def test_default_sample_applies_to_the_case(base, disp):
     s = disp.sample(base, 1, 0)
     case = load_case(CASE, s.overrides)  # the perturbed case passes the case validation
     v = s.values
-    assert case.joint.charge.core_load == pytest.approx(base.joint.charge.core_load * (1 + v["p.joint.charge.core_load"]))
+    assert case.joint.charge.core_load == pytest.approx(
+        base.joint.charge.core_load * (1 + v["p.joint.charge.core_load"]))
     # vent area +x: the hole diameter scales by sqrt(1 + x)
     assert case.joint.inner_vent_diameter == pytest.approx(
         base.joint.inner_vent_diameter * math.sqrt(1 + v["p.joint.inner_vent_area"]))
     assert case.joint.outer_vent_diameter == pytest.approx(
         base.joint.outer_vent_diameter * math.sqrt(1 + v["p.joint.outer_vent_area"]))
-    assert case.gas.wall_heat_transfer == pytest.approx(base.gas.wall_heat_transfer * (1 + v["p.gas.wall_heat_transfer"]))
+    assert case.gas.wall_heat_transfer == pytest.approx(
+        base.gas.wall_heat_transfer * (1 + v["p.gas.wall_heat_transfer"]))
     # detonators: relative timing kept, the earliest re-referenced to the nominal 0
     offsets = np.array([v[f"p.detonators.{i}.delay"] for i in range(6)])
     delays = np.array([d.delay for d in case.detonators])

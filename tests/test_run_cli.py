@@ -1,0 +1,52 @@
+"""`plfsep run` end to end: the DESIGN 4 contract of summary.json, the time series, the energy
+partition, and no meshcat server left behind."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from plfsep_mb.results import validate_summary
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "flight"
+    res = subprocess.run([sys.executable, "-m", "plfsep_mb.cli", "run", "titan4-flight", "--out", str(out),
+                          "--set", "solver.t_end=0.5 s"], capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return out, res
+
+
+@pytest.mark.slow
+def test_run_writes_the_contract(run_dir):
+    out, res = run_dir
+    summary = json.loads((out / "summary.json").read_text())
+    assert validate_summary(summary) == []
+    assert len(summary["sectors"]) == 3 and len(summary["peak_pressure_bar"]) == 12
+    assert summary["clearance"]["min_m"] is not None and isinstance(summary["clearance"]["recontact"], bool)
+    for name in ("replay.html", "timeseries.nc"):
+        assert (out / name).stat().st_size > 10_000
+    assert len(list((out / "plots").glob("*.png"))) >= 6
+    assert "mean" in res.stdout and "clearance" in res.stdout
+
+
+@pytest.mark.slow
+def test_energy_series_partition_the_charge(run_dir):
+    # First law over the whole run: charge = Σ energy sinks + closure error at every sample, and the
+    # closure stays below 0.5 % of the energy deposited in the gas.
+    out, _ = run_dir
+    ds = xr.load_dataset(out / "timeseries.nc", engine="h5netcdf")
+    sinks = [n for n in ds.data_vars if n.startswith("energy_") and n not in ("energy_charge", "energy_closure_error")]
+    total = sum(ds[n].values for n in sinks) + ds["energy_closure_error"].values
+    assert np.allclose(total, ds["energy_charge"].values, rtol=1e-9, atol=1e-6)
+    assert np.nanmax(np.abs(ds["energy_closure_error"].values)) < 5e-3 * ds["transfer_gas_initial"].values[-1]
+
+
+@pytest.mark.slow
+def test_no_meshcat_server_left(run_dir):
+    res = subprocess.run(["pgrep", "-f", "meshcat.servers.zmqserver"], capture_output=True, text=True)
+    assert res.stdout.strip() == ""
