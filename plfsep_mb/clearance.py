@@ -458,7 +458,7 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
     """distances() with the exact flags and elastic margins.
 
     modal_amplitudes (ns, nmodes) with model.modes: elastic = 'auto' uses the margin
-    b_s = Σ|Q_k| max|φ_k| while d_rigid - b ≥ refine band, the exact deformed vertices otherwise;
+    b_s = max_v |u(v)| while d_rigid - b ≥ refine band, the exact deformed vertices otherwise;
     'exact' always deforms; 'bound' always uses the margin; 'off' ignores flexibility.
     far_tol (m) overrides model.far_tol, the accuracy of sector–body distances above the band.
     """
@@ -473,6 +473,7 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
 
     # per sector: displacement (when known), margin b (when only bounded)
     disp: list[np.ndarray | None] = [None] * ns
+    cached: list[np.ndarray | None] = [None] * ns
     bound = np.zeros(ns)
     if vertex_displacement is not None:
         for i in range(ns):
@@ -490,7 +491,12 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
             if elastic == "exact":
                 disp[i] = modal_displacement(model.modes[i], Q[i])
             else:
-                bound[i] = elastic_bound(model.phi_max[i], Q[i])
+                # margin = the largest vertex displacement (a deformed triangle point is a barycentric
+                # mean of its displaced corners, so no point moves farther): exact and far tighter
+                # than Σ|Q_k| max|φ_k|, at the cost of one matrix-vector product
+                u = modal_displacement(model.modes[i], Q[i])
+                cached[i] = u
+                bound[i] = float(np.sqrt((u * u).sum(1)).max())
 
     def world(i, u=None):
         x = model.vertices[i] if u is None else model.vertices[i] + u
@@ -520,7 +526,7 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
                 d[k], margin[k], exact[k] = lo - bound[i], bound[i], False
             elif bound[i] > 0:
                 # within the band: the exact deformed geometry (issue 6)
-                disp[i] = modal_displacement(model.modes[i], modal_amplitudes[i])
+                disp[i] = cached[i] if cached[i] is not None else modal_displacement(model.modes[i], modal_amplitudes[i])
                 bound[i] = 0.0
                 Xv[i] = to_vehicle(world(i, disp[i]))
                 lo, hi, w_m, w_b = mesh_revolution_distance(body, Xv[i], model.faces[i], model.tol, far, band)
@@ -703,6 +709,7 @@ class CertifiedClearance:
 def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float, t_end: float,
             speed_bound, *, dt: float = 0.01, t_tol: float = 1e-5, d_tol: float = 1e-3,
             relative_acceleration=None, reach_margin=0.0, elastic: str = "auto", arm_factor: float = 2.0,
+            min_rel_tol: float = 0.05,
             max_evaluations: int = 200_000) -> CertifiedClearance:
     """Certified clearance check on [t0, t_end] (s).
 
@@ -724,6 +731,9 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
     beyond the body's radius, or below the body's lowest point, by the required clearance and
     moving away; a sector–sector pair when the two spheres are apart by it and separating (equal
     accelerations: |Δp + Δv t| is convex). The check ends when every pair retired, or at t_end.
+
+    The min of a watched pair is certified to within max(d_tol, min_rel_tol × (min − required)):
+    1 mm near the required clearance, 5 % of the margin far from it.
 
     Arming has hysteresis: a pair in contact at t0 arms once its clearance reaches arm_factor ×
     required (default 2), so a sector still sliding off its seat, or vibrating about the threshold
@@ -790,7 +800,9 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
             # the first contact may lie here: clear at a, no earlier contact known, not excluded
             need_verdict = armed_a & (L < req) & (sa.d >= req) & (a < rc_t)
             pm = np.minimum(pmin, np.where(watch_a, lo_end, np.inf))
-            need_min = watch_a & (L < pm - d_tol)
+            # the min of a pair far above the required clearance needs less absolute accuracy
+            tol_min = np.maximum(d_tol, min_rel_tol * np.where(np.isfinite(pm), np.maximum(pm - req, 0.0), 0.0))
+            need_min = watch_a & (L < pm - tol_min)
             if (need_verdict.any() or need_min.any()) and h > t_tol:
                 m = 0.5 * (a + b)
                 evaluate(m)

@@ -24,7 +24,7 @@ import numpy as np
 import pinocchio as pin
 import xarray as xr
 
-from plfsep_mb.clearance import (ClearanceModel, State, certify, modal_energy_envelope, mode_shape_max,
+from plfsep_mb.clearance import (ClearanceModel, State, certify, mode_shape_max,
                                  torque_free_omega_bound)
 from plfsep_mb.geometry import profile_from_case
 from plfsep_mb.runner import quads_to_triangles
@@ -219,7 +219,8 @@ class ClearanceTracker:
             _, _, _, _, Q, V = self.ff_state[0]
             reach = np.array([self.D[i] * math.sqrt(float(np.sum(V[i] ** 2 + (self.omega[i] * Q[i]) ** 2)))
                               for i in range(3)])
-        res = certify(self.model, self.state_at, 0.0, t_end, self.speed_bound,
+        # base sampling step; the certificate refines where the speed bound demands it
+        res = certify(self.model, self.state_at, 0.0, t_end, self.speed_bound, dt=0.05,
                       relative_acceleration=self.g_rel, reach_margin=reach)
         self.result = res
         summary = res.summary()

@@ -174,6 +174,9 @@ def run_case(case, out_dir: Path | None, progress=None, elastic: bool = True, fr
         ff = run_free_flight(cm, st, rec, cb, on_sample=checker.on_sample if checker else None)
         solver["steps"] += ff["steps"]
         solver["free_flight_wall_s"] = ff["wall_s"]
+        if ff["groups"]:
+            solver["locked_groups"] = ff["groups"]
+            solver["lock_loss_J"] = ff["lock_loss_J"]
         if checker is not None:
             clearance_summary, clearance_ds = checker.finish()
     solver["wall_s"] = time.perf_counter() - t_start

@@ -127,7 +127,6 @@ def build_coupled(case, *, modal: ModalModel | None = None, elastic: bool = True
     profile = profile_from_case(case)
     gas = setup_from_case(case, profile, cells=cells)
     mm = modal if modal is not None else modal_model_from_case(case)
-    n_cells = gas.model.n_cells
     cell_s = np.asarray(gas.model.s_center[0], dtype=float)
     rivet_s = rivet_stations(profile.length, case.joint.rivets.pitch)
 
@@ -470,11 +469,88 @@ def run_push(cm: CoupledModel, rec: Recorder | None = None, progress=None) -> tu
     return st, data, {"steps": st.steps, "wall_s": time.perf_counter() - t0, "released": released}
 
 
+def joined_groups(cm: CoupledModel, st: PushState) -> list[list[int]]:
+    """Sectors still held together at the end of the push phase: joint j joins its two sectors while
+    any of its rivets is intact. Returns the connected groups of sector indices."""
+    parent = list(range(3))
+
+    def find(i):
+        while parent[i] != i:
+            i = parent[i]
+        return i
+
+    if cm.rivets_enabled:
+        failed = st.rivets.failed.reshape(3, -1)
+        for j, (a, b) in enumerate(JOINT_SIDES):
+            if not failed[j].all():
+                parent[find(a)] = find(b)
+    groups: dict[int, list[int]] = {}
+    for k in range(3):
+        groups.setdefault(find(k), []).append(k)
+    return sorted(groups.values())
+
+
+@dataclass(eq=False)
+class RigidGroup:
+    """Sectors locked together in the free flight (a joint that did not release): one rigid body
+    (its own one-free-flyer Pinocchio model, body axes = world axes at the lock, origin at the group
+    c.g.) carrying the members at fixed offsets."""
+
+    members: list
+    model: pin.Model
+    data: pin.Data
+    q: np.ndarray
+    v: np.ndarray
+    c0: np.ndarray                   # group c.g. at the lock (world)
+    offsets: np.ndarray              # (n, 3) member c.g. - group c.g. at the lock (world)
+    R0: np.ndarray                   # (n, 3, 3) member orientations at the lock
+
+
+def lock_group(cm: CoupledModel, members: list, q, v) -> tuple[RigidGroup, float]:
+    """Lock `members` into one rigid body conserving their linear and angular momentum (a perfectly
+    inelastic lock). Returns the group and the kinetic energy the lock dissipates (J)."""
+    p, R = sector_poses(q)
+    vb = np.asarray(v).reshape(3, 6)
+    v_w = np.einsum("kij,kj->ki", R, vb[:, :3])
+    w_w = np.einsum("kij,kj->ki", R, vb[:, 3:])
+    m = cm.masses[members]
+    c = (m[:, None] * p[members]).sum(0) / m.sum()
+    d = p[members] - c
+    I_k = np.stack([R[k] @ cm.inertia_world[k] @ R[k].T for k in members])
+    I_g = I_k.sum(0) + np.einsum("k,kij->ij", m, np.einsum("ki,ki->k", d, d)[:, None, None] * np.eye(3)
+                                 - np.einsum("ki,kj->kij", d, d))
+    P = (m[:, None] * v_w[members]).sum(0)
+    L = np.einsum("kij,kj->i", I_k, w_w[members]) + np.cross(d, m[:, None] * v_w[members]).sum(0)
+    vg, wg = P / m.sum(), np.linalg.solve(I_g, L)
+    ke_before = 0.5 * float(np.sum(m * np.einsum("ki,ki->k", v_w[members], v_w[members]))
+                            + np.einsum("ki,kij,kj->", w_w[members], I_k, w_w[members]))
+    ke_after = 0.5 * (m.sum() * vg @ vg + wg @ I_g @ wg)
+    model = build_sector_model(np.array([m.sum()]), c[None, :], I_g[None, :, :], cm.gravity, names=("group",))
+    qg = initial_configuration(model, c[None, :])
+    group = RigidGroup(members, model, model.createData(), qg, np.concatenate([vg, wg]), c, d, R[members])
+    return group, ke_before - ke_after
+
+
+def _apply_group(group: RigidGroup, q: np.ndarray, v: np.ndarray) -> None:
+    """Write the members' configuration and body twists from the group's rigid motion."""
+    pg, Rg = sector_poses(group.q)
+    vg, wg = Rg[0] @ group.v[:3], Rg[0] @ group.v[3:]
+    for i, k in enumerate(group.members):
+        Rk = Rg[0] @ group.R0[i]
+        ck = pg[0] + Rg[0] @ group.offsets[i]
+        q[7 * k: 7 * k + 3] = ck
+        q[7 * k + 3: 7 * k + 7] = pin.Quaternion(Rk).coeffs()
+        v[6 * k: 6 * k + 3] = Rk.T @ (vg + np.cross(wg, ck - pg[0]))
+        v[6 * k + 3: 6 * k + 6] = Rk.T @ wg
+
+
 def run_free_flight(cm: CoupledModel, st: PushState, rec: Recorder | None = None, progress=None,
                     on_sample=None) -> dict:
     """Fly the sectors on from the end of the push phase to t_end: rigid (gravity only, Lie-group
-    midpoint) + damped free modal vibration (exact recurrence). `on_sample(t, q, v, Q, V)` is
-    called at every free-flight step (clearance). Returns {"steps", "wall_s"}."""
+    midpoint) + damped free modal vibration (exact recurrence). Sectors still joined by intact
+    rivets (a joint that did not release) fly as one rigid group (`lock_group`). `on_sample(t, q,
+    v, Q, V)` is called at every free-flight step (clearance). Returns {"steps", "wall_s",
+    "groups", "lock_loss_J"}."""
     from plfsep_mb.multibody.model import rigid_step, zero_fext
 
     data = cm.pin_model.createData()
@@ -483,6 +559,17 @@ def run_free_flight(cm: CoupledModel, st: PushState, rec: Recorder | None = None
     rec_free = modal_recurrence(cm.rec_push.omega, cm.rec_push.zeta, h) if cm.elastic else None
     q, v, Q, V = st.q.copy(), st.v.copy(), st.Q.copy(), st.V.copy()
     e_push = energies(cm, data, st)
+    groups = [g for g in joined_groups(cm, st) if len(g) > 1]
+    locked, lock_loss = [], 0.0
+    for members in groups:
+        group, loss = lock_group(cm, members, q, v)
+        locked.append(group)
+        lock_loss += loss
+        _apply_group(group, q, v)
+    if lock_loss:
+        e_push = dict(e_push)
+        e_push["contact"] += lock_loss        # dissipated by the locked joint
+        e_push["kinetic"] -= lock_loss
     p_push, _ = sector_poses(q)
     t, steps, t0 = st.t, 0, time.perf_counter()
     zero_f = np.zeros_like(Q)
@@ -492,6 +579,9 @@ def run_free_flight(cm: CoupledModel, st: PushState, rec: Recorder | None = None
         if step < h and cm.elastic:
             rec_free = modal_recurrence(cm.rec_push.omega, cm.rec_push.zeta, step)
         q, v = rigid_step(cm.pin_model, data, q, v, fext, step)
+        for group in locked:
+            group.q, group.v = rigid_step(group.model, group.data, group.q, group.v, zero_fext(group.model), step)
+            _apply_group(group, q, v)
         if cm.elastic:
             Q, V = modal_step(rec_free, Q, V, zero_f)
         t += step
@@ -503,4 +593,5 @@ def run_free_flight(cm: CoupledModel, st: PushState, rec: Recorder | None = None
         if progress is not None:
             progress(t, cm.t_end)
     st.q, st.v, st.Q, st.V, st.t = q, v, Q, V, t
-    return {"steps": steps, "wall_s": time.perf_counter() - t0}
+    return {"steps": steps, "wall_s": time.perf_counter() - t0, "groups": [[SECTORS[k] for k in g] for g in groups],
+            "lock_loss_J": lock_loss}

@@ -19,7 +19,7 @@ def test_builtin_case_converts_units_to_si():
     c = load_case("titan4-flight")
     assert c.fairing.diameter == pytest.approx(200 * 0.0254)
     assert c.fairing.length == pytest.approx(56 * 0.3048)
-    assert c.joint.charge.core_load == pytest.approx(10 * 64.79891e-6 / 0.3048)  # 10 gr/ft in kg/m
+    assert c.joint.charge.core_load == pytest.approx(7.926 * 64.79891e-6 / 0.3048)  # 7.926 gr/ft in kg/m
     assert c.fairing.cone1_half_angle == pytest.approx(math.radians(15))
     assert c.solver.dt == pytest.approx(2e-6)
     assert c.structure.cutoff == pytest.approx(250.0)

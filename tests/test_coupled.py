@@ -106,3 +106,35 @@ def test_rigid_limit_angular_momentum_is_angular_impulse():
     pitch_axis = np.array([sector_axes(n)[1] for n in ("S1", "S2", "S3")])
     assert np.all(np.abs(np.einsum("ki,ki->k", st.angular_impulse, pitch_axis)) > 100.0)  # N m s
     assert np.all(np.linalg.norm(L - st.angular_impulse, axis=1) < 2e-3 * np.linalg.norm(st.angular_impulse, axis=1))
+
+
+def test_locking_unreleased_sectors_conserves_momentum():
+    # A joint that did not release locks its two sectors into one rigid body (perfectly inelastic):
+    # linear momentum and angular momentum about the group c.g. are conserved, kinetic energy is lost.
+    from plfsep_mb.simulate import _apply_group, lock_group
+    from plfsep_mb.multibody.model import initial_configuration
+
+    cm = build_coupled(load_case("titan4-flight"), elastic=False)
+    q = initial_configuration(cm.pin_model, cm.cg0)
+    rng = np.random.default_rng(3)
+    v = rng.normal(size=18) * np.tile([5, 5, 5, 0.3, 0.3, 0.3], 3)
+    members = [0, 1]
+
+    def momenta(q, v):
+        v_w, w_w = sector_world_velocities(q, v)
+        m = cm.masses[members]
+        c = (m[:, None] * cm.cg0[members]).sum(0) / m.sum()
+        P = (m[:, None] * v_w[members]).sum(0)
+        L = sum(cm.inertia_world[k] @ w_w[k] + np.cross(cm.cg0[k] - c, cm.masses[k] * v_w[k]) for k in members)
+        return P, L
+
+    P0, L0 = momenta(q, v)
+    group, loss = lock_group(cm, members, q, v)
+    v1 = v.copy()
+    _apply_group(group, q, v1)
+    P1, L1 = momenta(q, v1)
+    assert np.allclose(P1, P0, rtol=1e-12, atol=1e-9) and np.allclose(L1, L0, rtol=1e-10, atol=1e-8)
+    assert loss > 0
+    _, w1 = sector_world_velocities(q, v1)
+    assert np.allclose(w1[0], w1[1])
+    assert np.allclose(v1[12:], v[12:])  # the free sector is untouched

@@ -21,8 +21,8 @@ import pytest
 from plfsep_mb.case import load_case
 from plfsep_mb.dispersions import DispersionError, load_dispersions, parse_dispersions
 from plfsep_mb.geometry import sector_axes
-from plfsep_mb.study import (StudyError, comparable, describe, run_study, spearman_ranking, surrogate_summary,
-                             wilson_interval)
+from plfsep_mb.study import (StudyError, case_snapshot_toml, comparable, describe, run_study, spearman_ranking,
+                             surrogate_summary, wilson_interval)
 
 CASE = "titan4-flight"
 
@@ -177,6 +177,14 @@ def test_cli_bad_input_exits_2(tmp_path):
 
 # ----------------------------------------------------------------------------------------------
 # The study
+
+
+def test_case_snapshot_reads_back_exactly(tmp_path):
+    case = load_case(CASE, ["detonators.2.delay=5 us", "joint.charge.strands=2", "environment.kind=flight",
+                            "outputs.stations=['0 in', '1 m']", "description='a \"quoted\" one'"])
+    f = tmp_path / "case.toml"
+    f.write_text(case_snapshot_toml(case))
+    assert load_case(f) == case
 
 
 def test_same_seed_same_table_for_1_and_2_worker_processes(tmp_path):
