@@ -308,7 +308,7 @@ class ClearanceModel:
     def __init__(self, sector_names: Sequence[str], sector_vertices: Sequence[np.ndarray],
                  faces: Sequence[np.ndarray], bodies: Sequence[RevolutionBody], required_clearance: float,
                  modes: Sequence[np.ndarray] | None = None, refine_factor: float = 3.0,
-                 sector_pairs: bool = True, tol: float = 1e-6, far_tol: float = 1e-3):
+                 sector_pairs: bool = True, tol: float = 1e-6, far_tol: float = 1e-3, skip_pairs=()):
         import coal
 
         if not (len(sector_names) == len(sector_vertices) == len(faces)):
@@ -341,7 +341,10 @@ class ClearanceModel:
         ns = len(self.sector_names)
         pairs = [Pair(i, b.name) for i in range(ns) for b in self.bodies]
         if sector_pairs:
-            pairs += [Pair(i, self.sector_names[j], j) for i in range(ns) for j in range(i + 1, ns)]
+            # sectors that fly as one rigid body (a joint that did not release) are not a pair
+            skip = {tuple(sorted(p)) for p in skip_pairs}
+            pairs += [Pair(i, self.sector_names[j], j) for i in range(ns) for j in range(i + 1, ns)
+                      if (i, j) not in skip]
         self.pairs = tuple(pairs)
         self.pair_sector = tuple(self.sector_names[p.sector] for p in self.pairs)
         self.pair_body = tuple(p.body for p in self.pairs)
@@ -709,7 +712,7 @@ class CertifiedClearance:
 def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float, t_end: float,
             speed_bound, *, dt: float = 0.01, t_tol: float = 1e-5, d_tol: float = 1e-3,
             relative_acceleration=None, reach_margin=0.0, elastic: str = "auto", arm_factor: float = 2.0,
-            min_rel_tol: float = 0.05,
+            min_rel_tol: float = 0.05, refine_budget: int = 20_000,
             max_evaluations: int = 200_000) -> CertifiedClearance:
     """Certified clearance check on [t0, t_end] (s).
 
@@ -731,6 +734,9 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
     beyond the body's radius, or below the body's lowest point, by the required clearance and
     moving away; a sector–sector pair when the two spheres are apart by it and separating (equal
     accelerations: |Δp + Δv t| is convex). The check ends when every pair retired, or at t_end.
+
+    Refinement stops after refine_budget distance evaluations (the result then says so in
+    end_reason: the verdict is no longer certified between the samples).
 
     The min of a watched pair is certified to within max(d_tol, min_rel_tol × (min − required)):
     1 mm near the required clearance, 5 % of the margin far from it.
@@ -802,8 +808,9 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
             pm = np.minimum(pmin, np.where(watch_a, lo_end, np.inf))
             # the min of a pair far above the required clearance needs less absolute accuracy
             tol_min = np.maximum(d_tol, min_rel_tol * np.where(np.isfinite(pm), np.maximum(pm - req, 0.0), 0.0))
-            need_min = watch_a & (L < pm - tol_min)
-            if (need_verdict.any() or need_min.any()) and h > t_tol:
+            # once a pair is in recontact its min (the depth) is not refined further
+            need_min = watch_a & (L < pm - tol_min) & ~rc
+            if (need_verdict.any() or need_min.any()) and h > t_tol and len(samples) < refine_budget:
                 m = 0.5 * (a + b)
                 evaluate(m)
                 stack.append((m, b))
@@ -868,6 +875,8 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
         ta = tb
     if not np.isnan(retired).any():
         reason = "all pairs out of reach"
+    if len(samples) >= refine_budget:
+        reason += f"; refinement budget of {refine_budget} evaluations exhausted (not certified between samples)"
     times = np.array(sorted(samples))
     # polish: each pair's min sample to full accuracy (above the band it was a lower bound within far_tol)
     for t in {float(x) for x in pmin_t[np.isfinite(pmin_t)]}:

@@ -71,13 +71,15 @@ def _exp_so3(w: np.ndarray) -> np.ndarray:
 class ClearanceTracker:
     """Collects the free-flight states during the run and certifies the clearance at the end."""
 
-    def __init__(self, cm: CoupledModel, case, rec: Recorder, push_index: int):
+    def __init__(self, cm: CoupledModel, case, rec: Recorder, push_index: int, groups=()):
         self.cm = cm
         self.case = case
         self.rec = rec
         self.push_index = push_index
         verts, faces, modes = collision_meshes(cm, case)
-        self.model = ClearanceModel.from_case(case, verts, [faces] * 3, modes=modes if cm.elastic else None)
+        skip = [(a, b) for g in groups for a in g for b in g if a < b]
+        self.model = ClearanceModel.from_case(case, verts, [faces] * 3, modes=modes if cm.elastic else None,
+                                              skip_pairs=skip)
         self.phi_max = [mode_shape_max(m) if cm.elastic else np.zeros(0) for m in modes]
         if cm.elastic:
             sq = [np.einsum("vim,vim->vm", m, m) for m in modes]           # Σ_i φ_k,i(x)²
@@ -91,8 +93,9 @@ class ClearanceTracker:
         self.g_rel = cm.gravity - np.array([0.0, 0.0, cm.vehicle.acceleration])
 
     @classmethod
-    def for_run(cls, cm: CoupledModel, case, rec: Recorder, push_index: int) -> "ClearanceTracker":
-        return cls(cm, case, rec, push_index)
+    def for_run(cls, cm: CoupledModel, case, rec: Recorder, push_index: int, groups=()) -> "ClearanceTracker":
+        """`groups`: lists of sector indices that fly locked together (no clearance between them)."""
+        return cls(cm, case, rec, push_index, groups)
 
     # -- collecting
     def on_sample(self, t: float, q, v, Q, V) -> None:
@@ -220,7 +223,7 @@ class ClearanceTracker:
             reach = np.array([self.D[i] * math.sqrt(float(np.sum(V[i] ** 2 + (self.omega[i] * Q[i]) ** 2)))
                               for i in range(3)])
         # base sampling step; the certificate refines where the speed bound demands it
-        res = certify(self.model, self.state_at, 0.0, t_end, self.speed_bound, dt=0.05,
+        res = certify(self.model, self.state_at, 0.0, t_end, self.speed_bound, dt=0.05, refine_budget=4000,
                       relative_acceleration=self.g_rel, reach_margin=reach)
         self.result = res
         summary = res.summary()

@@ -169,7 +169,10 @@ def run_case(case, out_dir: Path | None, progress=None, elastic: bool = True, fr
             except ImportError:  # until the clearance module lands (issue 6)
                 ClearanceTracker = None
             if ClearanceTracker is not None:
-                checker = ClearanceTracker.for_run(cm, case, rec, push_index)
+                from plfsep_mb.simulate import joined_groups
+
+                checker = ClearanceTracker.for_run(cm, case, rec, push_index,
+                                                   [g for g in joined_groups(cm, st) if len(g) > 1])
         cb = (lambda t, tend: progress("free flight", t, tend)) if progress else None
         ff = run_free_flight(cm, st, rec, cb, on_sample=checker.on_sample if checker else None)
         solver["steps"] += ff["steps"]

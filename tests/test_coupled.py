@@ -52,7 +52,7 @@ def test_energy_closure_without_rivets_and_heat_loss(modal):
 
 
 def test_nominal_case_is_symmetric(modal):
-    cm, st, _, _ = push(modal=modal)
+    cm, st, _, _ = push(["solver.push_t_max=4 ms"], modal=modal)
     v_w, _ = sector_world_velocities(st.q, st.v)
     speeds = np.linalg.norm(v_w, axis=1)
     assert speeds.max() / speeds.min() - 1 < 1e-3
@@ -63,9 +63,14 @@ def test_nominal_case_is_symmetric(modal):
         assert abs(angle) < 0.1
 
 
-def test_rigid_limit_velocity_is_impulse_over_mass():
+@pytest.fixture(scope="module")
+def rigid_push():
+    return push(elastic=False)
+
+
+def test_rigid_limit_velocity_is_impulse_over_mass(rigid_push):
     # Impulse-momentum theorem for a rigid body: m Δv = ∫ F dt + m g t (elastic modes off).
-    cm, st, _, _ = push(elastic=False)
+    cm, st, _, _ = rigid_push
     v_w, _ = sector_world_velocities(st.q, st.v)
     expected = st.impulse / cm.masses[:, None] + cm.gravity[None, :] * st.t
     assert np.all(np.linalg.norm(v_w - expected, axis=1) < 1e-3 * np.linalg.norm(expected, axis=1))
@@ -96,11 +101,11 @@ def test_gas_cell_convergence(modal):
     assert abs(v400 / v200 - 1) < 1e-2
 
 
-def test_rigid_limit_angular_momentum_is_angular_impulse():
+def test_rigid_limit_angular_momentum_is_angular_impulse(rigid_push):
     # Euler's second law about the c.g.: d(I ω)/dt = M. Over the short push phase the rotation is
     # small (< 0.1 deg), so I(t) ≈ I(0) and I ω ≈ ∫ M dt; this checks the moment arms and the
     # local-frame wrench handed to pin.aba (a wrong frame or lever would break it).
-    cm, st, _, _ = push(elastic=False)
+    cm, st, _, _ = rigid_push
     _, w_w = sector_world_velocities(st.q, st.v)
     L = np.einsum("kij,kj->ki", cm.inertia_world, w_w)
     pitch_axis = np.array([sector_axes(n)[1] for n in ("S1", "S2", "S3")])
