@@ -878,12 +878,13 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
     if len(samples) >= refine_budget:
         reason += f"; refinement budget of {refine_budget} evaluations exhausted (not certified between samples)"
     times = np.array(sorted(samples))
-    # polish: each pair's min sample to full accuracy (above the band it was a lower bound within far_tol)
+    # polish: each pair's min sample to full accuracy (above the band it was a lower bound within far_tol,
+    # with the elastic margin instead of the deformed geometry)
     for t in {float(x) for x in pmin_t[np.isfinite(pmin_t)]}:
         st = states[t]
         samples[t] = distances_detailed(model, st.sector_R, st.sector_p, st.vehicle_p, st.vertex_displacement,
                                         modal_amplitudes=st.modal_amplitudes, vehicle_R=st.vehicle_R,
-                                        elastic=elastic, far_tol=model.tol)
+                                        elastic="exact" if elastic == "auto" else elastic, far_tol=model.tol)
         sel = pmin_t == t
         pmin[sel] = np.maximum(pmin[sel], samples[t].d[sel])
     d = np.array([samples[t].d for t in times])
