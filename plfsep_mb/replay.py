@@ -339,8 +339,14 @@ def build_replay(run_dir, out: Path | None = None, *, fps: float = 30.0, push_se
     Meshes above max_faces faces are decimated; at most max_copies deformed copies per sector are
     made (snapshots evenly chosen); the elastic displacement is amplified so that its largest value
     reads about 5 % of the fairing height (a round factor, printed on the page) unless `amplification`
-    is given. The file is kept under 20 MB by halving max_faces if needed."""
-    run_dir = Path(run_dir)
+    is given. The file is kept under 20 MB by halving max_faces if needed. Ctrl-C during the build
+    stops it when the build is done (results.deferred_interrupt: h5py must not see the interrupt)."""
+    with results.deferred_interrupt():
+        return _build_replay(Path(run_dir), out, fps, push_seconds, free_seconds, max_faces, max_copies,
+                             amplification)
+
+
+def _build_replay(run_dir: Path, out, fps, push_seconds, free_seconds, max_faces, max_copies, amplification) -> Path:
     res = load_run(run_dir)
     out = Path(out) if out is not None else run_dir / REPLAY_FILE
     while True:

@@ -49,7 +49,10 @@ attributes: case (name), strands, case_json (the resolved case), summary_json
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -70,6 +73,27 @@ class Result:
     @property
     def case(self) -> str:
         return self.summary["case"]
+
+
+@contextlib.contextmanager
+def deferred_interrupt():
+    """Hold Ctrl-C (SIGINT) until the block ends, then raise KeyboardInterrupt.
+
+    h5py can be left with its global lock taken when a KeyboardInterrupt lands inside its code (a
+    read, a write, or the garbage collection of its objects at any later moment), and the process
+    then hangs instead of stopping. Inside this block SIGINT only sets a flag; the interrupt is
+    raised when the block is left, so file I/O and replay building finish whole (a few seconds)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    hit = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: hit.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if hit:
+        raise KeyboardInterrupt
 
 
 def write_summary(summary: dict, out_dir: Path) -> Path:
@@ -97,11 +121,12 @@ def write_timeseries(ds: xr.Dataset, out_dir: Path) -> Path:
 
 
 def save(result: Result, out_dir: Path) -> None:
-    """Save a Result as summary.json + timeseries.nc."""
+    """Save a Result as summary.json + timeseries.nc (Ctrl-C is held until both are written)."""
     ds = result.dataset.copy()
     ds.attrs["summary_json"] = json.dumps(_jsonable(result.summary))
-    write_timeseries(ds, out_dir)
-    write_summary(result.summary, out_dir)
+    with deferred_interrupt():
+        write_timeseries(ds, out_dir)
+        write_summary(result.summary, out_dir)
 
 
 def load(run_dir: Path) -> Result:

@@ -37,9 +37,12 @@ def disp(base):
     return load_dispersions(None, base)
 
 
+NOMINAL_CORE_LOAD = load_case(CASE).joint.charge.core_load
+
+
 def failing_summary(case, modal, mass_scale, cg_offset):
     """The surrogate, but 'diverging' whenever the sampled core load is above nominal."""
-    if case.joint.charge.core_load > 10 * 64.79891e-6 / 0.3048:
+    if case.joint.charge.core_load > NOMINAL_CORE_LOAD:
         raise FloatingPointError("NaN in bellows pressure at t = 1.234 ms, cell 17")
     return surrogate_summary(case, modal, mass_scale, cg_offset)
 
