@@ -457,13 +457,15 @@ def distances(model: ClearanceModel, sector_R, sector_p, vehicle_p, vertex_displ
 
 def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, vertex_displacement=None, *,
                        modal_amplitudes=None, vehicle_R=None, elastic: str = "auto",
-                       far_tol: float | None = None) -> PairDistances:
+                       far_tol: float | None = None, exact_pairs: bool = False) -> PairDistances:
     """distances() with the exact flags and elastic margins.
 
     modal_amplitudes (ns, nmodes) with model.modes: elastic = 'auto' uses the margin
     b_s = max_v |u(v)| while d_rigid - b ≥ refine band, the exact deformed vertices otherwise;
     'exact' always deforms; 'bound' always uses the margin; 'off' ignores flexibility.
     far_tol (m) overrides model.far_tol, the accuracy of sector–body distances above the band.
+    exact_pairs: sector–sector distances from the (deformed) meshes even above the band, not the
+    convex-hull lower bound.
     """
     far = model.far_tol if far_tol is None else float(far_tol)
     ns = len(model.sector_names)
@@ -541,7 +543,8 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
         else:
             j = pair.other
             d[k], ws[k], wb[k], exact[k], margin[k] = _sector_sector(
-                model, i, j, sector_R, sector_p, disp, bound, band, elastic, modal_amplitudes)
+                model, i, j, sector_R, sector_p, disp, bound, math.inf if exact_pairs else band, elastic,
+                modal_amplitudes)
     return PairDistances(d, ws, wb, exact, margin)
 
 
@@ -878,15 +881,38 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
     if len(samples) >= refine_budget:
         reason += f"; refinement budget of {refine_budget} evaluations exhausted (not certified between samples)"
     times = np.array(sorted(samples))
-    # polish: each pair's min sample to full accuracy (above the band it was a lower bound within far_tol,
-    # with the elastic margin instead of the deformed geometry)
-    for t in {float(x) for x in pmin_t[np.isfinite(pmin_t)]}:
-        st = states[t]
-        samples[t] = distances_detailed(model, st.sector_R, st.sector_p, st.vehicle_p, st.vertex_displacement,
-                                        modal_amplitudes=st.modal_amplitudes, vehicle_R=st.vehicle_R,
-                                        elastic="exact" if elastic == "auto" else elastic, far_tol=model.tol)
-        sel = pmin_t == t
-        pmin[sel] = np.maximum(pmin[sel], samples[t].d[sel])
+    # polish: the watched min of each pair from exact values. A sample's d is a lower bound (convex-hull
+    # bound, elastic margin, geometry to far_tol above the band), so the samples are re-evaluated with the
+    # exact deformed geometry in increasing order of d until the next lower bound exceeds the best exact
+    # value found (branch and bound over the samples).
+    exact_mode = "exact" if elastic == "auto" else elastic
+    all_t = np.array(sorted(samples))
+    polished: dict[float, PairDistances] = {}
+    for k in range(npairs):
+        if not np.isfinite(watch[k]) or rc[k]:
+            continue
+        end = retired[k] if np.isfinite(retired[k]) else np.inf
+        ts = all_t[(all_t >= watch[k]) & (all_t <= end)]
+        if not len(ts):
+            continue
+        lo = np.array([samples[t].d[k] for t in ts])
+        best, best_t = np.inf, np.nan
+        for n in np.argsort(lo):
+            if lo[n] >= best - model.tol:
+                break
+            t = float(ts[n])
+            if t not in polished:
+                st = states[t]
+                polished[t] = distances_detailed(model, st.sector_R, st.sector_p, st.vehicle_p,
+                                                 st.vertex_displacement, modal_amplitudes=st.modal_amplitudes,
+                                                 vehicle_R=st.vehicle_R, elastic=exact_mode, far_tol=model.tol,
+                                                 exact_pairs=True)
+            if polished[t].d[k] < best:
+                best, best_t = polished[t].d[k], t
+        if np.isfinite(best):
+            pmin[k], pmin_t[k] = max(best, pmin[k]), best_t
+    for t, res_t in polished.items():
+        samples[t] = res_t
     d = np.array([samples[t].d for t in times])
     ws = np.array([samples[t].witness_sector for t in times])
     wb = np.array([samples[t].witness_body for t in times])
