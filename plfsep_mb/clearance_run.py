@@ -24,8 +24,7 @@ import numpy as np
 import pinocchio as pin
 import xarray as xr
 
-from plfsep_mb.clearance import (ClearanceModel, State, certify, mode_shape_max,
-                                 torque_free_omega_bound)
+from plfsep_mb.clearance import ClearanceModel, State, certify, torque_free_omega_bound
 from plfsep_mb.geometry import profile_from_case
 from plfsep_mb.runner import quads_to_triangles
 from plfsep_mb.simulate import CoupledModel, Recorder, rot_z
@@ -80,7 +79,6 @@ class ClearanceTracker:
         skip = [(a, b) for g in groups for a in g for b in g if a < b]
         self.model = ClearanceModel.from_case(case, verts, [faces] * 3, modes=modes if cm.elastic else None,
                                               skip_pairs=skip)
-        self.phi_max = [mode_shape_max(m) if cm.elastic else np.zeros(0) for m in modes]
         if cm.elastic:
             sq = [np.einsum("vim,vim->vm", m, m) for m in modes]           # Σ_i φ_k,i(x)²
             self.C = np.array([math.sqrt(float(x.sum(1).max())) for x in sq])

@@ -152,11 +152,13 @@ def cmd_run(case: CaseArg = DEFAULT_CASE,
                 tasks[phase] = bar.add_task(phase, total=t_end, t="")
             bar.update(tasks[phase], completed=t, t=f"t = {t * 1e3:9.3f} ms")
 
-        result = run_case(c, out, progress=progress)
+        run_case(c, out, progress=progress)
     outputs = [out / "summary.json", out / "timeseries.nc"]
     if not no_replay:
         outputs += _build_views(out)
-    _print_summary(result.summary)
+    from plfsep_mb.report import show_summary
+
+    show_summary(out, console=console)
     for f in outputs:
         console.print(f"wrote {f}", highlight=False)
 
@@ -177,35 +179,6 @@ def _build_views(run_dir: Path) -> list[Path]:
     if make_plots is not None:
         written.extend(make_plots(run_dir))
     return written
-
-
-def _print_summary(summary: dict) -> None:
-    t = Table(title=f"{summary['case']} ({summary['strands']} strands): end of push phase "
-                    f"{summary.get('push_end_s', float('nan')) * 1e3:.2f} ms")
-    for col in ("sector", "c.g. velocity m/s", "radial m/s", "pitch deg/s", "yaw deg/s", "roll deg/s",
-                "release ms"):
-        t.add_column(col, justify="right")
-    for s in summary["sectors"]:
-        rel = s["release_time_s"]
-        t.add_row(s["name"], f"{s['cg_velocity_m_s']:.3f}", f"{s['radial_velocity_m_s']:.3f}",
-                  f"{s['pitch_rate_deg_s']:.2f}", f"{s['yaw_rate_deg_s']:.2f}", f"{s['roll_rate_deg_s']:.2f}",
-                  "-" if rel is None else f"{rel * 1e3:.2f}")
-    m = summary["mean"]
-    t.add_row("mean", f"{m['cg_velocity_m_s']:.3f}", "", f"{m['pitch_rate_deg_s']:.2f}", "", "", "")
-    console.print(t)
-    e = summary["energy_J"]
-    console.print("energy (kJ): " + ", ".join(f"{k} {v / 1e3:.2f}" for k, v in e.items()), highlight=False)
-    peaks = summary["peak_pressure_bar"]
-    console.print("peak bellows pressure (bar): " + ", ".join(f"{k} {v:.1f}" for k, v in peaks.items()),
-                  highlight=False)
-    c = summary["clearance"]
-    if c.get("min_m") is not None:
-        verdict = "RECONTACT" if c["recontact"] else "clear"
-        console.print(f"clearance: min {c['min_m'] * 1e3:.1f} mm at t = {c['time_s']:.3f} s, {c['sector']} vs "
-                      f"{c['body']} (required {c['required_m'] * 1e3:.0f} mm): {verdict}", highlight=False)
-    sol = summary["solver"]
-    console.print(f"solver: dt {sol['dt_s'] * 1e6:.1f} us, {sol['steps']} steps, wall {sol['wall_s']:.1f} s",
-                  highlight=False)
 
 
 @app.command("gas")

@@ -32,6 +32,16 @@ def _f(x, fmt: str) -> str:
     return format(x, fmt) if isinstance(x, (int, float)) and not isinstance(x, bool) else str(x)
 
 
+def _kv_table(title: str, rows) -> Table:
+    """A two-column (quantity, value) table."""
+    t = Table(title=title)
+    t.add_column("quantity")
+    t.add_column("value", justify="right")
+    for key, value in rows:
+        t.add_row(key, value)
+    return t
+
+
 def summary_tables(summary: dict) -> list[Table]:
     """The summary as tables: sectors, means, peak pressures, energy budget, clearance, solver."""
     tables = []
@@ -74,24 +84,22 @@ def summary_tables(summary: dict) -> list[Table]:
 
     clr = summary.get("clearance", {})
     if clr:
-        t = Table(title="clearance")
-        t.add_column("quantity")
-        t.add_column("value", justify="right")
-        t.add_row("minimum", f"{_f(clr.get('min_m', float('nan')) * 1e3, '.1f')} mm")
-        t.add_row("at", f"{_f(clr.get('time_s'), '.4f')} s, {clr.get('sector', '?')} / {clr.get('body', '?')}")
-        t.add_row("required", f"{_f(clr.get('required_m', float('nan')) * 1e3, '.1f')} mm")
-        t.add_row("verdict", "[bold red]RECONTACT[/]" if clr.get("recontact") else "[green]no recontact[/]")
-        tables.append(t)
+        mm = lambda x: f"{_f(None if x is None else x * 1e3, '.1f')} mm"
+        tables.append(_kv_table("clearance", [
+            ("minimum", mm(clr.get("min_m"))),
+            ("at", f"{_f(clr.get('time_s'), '.4f')} s, {clr.get('sector', '?')} / {clr.get('body', '?')}"),
+            ("required", mm(clr.get("required_m"))),
+            ("verdict", "[bold red]RECONTACT[/]" if clr.get("recontact") else "[green]no recontact[/]"),
+        ]))
 
     solver = summary.get("solver", {})
     if solver:
-        t = Table(title="solver")
-        t.add_column("quantity")
-        t.add_column("value", justify="right")
-        t.add_row("push-phase step", f"{_f(solver.get('dt_s', float('nan')) * 1e6, '.3g')} µs")
-        t.add_row("steps", _f(solver.get("steps"), "d"))
-        t.add_row("wall time", f"{_f(solver.get('wall_s'), '.1f')} s")
-        tables.append(t)
+        dt = solver.get("dt_s")
+        tables.append(_kv_table("solver", [
+            ("push-phase step", f"{_f(None if dt is None else dt * 1e6, '.3g')} µs"),
+            ("steps", _f(solver.get("steps"), "d")),
+            ("wall time", f"{_f(solver.get('wall_s'), '.1f')} s"),
+        ]))
     return tables
 
 
