@@ -128,6 +128,17 @@ def cmd_modes(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("modes"), set_: S
                   + ", ".join(f"{f:.2f}" for f in el[:5]) + " Hz; "
                   f"mass {d['mass_kg']:.1f} kg; {'cached' if d['cache_hit'] else 'built'} in {d['load_s']:.1f} s",
                   highlight=False)
+    ac = d.get("attachment_check")
+    if ac:
+        def pct(model, key):
+            return f"{100 * ac[model][key]['max']:.3g} %"
+        console.print("joint flexibility vs full FE (unit load at each joint node, worst node): "
+                      f"joint open - reduced {pct('reduced', 'free_deflection_error')}, normal modes "
+                      f"alone {pct('normal_only', 'free_deflection_error')}; riveted - opening "
+                      f"{pct('reduced', 'riveted_opening_error')} / "
+                      f"{pct('normal_only', 'riveted_opening_error')}, peak rivet force "
+                      f"{pct('reduced', 'riveted_peak_rivet_force_error')} / "
+                      f"{pct('normal_only', 'riveted_peak_rivet_force_error')}", highlight=False)
     console.print(f"wrote {Path(out) / 'modes.json'} and {len(d['pngs'])} PNGs", highlight=False)
 
 

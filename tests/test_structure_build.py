@@ -55,6 +55,41 @@ def test_default_case_six_rigid_modes_and_attachment_accuracy(fe):
     assert err_red < 0.01 and err_red < 1e-3 * err_nm
 
 
+@pytest.fixture(scope="module")
+def mm(case, fe):
+    return modal_model(fe, case.structure.cutoff, case.structure.damping_ratio)
+
+
+def test_attachment_modes_resolve_the_riveted_joint(case, mm):
+    # Paper Eq 9 and Conclusion: attachment modes "enhance the calculation of interface forces
+    # at the separation joint". A unit separation force at each joint node in turn, balanced by
+    # inertia relief (MacNeal 1971; Craig & Chang 1977), against the full FE flexibility:
+    # * joint open: the deflection is the bending of the whole 120-deg sector, which the low
+    #   modes carry, so normal modes alone are already close (measured 0.02 % median, 0.32 %
+    #   worst node) -- the reduced model is exact to round-off;
+    # * joint riveted (as until release: 707 rivets of 27.5 kN/mm each, stiffer than the local
+    #   flexibility at the rail): the load spreads over a few rivets as the local flexibility
+    #   dictates, which only the attachment modes carry. Normal modes alone misplace it
+    #   (measured: opening 77 % median error, peak rivet force 64 % low); the reduced model
+    #   reproduces the full FE within 1 %.
+    from plfsep_mb.structure.report import case_attachment_check
+    ac = case_attachment_check(case, mm)
+    red, nm = ac["reduced"], ac["normal_only"]
+    print("\nworst-node errors, reduced / normal modes alone: open deflection "
+          f"{red['free_deflection_error']['max']:.1e} / {nm['free_deflection_error']['max']:.2%}; "
+          f"riveted opening {red['riveted_opening_error']['max']:.1e} / "
+          f"{nm['riveted_opening_error']['max']:.0%}; peak rivet force "
+          f"{red['riveted_peak_rivet_force_error']['max']:.1e} / "
+          f"{nm['riveted_peak_rivet_force_error']['max']:.0%}")
+    assert ac["rivets"] == 707 and ac["loaded_nodes"] == 118
+    for key in ("free_deflection_error", "riveted_opening_error",
+                "riveted_peak_rivet_force_error"):
+        assert red[key]["max"] < 0.01, key
+    assert nm["riveted_opening_error"]["median"] > 0.1
+    assert nm["riveted_peak_rivet_force_error"]["median"] > 0.1
+    assert nm["free_deflection_error"]["max"] > 1e3 * red["free_deflection_error"]["max"]
+
+
 @pytest.mark.slow
 def test_mesh_convergence_first_five_elastic_frequencies(case):
     # h-convergence: the first five elastic frequencies change by < 2 % from the default
@@ -122,6 +157,9 @@ def test_run_modes_writes_modes_json_and_pngs(tmp_path, monkeypatch):
         assert key in d, key
     assert len(d["rigid_frequencies_hz"]) == 6 and d["cutoff_hz"] == 250.0
     assert d["attachment_modes"] == sum(d["joint_nodes_per_edge"])
+    ac = d["attachment_check"]
+    assert ac["reduced"]["riveted_opening_error"]["max"] < 0.01
+    assert "peak rivet force" in r.output
     assert len(list(out.glob("mode_*.png"))) >= 4
     r2 = CliRunner().invoke(app, args)                     # second run: from the cache
     assert r2.exit_code == 0 and json.loads((out / "modes.json").read_text())["cache_hit"]

@@ -32,11 +32,14 @@ def test_membrane_patch_constant_strain():
     assert np.allclose(u[4 * DOF:], exact[4 * DOF:], atol=1e-12 * 1e-3, rtol=1e-9)
 
 
-def _grid_patch(distort=0.0):
-    """4 x 4 patch of the 0.24 x 0.12 rectangle; ``distort`` shears the interior columns."""
+def _grid_patch(distort=0.0, taper=0.0):
+    """4 x 4 patch of the 0.24 x 0.12 rectangle; ``distort`` shears the interior columns,
+    ``taper`` narrows every element row by that fraction of its width (trapezoids, as on the
+    fairing's cones, where a row's width goes as the radius)."""
     n = 4
     X, Y = np.meshgrid(np.linspace(0, 0.24, n + 1), np.linspace(0, 0.12, n + 1), indexing="ij")
     X = X + distort * Y / 0.12 * ((X > 0) & (X < 0.24))
+    X = 0.12 + (X - 0.12) * (1.0 - taper * Y / (0.12 / n))
     coords = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
     a = (np.arange(n)[:, None] * (n + 1) + np.arange(n)[None, :]).ravel()
     quads = np.column_stack([a, a + n + 1, a + n + 2, a + 1])
@@ -51,8 +54,8 @@ def _kirchhoff_curvature(x, y):
     return (0, 0, 1e-3 * (x * x + x * y + y * y) / 2, 1e-3 * (y + x / 2), -1e-3 * (x + y / 2), 0)
 
 
-def _bending_patch_error(distort):
-    coords, quads, boundary = _grid_patch(distort)
+def _bending_patch_error(distort, taper=0.0):
+    coords, quads, boundary = _grid_patch(distort, taper)
     K, _ = assemble(coords, quads, np.zeros(len(quads), int),
                     [smeared_shell_prop(1.0e6, 0.25, 0.001, 0.001, 1.0)])
     exact = np.array([_kirchhoff_curvature(x, y) for x, y, _ in coords]).ravel()
@@ -77,6 +80,18 @@ def test_bending_patch_constant_curvature():
                    "fairing mesh is rectangles/mild trapezoids and its convergence is tested")
 def test_bending_patch_distorted_elements():
     assert _bending_patch_error(0.02) < 1e-6
+
+
+def test_bending_patch_on_trapezoids_is_first_order_in_the_taper():
+    # The fairing's cone elements are trapezoids: a row of elements narrows by
+    # ds sin(alpha) / r (default mesh: 5-6 % on the aft cone, up to 31 % in the last rows
+    # below the cap). The constant-curvature patch (MacNeal & Harder 1985 field) is not exact
+    # there, but the error is first order in the taper, so it vanishes as the mesh is refined
+    # (the taper of a row goes as ds): measured 0.37 x taper.
+    tapers = np.array([0.0125, 0.025, 0.05])
+    err = np.array([_bending_patch_error(0.0, t) for t in tapers])
+    assert np.all(err < 0.5 * tapers)
+    assert np.allclose(err[1:] / err[:-1], 2.0, rtol=0.1)
 
 
 def test_scordelis_lo_roof():

@@ -150,6 +150,40 @@ def test_attachment_modes_earn_their_place(fe):
     assert mom < 1e-9
 
 
+def test_stored_joint_flexibility_is_the_full_fe_solution(fe, mm):
+    # mm.joint_flexibility (F^T U of the build) against an independent inertia-relief solve
+    # (another clamp node: any statically determinate support gives the same solution), and
+    # the reduced model's flexibility at the joint nodes equals it (attachment modes complete
+    # the residual flexibility for loads at the joint DOFs: MacNeal 1971).
+    from plfsep_mb.structure.flexibility import reduced_joint_flexibility
+    red = reduced_modes(fe, 250.0)
+    F = joint_load_vectors(fe.K.shape[0], fe.joint_nodes, fe.joint_dirs)
+    _, U = attachment_modes(fe.K, fe.M, red["Phi_r"], red["Phi_n"], red["lam_n"], F,
+                            clamp_node=3)
+    G = F.T @ U
+    scale = np.abs(G).max()
+    assert np.abs(mm.joint_flexibility - G).max() < 1e-8 * scale
+    assert np.abs(reduced_joint_flexibility(mm) - G).max() < 1e-6 * scale
+    Gn = (F.T @ red["Phi_n"] / red["lam_n"]) @ (red["Phi_n"].T @ F)
+    assert np.abs(mm.joint_flexibility_normal - Gn).max() < 1e-8 * scale
+    # the truncated modes' static part is positive: normal modes alone are too stiff
+    assert np.linalg.eigvalsh(G - Gn).min() > -1e-9 * scale
+
+
+def test_riveted_response_of_uncoupled_nodes():
+    # Rivets at the joint nodes (the spline is then the identity) and a diagonal flexibility g:
+    # the unit force at a node is shared between the structure (flexibility g) and its rivet
+    # (stiffness k), so the opening is g / (1 + g k) and the rivet carries g k / (1 + g k).
+    from plfsep_mb.structure.flexibility import riveted_response
+    s = np.linspace(0.0, 3.0, 7)
+    g = np.linspace(1e-8, 4e-8, 7)
+    k = 5e7
+    delta, r = riveted_response(np.diag(g), s, s, k)
+    assert np.allclose(np.diag(delta), g / (1 + g * k), rtol=1e-9)
+    assert np.allclose(np.diag(r), g * k / (1 + g * k), rtol=1e-9)
+    assert np.abs(delta - np.diag(np.diag(delta))).max() < 1e-12 * g.max()
+
+
 def test_joint_helpers_are_adjoint(mm):
     # Work identity: f . (Psi Q) = (Psi^T f) . Q at the joint nodes (Eqs 13-14), and the
     # strain energy of a mode with unit coordinate is Omega^2/2.

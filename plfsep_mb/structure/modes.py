@@ -182,6 +182,11 @@ class ModalModel:
       mass kg; cg_vehicle m; inertia (3, 3) kg m^2 about the c.g. in body axes.
       normal_frequencies_hz (elastic normal modes of Eq 8 below cutoff), rigid_frequencies_hz
       (6, numerical rigid eigenvalues, should be ~0), n_normal, n_attachment, cutoff_hz.
+      joint_flexibility (n0+n1, n0+n1) m/N: full-FE inertia-relief flexibility of the joint
+        nodes (edge 0 then edge 1) in their separation directions, G = F^T U (step 3);
+        joint_flexibility_normal: the same from the retained normal modes alone,
+        F^T Phi_n Lambda_n^-1 Phi_n^T F. Empty without attachment modes. They let
+        :mod:`plfsep_mb.structure.flexibility` show what the attachment modes add.
     """
     omega: np.ndarray
     zeta: np.ndarray
@@ -204,6 +209,8 @@ class ModalModel:
     n_attachment: int
     cutoff_hz: float
     ref_theta: tuple = (0.0, 2 * np.pi / 3)
+    joint_flexibility: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    joint_flexibility_normal: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     info: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -274,7 +281,8 @@ def reduced_modes(fe, cutoff_hz, with_attachment=True):
     Returns a dict: ``w2`` (Omega^2, rad^2/s^2), ``Psi`` (6n, m) final mass-normalised modes
     (Eqs 12, 14), ``Phi_r`` (6n, 6) M-orthonormal rigid modes about the c.g., ``Phi_n``,
     ``lam_n`` (retained elastic normal modes), ``lam_r`` (6 numerical rigid eigenvalues),
-    ``mass``, ``cg``, ``inertia`` (vehicle axes), ``n_attachment``, timings.
+    ``mass``, ``cg``, ``inertia`` (vehicle axes), ``n_attachment``, ``joint_flexibility`` and
+    ``joint_flexibility_normal`` (see :class:`ModalModel`), timings.
     Raises if there are not exactly six rigid modes.
     """
     t0 = time.perf_counter()
@@ -300,17 +308,24 @@ def reduced_modes(fe, cutoff_hz, with_attachment=True):
     t1 = time.perf_counter()
     if with_attachment:
         F = joint_load_vectors(N, fe.joint_nodes, fe.joint_dirs)
-        psi_a, _ = attachment_modes(K, M, Phi_r, Phi_n, lam_e, F,
+        psi_a, U = attachment_modes(K, M, Phi_r, Phi_n, lam_e, F,
                                     clamp_node=int(len(X) // 2))
         w2, Psi = reduce_model(K, M, Phi_n, lam_e, psi_a)
         na = psi_a.shape[1]
+        # joint flexibility of the full FE and of the normal modes alone (structure.flexibility)
+        G_full = F.T @ U
+        FPhi = F.T @ Phi_n
+        G_normal = (FPhi / lam_e) @ FPhi.T
     else:
         w2, Psi, na = lam_e.copy(), _sign_convention(Phi_n), 0
+        G_full = G_normal = np.zeros((0, 0))
     t_att = time.perf_counter() - t1
     if np.any(w2 <= 0):
         raise RuntimeError(f"non-positive reduced eigenvalue {w2.min()}")
     return {"w2": w2, "Psi": Psi, "Phi_r": Phi_r, "Phi_n": Phi_n, "lam_n": lam_e,
             "lam_r": lam_r, "mass": mass, "cg": cg, "inertia": inertia, "n_attachment": na,
+            "joint_flexibility": 0.5 * (G_full + G_full.T),
+            "joint_flexibility_normal": 0.5 * (G_normal + G_normal.T),
             "info": {"eig_s": t_eig, "attachment_s": t_att, "sturm_below_cutoff": n_below,
                      "rigid_subspace_residual": rig_err}}
 
@@ -352,4 +367,6 @@ def modal_model(fe, cutoff_hz, damping_ratio, theta_span=(0.0, 2 * np.pi / 3),
         normal_frequencies_hz=np.sqrt(lam_e) / (2 * np.pi),
         rigid_frequencies_hz=np.sqrt(np.abs(lam_r)) / (2 * np.pi),
         n_normal=len(lam_e), n_attachment=red["n_attachment"], cutoff_hz=float(cutoff_hz),
-        ref_theta=tuple(float(t) for t in theta_span), info=info)
+        ref_theta=tuple(float(t) for t in theta_span),
+        joint_flexibility=red["joint_flexibility"],
+        joint_flexibility_normal=red["joint_flexibility_normal"], info=info)

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .build import modal_model_and_hit
+from .flexibility import attachment_check
 from .modes import ModalModel
 
 
@@ -36,6 +37,19 @@ def summary(mm: ModalModel, build_s: float, cache_hit: bool) -> dict:
         "load_s": float(build_s),
         "cache_hit": bool(cache_hit),
     }
+
+
+def case_attachment_check(case, mm: ModalModel) -> dict | None:
+    """:func:`~plfsep_mb.structure.flexibility.attachment_check` with the case's rivets (stations
+    at the pitch along the joint, stiffness = the curve's elastic slope x strength scale)."""
+    from plfsep_mb.case import rivet_curve_path
+    from plfsep_mb.geometry import profile_from_case
+    from plfsep_mb.joint.rivets import load_rivet_curve, rivet_stations
+
+    rv = case.joint.rivets
+    rivet_s = rivet_stations(profile_from_case(case).length, rv.pitch)
+    k = load_rivet_curve(rivet_curve_path(rv.curve)).stiffness * rv.strength_scale
+    return attachment_check(mm, rivet_s, k)
 
 
 def plot_mode(mm: ModalModel, k: int, path, title: str = ""):
@@ -90,7 +104,8 @@ def run_modes(case, out_dir, n_plots: int = 6) -> dict:
     t0 = time.perf_counter()
     mm, hit = modal_model_and_hit(case)
     dt = time.perf_counter() - t0
-    data = {"case": getattr(case, "name", ""), **summary(mm, dt, hit)}
+    data = {"case": getattr(case, "name", ""), **summary(mm, dt, hit),
+            "attachment_check": case_attachment_check(case, mm)}
     (out / "modes.json").write_text(json.dumps(data, indent=2))
     pngs = []
     for k in range(min(n_plots, mm.n_modes)):
