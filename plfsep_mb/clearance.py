@@ -27,18 +27,20 @@ Which method where (measured, see benchmarks/bench_clearance.py):
   cone (no polygon approximation of the circles) below the refine band, to far_tol (1 mm, a
   certified lower bound) above it, and deformed vertices cost nothing extra (~2-5 ms per call for
   the three sectors, 1500 vertices each).
-* sector vs sector: coal. A lower bound first from the two sectors' convex hulls (coal.Convex GJK,
-  ~5 µs; hull ⊇ sector), and the exact BVHModelOBBRSS-vs-BVHModelOBBRSS distance (~0.6 ms) only when
-  that bound is within the refine band (refine_factor × required clearance). For deformed sectors
-  the BVH vertices are replaced (beginReplaceModel / replaceSubModel / endReplaceModel + refit).
-  A pin.GeometryModel is not used: its computeDistances would run the slow BVH-vs-shape queries for
-  every pair and cannot express the tiered bound.
+* sector vs sector: coal, in tiers, each only while the previous bound is below the refine band
+  (refine_factor × required clearance): a lower bound from the two sectors' convex hulls (coal.Convex
+  GJK, ~5 µs; hull ⊇ sector) less the largest elastic displacements; the banded bound — the sector
+  meshes cut into meridional bands (rigid BVHs and hulls built once), min over band pairs of their
+  rigid distance less the largest displacement within each band, so a vibrating nose does not widen
+  the margin at the base; and the exact BVHModelOBBRSS-vs-BVHModelOBBRSS distance of the deformed
+  meshes (vertices replaced with beginReplaceModel / replaceSubModel / endReplaceModel + refit, a few
+  ms). A pin.GeometryModel is not used: its computeDistances would run the slow BVH-vs-shape queries
+  for every pair and cannot express the tiered bound.
 
-Flexibility: with modal amplitudes Q (per sector) and mode shapes φ at the vertices, every deformed
-point lies within  b = Σ_k |Q_k| max_v |φ_k(v)|  of the rigid mesh (a deformed triangle point is the
-barycentric mean of displaced corners), so  d_flex ≥ d_rigid - b  (two sectors: - b_i - b_j).
-The bound is used as a margin while d_rigid - b ≥ refine_factor × required clearance, and the
-exact deformed geometry otherwise (issue 6).
+Flexibility: with modal amplitudes Q (per sector) and mode shapes φ at the vertices, the vertex
+displacements u = Φ Q are one matrix-vector product per sector. A deformed triangle point is the
+barycentric mean of its displaced corners, so no point of a set of triangles moves farther than the
+largest displacement of their corners: the margins above are exact bounds.
 
 Between samples, certify() bounds the clearance with the relative speed (d(t) ≥ d_k - V |t - t_k|)
 and bisects where that does not exclude a contact; pairs in contact at the start (the joints, the
@@ -259,7 +261,9 @@ def elastic_bound(phi_max: np.ndarray, amplitudes: np.ndarray) -> float:
 
 def modal_displacement(modes: np.ndarray, amplitudes: np.ndarray) -> np.ndarray:
     """Vertex displacements u (V, 3) = Σ_k φ_k Q_k (body frame, m)."""
-    return np.asarray(modes, dtype=float) @ np.asarray(amplitudes, dtype=float)
+    modes = np.asarray(modes, dtype=float)
+    # one matrix-vector product over (3 V, m): a stacked (V, 3, m) @ (m,) runs V small ones
+    return (modes.reshape(-1, modes.shape[-1]) @ np.asarray(amplitudes, dtype=float)).reshape(modes.shape[:-1])
 
 
 def modal_energy_envelope(q: np.ndarray, qdot: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -308,7 +312,8 @@ class ClearanceModel:
     def __init__(self, sector_names: Sequence[str], sector_vertices: Sequence[np.ndarray],
                  faces: Sequence[np.ndarray], bodies: Sequence[RevolutionBody], required_clearance: float,
                  modes: Sequence[np.ndarray] | None = None, refine_factor: float = 3.0,
-                 sector_pairs: bool = True, tol: float = 1e-6, far_tol: float = 1e-3, skip_pairs=()):
+                 sector_pairs: bool = True, tol: float = 1e-6, far_tol: float = 1e-3, skip_pairs=(),
+                 n_bands: int = 8):
         import coal
 
         if not (len(sector_names) == len(sector_vertices) == len(faces)):
@@ -354,6 +359,9 @@ class ClearanceModel:
         # hulls only where a sector–sector pair needs them, and never of a flat point set (qhull crashes)
         in_pair = {q.sector for q in self.pairs if q.other >= 0} | {q.other for q in self.pairs if q.other >= 0}
         self._hull = tuple(_convex(v) if i in in_pair and _solid(v) else None for i, v in enumerate(self.vertices))
+        #: meridional bands of the sectors in a pair, for the banded bound (banded_bound)
+        self._bands = tuple(_mesh_bands(v, f, n_bands) if i in in_pair else ()
+                            for i, (v, f) in enumerate(zip(self.vertices, self.faces)))
         # workspace (Pinocchio's Data): BVHs whose vertices are replaced by the deformed ones
         self._scratch = [None] * ns
         self._coal = coal
@@ -457,15 +465,20 @@ def distances(model: ClearanceModel, sector_R, sector_p, vehicle_p, vertex_displ
 
 def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, vertex_displacement=None, *,
                        modal_amplitudes=None, vehicle_R=None, elastic: str = "auto",
-                       far_tol: float | None = None, exact_pairs: bool = False) -> PairDistances:
+                       far_tol: float | None = None, exact_pairs: bool = False,
+                       only: Sequence[int] | None = None) -> PairDistances:
     """distances() with the exact flags and elastic margins.
 
-    modal_amplitudes (ns, nmodes) with model.modes: elastic = 'auto' uses the margin
-    b_s = max_v |u(v)| while d_rigid - b ≥ refine band, the exact deformed vertices otherwise;
-    'exact' always deforms; 'bound' always uses the margin; 'off' ignores flexibility.
+    Elastic state: vertex_displacement (used as given), or modal_amplitudes (ns, nmodes) with
+    model.modes, u = Φ Q at the vertices. elastic = 'auto': sector–body pairs on the deformed vertices
+    (as cheap as the rigid ones once u is known); sector–sector pairs by a lower bound while it is at
+    or above the refine band — the convex hulls, then the banded bound (rigid bands less the largest
+    displacement in each band) — and from the deformed meshes (BVH refit) below it. 'exact': deformed
+    geometry for every pair; 'bound': margins only (sector–body: rigid distance less max |u|,
+    sector–sector: the banded bound); 'off': flexibility ignored.
     far_tol (m) overrides model.far_tol, the accuracy of sector–body distances above the band.
-    exact_pairs: sector–sector distances from the (deformed) meshes even above the band, not the
-    convex-hull lower bound.
+    exact_pairs: sector–sector distances below every bound, i.e. from the (deformed) meshes unless
+    elastic = 'bound'. only: indices of the pairs to evaluate (the others are NaN, not exact).
     """
     far = model.far_tol if far_tol is None else float(far_tol)
     ns = len(model.sector_names)
@@ -475,11 +488,11 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
     Rv = np.eye(3) if vehicle_R is None else np.asarray(vehicle_R, dtype=float)
     if elastic not in ("auto", "exact", "bound", "off"):
         raise ValueError(f"elastic must be 'auto', 'exact', 'bound' or 'off', got {elastic!r}")
+    todo = range(len(model.pairs)) if only is None else sorted(set(int(k) for k in only))
+    used = {s for k in todo for s in (model.pairs[k].sector, model.pairs[k].other) if s >= 0}
 
-    # per sector: displacement (when known), margin b (when only bounded)
+    # per sector: the elastic displacement of the vertices (body frame), None if rigid
     disp: list[np.ndarray | None] = [None] * ns
-    cached: list[np.ndarray | None] = [None] * ns
-    bound = np.zeros(ns)
     if vertex_displacement is not None:
         for i in range(ns):
             if vertex_displacement[i] is not None:
@@ -491,92 +504,134 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
     elif modal_amplitudes is not None and elastic != "off":
         if model.modes is None:
             raise ValueError("modal_amplitudes given but the ClearanceModel has no mode shapes")
-        Q = [np.asarray(q, dtype=float) for q in modal_amplitudes]
-        for i in range(ns):
-            if elastic == "exact":
-                disp[i] = modal_displacement(model.modes[i], Q[i])
-            else:
-                # margin = the largest vertex displacement (a deformed triangle point is a barycentric
-                # mean of its displaced corners, so no point moves farther): exact and far tighter
-                # than Σ|Q_k| max|φ_k|, at the cost of one matrix-vector product
-                u = modal_displacement(model.modes[i], Q[i])
-                cached[i] = u
-                bound[i] = float(np.sqrt((u * u).sum(1)).max())
+        for i in used:
+            disp[i] = modal_displacement(model.modes[i], modal_amplitudes[i])
+    bounded = elastic == "bound" and vertex_displacement is None
 
-    def world(i, u=None):
+    def to_vehicle(i, u):
         x = model.vertices[i] if u is None else model.vertices[i] + u
-        return x @ sector_R[i].T + sector_p[i]
-
-    def to_vehicle(xw):
-        return (xw - vehicle_p) @ Rv
+        return (x @ sector_R[i].T + sector_p[i] - vehicle_p) @ Rv
 
     def to_world(xv):
         return xv @ Rv.T + vehicle_p
 
     npairs = len(model.pairs)
-    d = np.empty(npairs)
-    ws = np.empty((npairs, 3))
-    wb = np.empty((npairs, 3))
-    exact = np.ones(npairs, dtype=bool)
+    d = np.full(npairs, np.nan)
+    ws = np.full((npairs, 3), np.nan)
+    wb = np.full((npairs, 3), np.nan)
+    exact = np.zeros(npairs, dtype=bool)
     margin = np.zeros(npairs)
     band = model.refine_band
-    Xv = [to_vehicle(world(i, disp[i])) for i in range(ns)]
+    # sector–body pairs see the deformed vertices, unless only bounded (then the rigid ones less max|u|)
+    umax = [_umax(u) for u in disp]
+    Xv = {i: to_vehicle(i, None if bounded else disp[i]) for i in used}
 
-    for k, pair in enumerate(model.pairs):
+    for k in todo:
+        pair = model.pairs[k]
         i = pair.sector
         if pair.other < 0:
             body = model.bodies[model._body_index[pair.body]]
             lo, hi, w_m, w_b = mesh_revolution_distance(body, Xv[i], model.faces[i], model.tol, far, band)
-            if bound[i] > 0 and (elastic == "bound" or lo - bound[i] >= band):
-                d[k], margin[k], exact[k] = lo - bound[i], bound[i], False
-            elif bound[i] > 0:
-                # within the band: the exact deformed geometry (issue 6)
-                disp[i] = cached[i] if cached[i] is not None else modal_displacement(model.modes[i], modal_amplitudes[i])
-                bound[i] = 0.0
-                Xv[i] = to_vehicle(world(i, disp[i]))
-                lo, hi, w_m, w_b = mesh_revolution_distance(body, Xv[i], model.faces[i], model.tol, far, band)
-                d[k] = lo
-            else:
-                d[k] = lo
-            exact[k] = exact[k] and lo >= hi - model.tol
+            m = umax[i] if bounded else 0.0
+            d[k], margin[k], exact[k] = lo - m, m, m == 0.0 and lo >= hi - model.tol
             ws[k], wb[k] = to_world(w_m), to_world(w_b)
         else:
-            j = pair.other
             d[k], ws[k], wb[k], exact[k], margin[k] = _sector_sector(
-                model, i, j, sector_R, sector_p, disp, bound, math.inf if exact_pairs else band, elastic,
-                modal_amplitudes)
+                model, i, pair.other, sector_R, sector_p, disp, math.inf if exact_pairs else band, elastic)
     return PairDistances(d, ws, wb, exact, margin)
 
 
-def _sector_sector(model, i, j, sector_R, sector_p, disp, bound, band, elastic, modal_amplitudes):
-    """Sector i vs sector j: hull lower bound, exact BVH distance within the band."""
+def _sector_sector(model, i, j, sector_R, sector_p, disp, band, elastic):
+    """Sector i vs sector j (deformed by disp[i], disp[j] or rigid): the convex-hull bound, the banded
+    bound, and the exact (deformed) BVH distance, each only while the previous one is below the band.
+    Returns (d, witness i, witness j, exact, margin subtracted)."""
     coal = model._coal
     req = coal.DistanceRequest()
     res = coal.DistanceResult()
     tf_i = coal.Transform3s(sector_R[i], sector_p[i])
     tf_j = coal.Transform3s(sector_R[j], sector_p[j])
-    # deformed points lie within max|u| of the rigid mesh, hence within that of its hull
-    u_i = _umax(disp[i]) + bound[i]
-    u_j = _umax(disp[j]) + bound[j]
-    if model._hull[i] is None or model._hull[j] is None:
-        d_hull = -math.inf
-    else:
+    u_i, u_j = _umax(disp[i]), _umax(disp[j])
+    if model._hull[i] is not None and model._hull[j] is not None:
+        # deformed points lie within max|u| of the rigid mesh, hence of its hull
         d_hull = coal.distance(model._hull[i], tf_i, model._hull[j], tf_j, req, res) - u_i - u_j
-    if d_hull >= band:
-        return d_hull, np.array(res.getNearestPoint1()), np.array(res.getNearestPoint2()), False, u_i + u_j
-    margin = 0.0
-    if elastic == "bound" and (bound[i] > 0 or bound[j] > 0):
-        margin = bound[i] + bound[j]
-        bi, bj = model._bvh[i], model._bvh[j]
-    else:
-        for s in (i, j):
-            if bound[s] > 0:
-                disp[s] = modal_displacement(model.modes[s], modal_amplitudes[s])
-                bound[s] = 0.0
-        bi, bj = _deformed_bvh(model, i, disp[i]), _deformed_bvh(model, j, disp[j])
+        if d_hull >= band:
+            return d_hull, np.array(res.getNearestPoint1()), np.array(res.getNearestPoint2()), False, u_i + u_j
+    flexible = disp[i] is not None or disp[j] is not None
+    if elastic == "bound" or (flexible and math.isfinite(band)):
+        # adjacent sectors' hulls overlap, and a BVH refit of the deformed meshes costs several times
+        # the banded bound (the vibrating nose does not widen the margin at the base)
+        d_b, w_i, w_j, m = banded_bound(model, i, j, tf_i, tf_j, disp[i], disp[j],
+                                        stop=math.inf if elastic == "bound" else band)
+        if elastic == "bound" or d_b >= band:
+            return d_b, w_i, w_j, not flexible, m
     res.clear()
-    dist = coal.distance(bi, tf_i, bj, tf_j, req, res) - margin
-    return dist, np.array(res.getNearestPoint1()), np.array(res.getNearestPoint2()), margin == 0.0, margin
+    dist = coal.distance(_deformed_bvh(model, i, disp[i]), tf_i, _deformed_bvh(model, j, disp[j]), tf_j, req, res)
+    return dist, np.array(res.getNearestPoint1()), np.array(res.getNearestPoint2()), True, 0.0
+
+
+def banded_bound(model, i, j, tf_i, tf_j, u_i, u_j, stop=math.inf):
+    """Lower bound (m) of the distance between deformed sectors i and j: min over pairs of meridional
+    bands (a, b) of  dist(rigid band a, rigid band b) - m_a - m_b,  m = the largest vertex displacement
+    in the band (a deformed band point lies within it of the rigid band). Band pairs are taken in
+    increasing order of their convex-hull bound, and the search ends when the next hull bound is above
+    the best value so far, or the best value is below ``stop`` (the caller needs no more).
+    Returns (bound, witness on i, witness on j (world, rigid), margin of the minimising band pair)."""
+    coal = model._coal
+    req = coal.DistanceRequest()
+    res = coal.DistanceResult()
+    bands_i, bands_j = model._bands[i], model._bands[j]
+    m_i = _band_margins(bands_i, u_i)
+    m_j = _band_margins(bands_j, u_j)
+    lb = np.full((len(bands_i), len(bands_j)), -math.inf)
+    for a, ba in enumerate(bands_i):
+        for b, bb in enumerate(bands_j):
+            if ba.hull is not None and bb.hull is not None:
+                res.clear()
+                lb[a, b] = coal.distance(ba.hull, tf_i, bb.hull, tf_j, req, res) - m_i[a] - m_j[b]
+    best, w_i, w_j, m_best = math.inf, np.full(3, np.nan), np.full(3, np.nan), 0.0
+    for flat in np.argsort(lb, axis=None):
+        a, b = np.unravel_index(flat, lb.shape)
+        if lb[a, b] >= best or best < stop:
+            break
+        res.clear()
+        dist = coal.distance(bands_i[a].bvh, tf_i, bands_j[b].bvh, tf_j, req, res) - m_i[a] - m_j[b]
+        if dist < best:
+            best, m_best = dist, m_i[a] + m_j[b]
+            w_i, w_j = np.array(res.getNearestPoint1()), np.array(res.getNearestPoint2())
+    return best, w_i, w_j, m_best
+
+
+class _Band(NamedTuple):
+    """A meridional band of a sector mesh: its vertex indices, rigid BVH and convex hull (or None)."""
+
+    vertices: np.ndarray
+    bvh: object
+    hull: object
+
+
+def _mesh_bands(vertices: np.ndarray, faces: np.ndarray, n_bands: int) -> tuple:
+    """Split a sector mesh into ``n_bands`` bands of faces by the height of their centroid (body z),
+    with equal numbers of faces."""
+    zc = vertices[faces].mean(axis=1)[:, 2]
+    edges = np.quantile(zc, np.linspace(0.0, 1.0, n_bands + 1))
+    which = np.clip(np.searchsorted(edges, zc, side="right") - 1, 0, n_bands - 1)
+    bands = []
+    for b in range(n_bands):
+        f = faces[which == b]
+        if not len(f):
+            continue
+        idx, local = np.unique(f, return_inverse=True)
+        pts = vertices[idx]
+        bands.append(_Band(_frozen(idx), _bvh(pts, local.reshape(-1, 3)),
+                           _convex(pts) if len(pts) >= 4 and _solid(pts) else None))
+    return tuple(bands)
+
+
+def _band_margins(bands, u) -> np.ndarray:
+    if u is None:
+        return np.zeros(len(bands))
+    n = np.sqrt((u * u).sum(1))
+    return np.array([float(n[b.vertices].max()) for b in bands])
 
 
 def _umax(u) -> float:
@@ -626,10 +681,11 @@ class CertifiedClearance:
     """Result of certify(), all SI. Per sample (nt, sorted): times, d (nt, npairs), witness points
     (world), exact flags (False: d is a certified lower bound, only above the refine band).
 
-    Per pair: armed_time, the first sample with d ≥ required (a pair in contact at t0 — a sector
+    Per pair: armed_time, the first sample with d ≥ arm_factor × required (a pair in contact at t0 — a sector
     against its neighbours or the booster it sits on — is attached, not in recontact); watch_time,
     the start of the min statistics (t0 for a pair clear at t0; for an attached pair the first
-    sample from which its clearance decreases: the separation itself is not the min clearance; NaN
+    sample at which its clearance, exactly evaluated, is more than d_tol below its largest value
+    since arming: the separation itself is not the min clearance, nor are wiggles within d_tol; NaN
     if it never comes closer before it retires); pair_min / pair_min_time, the smallest sampled
     clearance while watched; pair_lower_bound, its certified lower bound over the watched span
     (pair_min - pair_lower_bound ≤ d_tol + tol unless stopped by t_tol); recontact: some time after
@@ -759,6 +815,7 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
     reach = model.r_max + np.broadcast_to(np.asarray(reach_margin, dtype=float), (ns,))
 
     samples: dict[float, PairDistances] = {}
+    first: dict[float, np.ndarray] = {}     # d as first evaluated (before any exact replacement)
     states: dict[float, State] = {}
 
     def evaluate(t: float) -> PairDistances:
@@ -771,6 +828,19 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
             samples[t] = distances_detailed(model, st.sector_R, st.sector_p, st.vehicle_p, st.vertex_displacement,
                                             modal_amplitudes=st.modal_amplitudes, vehicle_R=st.vehicle_R,
                                             elastic=elastic)
+            first[t] = samples[t].d.copy()
+        return samples[t]
+
+    exact_mode = "exact" if elastic == "auto" else elastic
+
+    def make_exact(t: float, ks) -> PairDistances:
+        """Replace the sample at t of the pairs ks by exact values (deformed geometry, model tol)."""
+        st = states[t]
+        r = distances_detailed(model, st.sector_R, st.sector_p, st.vehicle_p, st.vertex_displacement,
+                               modal_amplitudes=st.modal_amplitudes, vehicle_R=st.vehicle_R, elastic=exact_mode,
+                               far_tol=model.tol, exact_pairs=True, only=ks)
+        for name, arr in zip(PairDistances._fields, samples[t]):
+            arr[ks] = getattr(r, name)[ks]
         return samples[t]
 
     def pair_speed(ta: float, tb: float) -> np.ndarray:
@@ -780,6 +850,7 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
 
     armed = np.full(npairs, np.nan)     # first sample with d ≥ required: recontact counted from here
     watch = np.full(npairs, np.nan)     # start of the min statistics (see below)
+    runmax = np.full(npairs, -np.inf)   # largest clearance of an armed pair not yet watched
     retired = np.full(npairs, np.nan)
     pmin = np.full(npairs, np.inf)
     pmin_t = np.full(npairs, np.nan)
@@ -800,9 +871,17 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
             V = pair_speed(a, b)
             live = np.isnan(retired)
             armed_a = live & (~np.isnan(armed) | (sa.d >= arm))
-            # a pair attached at t0 is departing until its clearance first decreases; its min is taken
-            # from then on (the separation itself is no recontact); pairs clear at t0 are watched from t0
-            watch_a = live & (~np.isnan(watch) | (armed_a & (sb.d < sa.d)))
+            # a pair attached at t0 is departing until its clearance has decreased by more than d_tol
+            # from its largest value since arming; its min is taken from then on (the separation itself
+            # is not the min clearance); pairs clear at t0 are watched from t0. The running peak is of the
+            # samples as first evaluated (lower bounds, so below the true peak) and a dip below it is
+            # confirmed on an exact value at b: a lower bound also dips by its own slack (hull, margins).
+            peak = np.maximum(runmax, first[a])
+            start = live & np.isnan(watch) & armed_a & (first[b] < peak - d_tol)
+            if (start & ~sb.exact).any():
+                sb = make_exact(b, np.flatnonzero(start & ~sb.exact))
+            start &= sb.d < peak - d_tol
+            watch_a = live & (~np.isnan(watch) | start)
             lo_end = np.minimum(sa.d, sb.d)
             # min over [a, b] of max(d_a - V (t - a), d_b - V (b - t)), less the kernel tolerance
             L = np.where(np.abs(sa.d - sb.d) >= V * h, lo_end, 0.5 * (sa.d + sb.d - V * h)) - tol
@@ -821,6 +900,8 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
                 continue
             # accept the leaf [a, b]
             armed[armed_a & np.isnan(armed)] = a
+            departing = armed_a & ~watch_a
+            runmax[departing] = np.maximum(peak, first[b])[departing]
             newly = watch_a & np.isnan(watch)
             watch[newly] = a
             for t_s, d_s, use in ((a, sa.d, newly), (b, sb.d, watch_a)):
@@ -883,11 +964,10 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
     times = np.array(sorted(samples))
     # polish: the watched min of each pair from exact values. A sample's d is a lower bound (convex-hull
     # bound, elastic margin, geometry to far_tol above the band), so the samples are re-evaluated with the
-    # exact deformed geometry in increasing order of d until the next lower bound exceeds the best exact
-    # value found (branch and bound over the samples).
-    exact_mode = "exact" if elastic == "auto" else elastic
+    # exact deformed geometry, one pair at a time, in increasing order of d until the next lower bound is
+    # within d_tol of the best exact value found (branch and bound over the samples): the reported min is
+    # an exact sampled value within d_tol of the smallest one.
     all_t = np.array(sorted(samples))
-    polished: dict[float, PairDistances] = {}
     for k in range(npairs):
         if not np.isfinite(watch[k]) or rc[k]:
             continue
@@ -898,21 +978,23 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
         lo = np.array([samples[t].d[k] for t in ts])
         best, best_t = np.inf, np.nan
         for n in np.argsort(lo):
-            if lo[n] >= best - model.tol:
+            if lo[n] >= best - d_tol:
                 break
             t = float(ts[n])
-            if t not in polished:
+            if not samples[t].exact[k]:
                 st = states[t]
-                polished[t] = distances_detailed(model, st.sector_R, st.sector_p, st.vehicle_p,
-                                                 st.vertex_displacement, modal_amplitudes=st.modal_amplitudes,
-                                                 vehicle_R=st.vehicle_R, elastic=exact_mode, far_tol=model.tol,
-                                                 exact_pairs=True)
-            if polished[t].d[k] < best:
-                best, best_t = polished[t].d[k], t
+                if sec_j[k] >= 0 and exact_mode == "exact" and st.modal_amplitudes is not None:
+                    # two sectors: the banded bound first (no BVH refit of the deformed meshes)
+                    rb = distances_detailed(model, st.sector_R, st.sector_p, st.vehicle_p, st.vertex_displacement,
+                                            modal_amplitudes=st.modal_amplitudes, vehicle_R=st.vehicle_R,
+                                            elastic="bound", exact_pairs=True, only=(k,))
+                    if rb.d[k] >= best - d_tol:
+                        continue
+                make_exact(t, [k])
+            if samples[t].d[k] < best:
+                best, best_t = samples[t].d[k], t
         if np.isfinite(best):
             pmin[k], pmin_t[k] = max(best, pmin[k]), best_t
-    for t, res_t in polished.items():
-        samples[t] = res_t
     d = np.array([samples[t].d for t in times])
     ws = np.array([samples[t].witness_sector for t in times])
     wb = np.array([samples[t].witness_body for t in times])

@@ -385,13 +385,21 @@ def test_certified_check_of_a_vibrating_sector_finds_the_deepest_breathing_insta
     assert res.pair_lower_bound[0] <= res.pair_min[0] and not res.recontact
 
 
-def test_small_deflection_far_from_contact_uses_the_bound_as_margin(case):
+def test_small_deflection_far_from_contact_is_exact_and_the_margin_bounds_it(case):
+    # A uniform 10 mm inward breathing far from contact: 'auto' measures the deformed vertices (they
+    # cost no more than the margin), 'bound' subtracts the 10 mm margin from the rigid distance.
     model0, cg = _one_sector_model(case)
     modes = _breathing(model0.vertices[0], cg, lambda z: np.ones_like(z))
     model, _ = _one_sector_model(case, modes=modes)
-    r = distances_detailed(model, np.eye(3)[None], cg[None], np.zeros(3), modal_amplitudes=[[0.01]])
-    assert not r.exact[0] and r.margin[0] == pytest.approx(0.01)
-    assert r.d[0] >= model.refine_band
+    args = (model, np.eye(3)[None], cg[None], np.zeros(3))
+    r = distances_detailed(*args, modal_amplitudes=[[0.01]], far_tol=model.tol)
+    b = distances_detailed(*args, modal_amplitudes=[[0.01]], elastic="bound", far_tol=model.tol)
+    rigid = distances_detailed(*args, far_tol=model.tol)
+    assert r.exact[0] and r.margin[0] == 0.0 and r.d[0] >= model.refine_band
+    assert not b.exact[0] and b.margin[0] == pytest.approx(0.01)
+    assert b.d[0] == pytest.approx(rigid.d[0] - 0.01, abs=1e-9)
+    # the facets nearest the envelope move inward by ~10 mm (their corners' mean radial move)
+    assert b.d[0] <= r.d[0] == pytest.approx(rigid.d[0] - 0.01, abs=5e-4)
 
 
 def test_replaced_bvh_equals_a_fresh_bvh_of_the_deformed_sectors(profile):
@@ -409,6 +417,44 @@ def test_replaced_bvh_equals_a_fresh_bvh_of_the_deformed_sectors(profile):
     fresh = distances(ClearanceModel(("S1", "S2"), [v + du for v, du in zip(vs, u)], fs, [], 0.025), R, p,
                       np.zeros(3))[0]
     assert replaced[0] == pytest.approx(fresh[0], abs=1e-12)
+
+
+def test_banded_bound_is_a_tight_lower_bound_when_the_nose_vibrates(profile):
+    # Two neighbouring sectors moved out by 40 mm and pitched nose-out by 2 deg about the base centre
+    # (as after release: the base edges are the closest); the deformation grows with height to 60 mm
+    # at the tip (a vibrating nose), 1 mm at the base. Lower bound: min over band pairs of the rigid
+    # distance less the bands' largest displacements (a deformed band point lies within it).
+    import coal
+    from scipy.spatial.transform import Rotation
+    from plfsep_mb.clearance import banded_bound
+    vs, fs, cgs = [], [], []
+    for s in ("S1", "S2"):
+        v, f = sector_mesh(profile, SECTOR_SPANS[s], 12, 30)
+        cgs.append(v.mean(0))
+        vs.append(v - cgs[-1])
+        fs.append(f)
+    height = profile.height
+    rng = np.random.default_rng(2)
+    u = [(0.001 + 0.059 * ((v[:, 2] + c[2]) / height) ** 4)[:, None] * rng.uniform(-1, 1, v.shape)
+         for v, c in zip(vs, cgs)]
+    axes = [sector_axes(s) for s in ("S1", "S2")]
+    R = np.stack([Rotation.from_rotvec(math.radians(2.0) * ax[1]).as_matrix() for ax in axes])
+    p = np.stack([R[k] @ cgs[k] + 0.04 * axes[k][0] for k in range(2)])
+    model = ClearanceModel(("S1", "S2"), vs, fs, [], 0.025)
+    deformed = ClearanceModel(("S1", "S2"), [v + du for v, du in zip(vs, u)], fs, [], 0.025)
+    exact_def = distances(deformed, R, p, np.zeros(3))[0][0]
+    exact_rigid = distances(model, R, p, np.zeros(3))[0][0]
+    tf = [coal.Transform3s(R[k], p[k]) for k in range(2)]
+    lb, _, _, m = banded_bound(model, 0, 1, tf[0], tf[1], u[0], u[1])
+    global_lb = exact_rigid - sum(float(np.linalg.norm(x, axis=1).max()) for x in u)
+    assert global_lb < lb <= exact_def
+    assert exact_def - lb < 0.01 < exact_def - global_lb      # the base, not the nose, sets the margin
+    assert m < 0.01
+    # undeformed, it is the exact distance (min over the band pairs)
+    assert banded_bound(model, 0, 1, tf[0], tf[1], None, None)[0] == pytest.approx(exact_rigid, abs=1e-9)
+    # and it is what elastic='bound' reports for the pair
+    r = distances_detailed(model, R, p, np.zeros(3), u, elastic="bound", exact_pairs=True)
+    assert r.d[0] == pytest.approx(lb, abs=1e-12) and not r.exact[0]
 
 
 def test_modal_energy_envelope_bounds_a_damped_oscillator():
