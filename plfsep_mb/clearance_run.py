@@ -236,18 +236,30 @@ class ClearanceTracker:
         """Certified samples (own time axis) and the same resampled on the run's time axis."""
         t_run = np.asarray(self.rec.t)
         n = np.clip(np.searchsorted(res.times, t_run), 0, len(res.times) - 1)
+        # sector-sector samples above the refine band may be loose lower bounds (hulls, bands): the
+        # resampled history follows the accurate samples (sector-body ones are within far_tol), and
+        # the lower bounds where they are higher (past the last accurate sample)
+        two_sectors = np.array([p.other >= 0 for p in self.model.pairs])
+        loose = ~res.exact & two_sectors[None, :]
         d_run = np.stack([np.interp(t_run, res.times, res.d[:, k]) for k in range(res.d.shape[1])], axis=1)
+        for k in range(res.d.shape[1]):
+            good = ~loose[:, k]
+            if good.any():
+                d_run[:, k] = np.maximum(d_run[:, k], np.interp(t_run, res.times[good], res.d[good, k]))
         after_end = t_run > res.end_time
         d_run[after_end] = np.nan
         pairs = [f"{s}-{b}" for s, b in zip(res.pair_sector, res.pair_body)]
         return xr.Dataset(
             {
-                "clearance": (("time", "pair"), d_run, {"units": "m", "note": "certified samples interpolated"}),
+                "clearance": (("time", "pair"), d_run, {"units": "m", "note": "accurate certified samples "
+                              "interpolated (not the sector-sector lower bounds)"}),
                 "witness_sector": (("time", "pair", "xyz"), res.witness_sector[n], {"units": "m"}),
                 "witness_body": (("time", "pair", "xyz"), res.witness_body[n], {"units": "m"}),
                 "pair_sector": ("pair", list(res.pair_sector)),
                 "pair_body": ("pair", list(res.pair_body)),
                 "clearance_certified": (("clearance_time", "pair"), res.d, {"units": "m"}),
+                "clearance_lower_bound_only": (("clearance_time", "pair"), loose.astype(np.int8),
+                                               {"note": "1: the sample is a lower bound of the clearance"}),
                 "clearance_witness_sector": (("clearance_time", "pair", "xyz"), res.witness_sector, {"units": "m"}),
                 "clearance_witness_body": (("clearance_time", "pair", "xyz"), res.witness_body, {"units": "m"}),
                 "pair_min_m": ("pair", res.pair_min, {"units": "m"}),

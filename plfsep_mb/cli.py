@@ -123,19 +123,20 @@ def cmd_modes(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("modes"), set_: S
     c = resolve(case, set_)
     d = run_modes(c, out)
     el = d["elastic_frequencies_hz"]
-    console.print(f"{c.name}: {d['n_dof']} DOF, {len(el)} normal modes below {d['cutoff_hz']:.0f} Hz "
-                  f"+ {d['attachment_modes']} attachment modes; first elastic "
-                  + ", ".join(f"{f:.2f}" for f in el[:5]) + " Hz; "
-                  f"mass {d['mass_kg']:.1f} kg; {'cached' if d['cache_hit'] else 'built'} in {d['load_s']:.1f} s",
-                  highlight=False)
+    console.print(f"{c.name}: {d['n_dof']} DOF, {len(el)} normal modes below {d['cutoff_hz']:.0f} Hz + "
+                  f"{d['attachment_modes']} attachment modes; mass {d['mass_kg']:.1f} kg; "
+                  f"{'cached' if d['cache_hit'] else 'built'} in {d['load_s']:.1f} s", highlight=False)
+    console.print("first elastic modes: " + ", ".join(f"{f:.2f}" for f in el[:5]) + " Hz", highlight=False)
     ac = d.get("attachment_check")
     if ac:
         def pct(model, key):
-            return f"{100 * ac[model][key]['max']:.3g} %"
-        console.print("joint flexibility vs full FE (unit load at each joint node, worst node): "
-                      f"joint open - reduced {pct('reduced', 'free_deflection_error')}, normal modes "
-                      f"alone {pct('normal_only', 'free_deflection_error')}; riveted - opening "
-                      f"{pct('reduced', 'riveted_opening_error')} / "
+            v = 100 * ac[model][key]["max"]
+            return f"{v:.1e} %" if v < 0.01 else f"{v:.3g} %"
+        console.print("joint flexibility against the full FE, unit load at each joint node (worst node), "
+                      "reduced model / normal modes alone:", highlight=False)
+        console.print(f"  joint open:    deflection {pct('reduced', 'free_deflection_error')} / "
+                      f"{pct('normal_only', 'free_deflection_error')}", highlight=False)
+        console.print(f"  joint riveted: opening {pct('reduced', 'riveted_opening_error')} / "
                       f"{pct('normal_only', 'riveted_opening_error')}, peak rivet force "
                       f"{pct('reduced', 'riveted_peak_rivet_force_error')} / "
                       f"{pct('normal_only', 'riveted_peak_rivet_force_error')}", highlight=False)
