@@ -385,6 +385,44 @@ def test_certified_check_of_a_vibrating_sector_finds_the_deepest_breathing_insta
     assert res.pair_lower_bound[0] <= res.pair_min[0] and not res.recontact
 
 
+def _lifting_off_the_booster(case, height):
+    """S1 seated on the booster top (its base ring on the booster's top edge) and lifted straight up
+    by height(t) (m): the clearance is height(t) exactly. Returns (model, state_at)."""
+    env = envelope_from_case(case)
+    v, f = sector_mesh(profile_from_case(case), SECTOR_SPANS["S1"], 12, 30)
+    cg = v.mean(0)
+    model = ClearanceModel(("S1",), [v - cg], [f], [booster_body(env.booster_radius, env.booster_length)],
+                           case.vehicle.required_clearance)
+    return model, lambda t: State(np.eye(3)[None], (cg + [0.0, 0.0, height(t)])[None], np.zeros(3))
+
+
+@pytest.mark.parametrize("wiggle", [0.0004, 0.06])
+def test_an_attached_pair_is_watched_from_a_decrease_of_more_than_d_tol(case, wiggle):
+    # Lift-off at 0.5 m/s with a superposed oscillation h = 0.5 t + w (1 - cos(2 pi t / T)).
+    # w = 0.4 mm, T = 4 ms: the clearance dips by at most ~0.3 mm (< d_tol = 1 mm) on its way up: no
+    # approach, no watched min. w = 60 mm, T = 0.1 s: after arming (50 mm) it rises to 145.5 mm at
+    # t = 0.0521 s and comes back to a local min of 49.5 mm at t = 0.0979 s (h' = 0 where
+    # sin(2 pi t / T) = -0.5 T / (2 pi w)), which is the reported min.
+    period = 0.004 if wiggle < 0.001 else 0.1
+
+    def height(t):
+        return 0.5 * t + wiggle * (1.0 - math.cos(2.0 * math.pi * t / period))
+
+    model, state_at = _lifting_off_the_booster(case, height)
+    vmax = 0.5 + wiggle * 2.0 * math.pi / period
+    res = certify(model, state_at, 0.0, 0.2 if wiggle < 0.001 else 0.12, 1.01 * vmax, dt=0.01, d_tol=1e-3)
+    assert not res.recontact and res.armed_time[0] > 0.0
+    if wiggle < 0.001:
+        assert np.isnan(res.watch_time[0]) and np.isnan(res.pair_min[0])
+    else:
+        ts = np.linspace(0.06, 0.12, 60001)
+        h = np.array([height(t) for t in ts])
+        assert res.watch_time[0] < 0.0979
+        assert res.pair_min[0] == pytest.approx(h.min(), abs=1e-3)
+        assert res.pair_min_time[0] == pytest.approx(ts[np.argmin(h)], abs=2e-3)
+        assert res.pair_lower_bound[0] <= res.pair_min[0]
+
+
 def test_small_deflection_far_from_contact_is_exact_and_the_margin_bounds_it(case):
     # A uniform 10 mm inward breathing far from contact: 'auto' measures the deformed vertices (they
     # cost no more than the margin), 'bound' subtracts the 10 mm margin from the rigid distance.
