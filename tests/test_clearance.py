@@ -182,15 +182,21 @@ def test_payload_distance_is_bracketed_by_coal_on_inscribed_and_circumscribed_po
     assert d_in - d_out < 2e-4  # the bracket is tight, so the check has teeth
 
 
-def test_sector_sector_coal_matches_brute_force_triangle_pairs(profile):
-    # Two coarse neighbouring sectors pushed apart (in the refine band → exact BVH–BVH distance);
-    # brute force = min over triangle pairs of Ericson's triangle–triangle distance.
+def _two_sectors(profile, n_theta, n_s):
+    """Meshes of S1 and S2: body-frame vertices (origin at the vertex mean), faces, those means."""
     vs, fs, cgs = [], [], []
     for s in ("S1", "S2"):
-        v, f = sector_mesh(profile, SECTOR_SPANS[s], 3, 4)
+        v, f = sector_mesh(profile, SECTOR_SPANS[s], n_theta, n_s)
         cgs.append(v.mean(0))
         vs.append(v - cgs[-1])
         fs.append(f)
+    return vs, fs, cgs
+
+
+def test_sector_sector_coal_matches_brute_force_triangle_pairs(profile):
+    # Two coarse neighbouring sectors pushed apart (in the refine band → exact BVH–BVH distance);
+    # brute force = min over triangle pairs of Ericson's triangle–triangle distance.
+    vs, fs, cgs = _two_sectors(profile, 3, 4)
     model = ClearanceModel(("S1", "S2"), vs, fs, [], required_clearance=0.025)
     R = np.array([rot([0, 0, 1], 0.004), rot([1, 1, 0], -0.003)])
     p = np.array(cgs) + 0.02 * np.array([sector_axes("S1")[0], sector_axes("S2")[0]])
@@ -441,12 +447,7 @@ def test_small_deflection_far_from_contact_is_exact_and_the_margin_bounds_it(cas
 
 
 def test_replaced_bvh_equals_a_fresh_bvh_of_the_deformed_sectors(profile):
-    vs, fs, cgs = [], [], []
-    for s in ("S1", "S2"):
-        v, f = sector_mesh(profile, SECTOR_SPANS[s], 6, 10)
-        cgs.append(v.mean(0))
-        vs.append(v - cgs[-1])
-        fs.append(f)
+    vs, fs, cgs = _two_sectors(profile, 6, 10)
     rng = np.random.default_rng(6)
     u = [0.01 * rng.standard_normal(v.shape) for v in vs]
     p = np.array(cgs) + 0.03 * np.array([sector_axes("S1")[0], sector_axes("S2")[0]])
@@ -465,12 +466,7 @@ def test_banded_bound_is_a_tight_lower_bound_when_the_nose_vibrates(profile):
     import coal
     from scipy.spatial.transform import Rotation
     from plfsep_mb.clearance import banded_bound
-    vs, fs, cgs = [], [], []
-    for s in ("S1", "S2"):
-        v, f = sector_mesh(profile, SECTOR_SPANS[s], 12, 30)
-        cgs.append(v.mean(0))
-        vs.append(v - cgs[-1])
-        fs.append(f)
+    vs, fs, cgs = _two_sectors(profile, 12, 30)
     height = profile.height
     rng = np.random.default_rng(2)
     u = [(0.001 + 0.059 * ((v[:, 2] + c[2]) / height) ** 4)[:, None] * rng.uniform(-1, 1, v.shape)
