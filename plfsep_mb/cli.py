@@ -136,10 +136,13 @@ def cmd_modes(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("modes"), set_: S
                       "reduced model / normal modes alone:", highlight=False)
         console.print(f"  joint open:    deflection {pct('reduced', 'free_deflection_error')} / "
                       f"{pct('normal_only', 'free_deflection_error')}", highlight=False)
-        console.print(f"  joint riveted: opening {pct('reduced', 'riveted_opening_error')} / "
-                      f"{pct('normal_only', 'riveted_opening_error')}, peak rivet force "
-                      f"{pct('reduced', 'riveted_peak_rivet_force_error')} / "
-                      f"{pct('normal_only', 'riveted_peak_rivet_force_error')}", highlight=False)
+        if "riveted_opening_error" in ac["reduced"]:
+            console.print(f"  joint riveted: opening {pct('reduced', 'riveted_opening_error')} / "
+                          f"{pct('normal_only', 'riveted_opening_error')}, peak rivet force "
+                          f"{pct('reduced', 'riveted_peak_rivet_force_error')} / "
+                          f"{pct('normal_only', 'riveted_peak_rivet_force_error')}", highlight=False)
+        else:
+            console.print(f"  joint riveted: {ac['riveted']}", highlight=False)
     console.print(f"wrote {Path(out) / 'modes.json'} and {len(d['pngs'])} PNGs", highlight=False)
 
 

@@ -170,6 +170,20 @@ def test_stored_joint_flexibility_is_the_full_fe_solution(fe, mm):
     assert np.linalg.eigvalsh(G - Gn).min() > -1e-9 * scale
 
 
+def test_attachment_check_of_unpaired_edges_keeps_the_open_joint_part(mm):
+    # An external model whose two edges' joint nodes are not at the same heights cannot be paired
+    # across a joint: the riveted part is left out with the reason, the open-joint part stays.
+    import dataclasses
+    from plfsep_mb.structure.flexibility import attachment_check
+    rivets = np.linspace(0.0, mm.joint_s[0][-1], 200)
+    both = attachment_check(mm, rivets, 2.75e7)
+    shifted = dataclasses.replace(mm, joint_s=(mm.joint_s[0], mm.joint_s[1] + 0.01))
+    one = attachment_check(shifted, rivets, 2.75e7)
+    assert "riveted_opening_error" in both["normal_only"] and "not evaluated" in one["riveted"]
+    assert "riveted_opening_error" not in one["reduced"]
+    assert one["reduced"]["free_deflection_error"]["max"] < 1e-6
+
+
 def test_riveted_response_of_uncoupled_nodes():
     # Rivets at the joint nodes (the spline is then the identity) and a diagonal flexibility g:
     # the unit force at a node is shared between the structure (flexibility g) and its rivet

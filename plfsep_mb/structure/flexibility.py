@@ -63,35 +63,35 @@ def attachment_check(mm: ModalModel, rivet_s, rivet_stiffness) -> dict | None:
     """Both configurations (see the module docstring) for the reduced model and for the normal
     modes alone; each error as its median and maximum over the loaded joint nodes (fractions).
     ``rivet_s`` (m) rivet arc lengths from the base, ``rivet_stiffness`` (N/m) per rivet.
-    None for a model built without attachment modes."""
+    None for a model built without attachment modes. The riveted configuration needs the two
+    edges' joint nodes at the same arc lengths (an external model may not have them): without,
+    its entries are left out and ``riveted`` says why."""
     G = np.asarray(mm.joint_flexibility)
     if G.size == 0:
         return None
     n0 = len(mm.joint_s[0])
-    if not np.allclose(mm.joint_s[0], mm.joint_s[1]):
-        raise ValueError("attachment check: the two edges' joint nodes are not at the same "
-                         "arc lengths, so they cannot be paired across a joint")
+    paired = len(mm.joint_s[1]) == n0 and np.allclose(mm.joint_s[0], mm.joint_s[1])
     models = {"reduced": reduced_joint_flexibility(mm),
               "normal_only": np.asarray(mm.joint_flexibility_normal)}
 
     def pair(g):
         return g[n0:, n0:] + g[:n0, :n0]
 
-    s = np.asarray(mm.joint_s[0])
-    d_ref, r_ref = riveted_response(pair(G), s, rivet_s, rivet_stiffness)
-    peak_ref = np.abs(r_ref).max(axis=0)
     out = {"rivet_stiffness_N_per_m": float(rivet_stiffness), "rivets": int(len(rivet_s)),
-           "loaded_nodes": int(len(G))}
+           "loaded_nodes": int(len(G)),
+           "riveted": "edge 1 of a sector against edge 0 of the next" if paired else
+           "not evaluated: the two edges' joint nodes are not at the same arc lengths"}
+    if paired:
+        s = np.asarray(mm.joint_s[0])
+        d_ref, r_ref = riveted_response(pair(G), s, rivet_s, rivet_stiffness)
+        peak_ref = np.abs(r_ref).max(axis=0)
     for name, g in models.items():
-        free = _column_errors(g, G)
-        d, r = riveted_response(pair(g), s, rivet_s, rivet_stiffness)
-        opening = _column_errors(d, d_ref)
-        peak = np.abs(np.abs(r).max(axis=0) - peak_ref) / peak_ref
-        out[name] = {
-            "free_deflection_error": _stats(free),
-            "riveted_opening_error": _stats(opening),
-            "riveted_peak_rivet_force_error": _stats(peak),
-        }
+        out[name] = {"free_deflection_error": _stats(_column_errors(g, G))}
+        if paired:
+            d, r = riveted_response(pair(g), s, rivet_s, rivet_stiffness)
+            out[name]["riveted_opening_error"] = _stats(_column_errors(d, d_ref))
+            out[name]["riveted_peak_rivet_force_error"] = _stats(
+                np.abs(np.abs(r).max(axis=0) - peak_ref) / peak_ref)
     return out
 
 
