@@ -474,8 +474,10 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
     (as cheap as the rigid ones once u is known); sector–sector pairs by a lower bound while it is at
     or above the refine band — the convex hulls, then the banded bound (rigid bands less the largest
     displacement in each band) — and from the deformed meshes (BVH refit) below it. 'exact': deformed
-    geometry for every pair; 'bound': margins only (sector–body: rigid distance less max |u|,
-    sector–sector: the banded bound); 'off': flexibility ignored.
+    geometry wherever a distance is computed (like 'auto': sector–sector pairs above the band still
+    get the bounds unless exact_pairs); 'bound': margins only (sector–body: rigid distance less
+    max |u|, sector–sector: the banded bound; explicit vertex_displacement is still used as given
+    for sector–body pairs); 'off': flexibility ignored.
     far_tol (m) overrides model.far_tol, the accuracy of sector–body distances above the band.
     exact_pairs: sector–sector distances below every bound, i.e. from the (deformed) meshes unless
     elastic = 'bound'. only: indices of the pairs to evaluate (the others are NaN, not exact).
@@ -561,7 +563,7 @@ def _sector_sector(model, i, j, sector_R, sector_p, disp, band, elastic):
         # adjacent sectors' hulls overlap, and a BVH refit of the deformed meshes costs several times
         # the banded bound (the vibrating nose does not widen the margin at the base)
         d_b, w_i, w_j, m = banded_bound(model, i, j, tf_i, tf_j, disp[i], disp[j],
-                                        stop=math.inf if elastic == "bound" else band)
+                                        stop=-math.inf if elastic == "bound" else band)
         if elastic == "bound" or d_b >= band:
             return d_b, w_i, w_j, not flexible, m
     res.clear()
@@ -569,12 +571,13 @@ def _sector_sector(model, i, j, sector_R, sector_p, disp, band, elastic):
     return dist, np.array(res.getNearestPoint1()), np.array(res.getNearestPoint2()), True, 0.0
 
 
-def banded_bound(model, i, j, tf_i, tf_j, u_i, u_j, stop=math.inf):
+def banded_bound(model, i, j, tf_i, tf_j, u_i, u_j, stop=-math.inf):
     """Lower bound (m) of the distance between deformed sectors i and j: min over pairs of meridional
     bands (a, b) of  dist(rigid band a, rigid band b) - m_a - m_b,  m = the largest vertex displacement
     in the band (a deformed band point lies within it of the rigid band). Band pairs are taken in
     increasing order of their convex-hull bound, and the search ends when the next hull bound is above
-    the best value so far, or the best value is below ``stop`` (the caller needs no more).
+    the best value so far (then the best is the bound), or as soon as the best value is below ``stop``
+    (then it is only known that the bound is below ``stop``: the caller needs no more).
     Returns (bound, witness on i, witness on j (world, rigid), margin of the minimising band pair)."""
     coal = model._coal
     req = coal.DistanceRequest()
@@ -683,12 +686,15 @@ class CertifiedClearance:
 
     Per pair: armed_time, the first sample with d ≥ arm_factor × required (a pair in contact at t0 — a sector
     against its neighbours or the booster it sits on — is attached, not in recontact); watch_time,
-    the start of the min statistics (t0 for a pair clear at t0; for an attached pair the first
-    sample at which its clearance, exactly evaluated, is more than d_tol below its largest value
-    since arming: the separation itself is not the min clearance, nor are wiggles within d_tol; NaN
-    if it never comes closer before it retires); pair_min / pair_min_time, the smallest sampled
+    the start of the min statistics (t0 for a pair clear at t0; for an attached pair the sample
+    before the first one whose clearance, exactly evaluated, is more than d_tol below the running
+    peak of the samples as first evaluated since arming — those are lower bounds, so the dip is
+    real, but an approach smaller than their slack above the refine band can go unwatched: the
+    separation itself is not the min clearance, nor are wiggles within d_tol; NaN if it never comes
+    closer before it retires); pair_min / pair_min_time, the smallest sampled
     clearance while watched; pair_lower_bound, its certified lower bound over the watched span
-    (pair_min - pair_lower_bound ≤ d_tol + tol unless stopped by t_tol); recontact: some time after
+    (pair_min - pair_lower_bound ≤ 2 d_tol + tol unless stopped by t_tol: the bisection leaves d_tol,
+    the exact polish of the sampled min another d_tol); recontact: some time after
     arming with clearance < required is not excluded; pair_recontact_time: a certified lower bound
     of the first such time (within t_tol of it when the contact is confirmed); pair_confirmed: a
     sample is below the required clearance (exact geometry), not only "not excluded".
@@ -848,7 +854,7 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
         v = np.broadcast_to(np.asarray(v, dtype=float), (ns,))
         return np.where(sec_j >= 0, v[sec_i] + v[np.maximum(sec_j, 0)], v[sec_i])
 
-    armed = np.full(npairs, np.nan)     # first sample with d ≥ required: recontact counted from here
+    armed = np.full(npairs, np.nan)     # first sample with d ≥ arm: recontact counted from here
     watch = np.full(npairs, np.nan)     # start of the min statistics (see below)
     runmax = np.full(npairs, -np.inf)   # largest clearance of an armed pair not yet watched
     retired = np.full(npairs, np.nan)

@@ -236,23 +236,25 @@ class ClearanceTracker:
         """Certified samples (own time axis) and the same resampled on the run's time axis."""
         t_run = np.asarray(self.rec.t)
         n = np.clip(np.searchsorted(res.times, t_run), 0, len(res.times) - 1)
-        # sector-sector samples above the refine band may be loose lower bounds (hulls, bands): the
-        # resampled history follows the accurate samples (sector-body ones are within far_tol), and
-        # the lower bounds where they are higher (past the last accurate sample)
+        # sector-sector samples above the refine band may be loose lower bounds (hulls, bands):
+        # "clearance" interpolates every certified sample, "clearance_accurate" only where both
+        # neighbouring samples are accurate (sector-body ones are within far_tol), NaN elsewhere
         two_sectors = np.array([p.other >= 0 for p in self.model.pairs])
         loose = ~res.exact & two_sectors[None, :]
         d_run = np.stack([np.interp(t_run, res.times, res.d[:, k]) for k in range(res.d.shape[1])], axis=1)
-        for k in range(res.d.shape[1]):
-            good = ~loose[:, k]
-            if good.any():
-                d_run[:, k] = np.maximum(d_run[:, k], np.interp(t_run, res.times[good], res.d[good, k]))
+        i0 = np.clip(np.searchsorted(res.times, t_run, side="right") - 1, 0, len(res.times) - 1)
+        i1 = np.minimum(i0 + 1, len(res.times) - 1)
+        d_acc = np.where(loose[i0] | loose[i1], np.nan, d_run)
         after_end = t_run > res.end_time
         d_run[after_end] = np.nan
+        d_acc[after_end] = np.nan
         pairs = [f"{s}-{b}" for s, b in zip(res.pair_sector, res.pair_body)]
         return xr.Dataset(
             {
-                "clearance": (("time", "pair"), d_run, {"units": "m", "note": "accurate certified samples "
-                              "interpolated (not the sector-sector lower bounds)"}),
+                "clearance": (("time", "pair"), d_run, {"units": "m", "note": "certified samples interpolated; "
+                              "sector-sector samples above the refine band may be lower bounds"}),
+                "clearance_accurate": (("time", "pair"), d_acc, {"units": "m", "note": "clearance where both "
+                                       "neighbouring samples are accurate, else NaN"}),
                 "witness_sector": (("time", "pair", "xyz"), res.witness_sector[n], {"units": "m"}),
                 "witness_body": (("time", "pair", "xyz"), res.witness_body[n], {"units": "m"}),
                 "pair_sector": ("pair", list(res.pair_sector)),

@@ -128,7 +128,7 @@ def fig_energy(ds, summary):
 
 def fig_clearance(ds, summary):
     """Signed minimum distance (m) vs time (s) for each sector/body pair with the required clearance:
-    the whole run above, the close-approach range (mm) below."""
+    the whole run above, the close-approach range (mm) below; lower-bound stretches drawn faint."""
     import matplotlib.pyplot as plt
 
     t = ds["time"].values
@@ -144,8 +144,15 @@ def fig_clearance(ds, summary):
         body = str(body_of[k]) if body_of[k] is not None else ""
         ls = styles.setdefault(body, ["-", "--", ":", "-."][len(styles) % 4])
         color = _color(str(sec_of[k])) if sec_of[k] is not None else None
-        a1.plot(t, c.values[:, k], ls=ls, color=color, label=name)
-        a2.plot(t, 1e3 * c.values[:, k], ls=ls, color=color, label=name)
+        if "clearance_accurate" in ds:
+            # the lower bounds faint, the accurate history drawn over them
+            acc = ds["clearance_accurate"].values[:, k]
+            for ax, f in ((a1, 1.0), (a2, 1e3)):
+                ax.plot(t, f * c.values[:, k], ls=ls, color=color, lw=0.8, alpha=0.3)
+                ax.plot(t, f * acc, ls=ls, color=color, label=name)
+        else:
+            a1.plot(t, c.values[:, k], ls=ls, color=color, label=name)
+            a2.plot(t, 1e3 * c.values[:, k], ls=ls, color=color, label=name)
     if required is not None:
         a1.axhline(required, color="k", lw=1.2, label=f"required {required * 1e3:.0f} mm")
         a2.axhline(1e3 * required, color="k", lw=1.2, label=f"required {required * 1e3:.0f} mm")

@@ -491,6 +491,27 @@ def test_banded_bound_is_a_tight_lower_bound_when_the_nose_vibrates(profile):
     assert r.d[0] == pytest.approx(lb, abs=1e-12) and not r.exact[0]
 
 
+@pytest.mark.parametrize("scale_r, dz", [(0.95, 0.0), (0.9, 0.2), (0.97, -0.3)])
+def test_banded_bound_of_nested_sectors_is_the_min_over_all_band_pairs(profile, scale_r, dz):
+    # A sector and a radially shrunk copy nested inside it (concave pair: the band pair with the
+    # smallest hull bound is not the closest one). Rigid, the banded bound must equal the exact BVH
+    # distance (min over all band pairs), and elastic='bound' must never exceed it.
+    import coal
+    from plfsep_mb.clearance import banded_bound
+    v, f = sector_mesh(profile, SECTOR_SPANS["S1"], 12, 30)
+    w = v.copy()
+    w[:, :2] *= scale_r
+    w[:, 2] += dz
+    cgs = [v.mean(0), w.mean(0)]
+    model = ClearanceModel(("A", "B"), [v - cgs[0], w - cgs[1]], [f, f], [], 0.025)
+    R, p = np.stack([np.eye(3)] * 2), np.stack(cgs)
+    tf = [coal.Transform3s(R[k], p[k]) for k in range(2)]
+    exact = distances(model, R, p, np.zeros(3), exact_pairs=True)[0][0]
+    assert banded_bound(model, 0, 1, tf[0], tf[1], None, None)[0] == pytest.approx(exact, abs=1e-9)
+    r = distances_detailed(model, R, p, np.zeros(3), elastic="bound", exact_pairs=True)
+    assert r.d[0] <= exact + 1e-9
+
+
 def test_modal_energy_envelope_bounds_a_damped_oscillator():
     # q(t) = e^{-ζΩt}(q0 cos Ωd t + (q̇0 + ζΩ q0)/Ωd sin Ωd t), Ωd = Ω√(1-ζ²) (damped free vibration)
     W, z, q0, v0 = 2 * math.pi * 40, 0.02, 0.003, -1.1

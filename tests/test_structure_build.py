@@ -87,6 +87,7 @@ def test_attachment_modes_resolve_the_riveted_joint(case, mm):
         assert red[key]["max"] < 0.01, key
     assert nm["riveted_opening_error"]["median"] > 0.1
     assert nm["riveted_peak_rivet_force_error"]["median"] > 0.1
+    assert nm["riveted_peak_rivet_force_ratio_median"] < 0.9        # too low: the load spreads wider
     assert nm["free_deflection_error"]["max"] > 1e3 * red["free_deflection_error"]["max"]
 
 

@@ -25,6 +25,12 @@ Two configurations:
   stations, S the joint-node -> rivet cubic spline of the time loop). The rivet forces are
   ``k S delta``. Errors of the opening and of the peak rivet force.
 
+Simplifications of the riveted check: only the loaded joint is closed (the sector's other edge is
+left free, and the coupling G_01 between its two edges does not enter), and the neighbour is the
+same model. The reduced model's errors are zero by construction — residual-flexibility attachment
+modes reproduce the static flexibility exactly for loads at the joint DOFs — so its column checks
+the reduction (Eqs 11-14); the normal-modes-alone column is the measurement.
+
 In the free configuration the deflection is dominated by the bending of the whole sector, which
 the low modes carry; riveted, the rivets (stiffer than that bending) carry the load, and the
 distribution among them follows the local flexibility at the joint, which only the attachment
@@ -90,8 +96,9 @@ def attachment_check(mm: ModalModel, rivet_s, rivet_stiffness) -> dict | None:
         if paired:
             d, r = riveted_response(pair(g), s, rivet_s, rivet_stiffness)
             out[name]["riveted_opening_error"] = _stats(_column_errors(d, d_ref))
-            out[name]["riveted_peak_rivet_force_error"] = _stats(
-                np.abs(np.abs(r).max(axis=0) - peak_ref) / peak_ref)
+            ratio = np.abs(r).max(axis=0) / peak_ref
+            out[name]["riveted_peak_rivet_force_error"] = _stats(np.abs(ratio - 1.0))
+            out[name]["riveted_peak_rivet_force_ratio_median"] = float(np.median(ratio))
     return out
 
 
