@@ -824,6 +824,10 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
     first: dict[float, np.ndarray] = {}     # d as first evaluated (before any exact replacement)
     states: dict[float, State] = {}
 
+    def distances_at(st: State, **kw) -> PairDistances:
+        return distances_detailed(model, st.sector_R, st.sector_p, st.vehicle_p, st.vertex_displacement,
+                                  modal_amplitudes=st.modal_amplitudes, vehicle_R=st.vehicle_R, **kw)
+
     def evaluate(t: float) -> PairDistances:
         if t not in samples:
             if len(samples) >= max_evaluations:
@@ -831,9 +835,7 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
                                    "(speed bound too loose or dt too long?)")
             st = state_at(t)
             states[t] = st
-            samples[t] = distances_detailed(model, st.sector_R, st.sector_p, st.vehicle_p, st.vertex_displacement,
-                                            modal_amplitudes=st.modal_amplitudes, vehicle_R=st.vehicle_R,
-                                            elastic=elastic)
+            samples[t] = distances_at(st, elastic=elastic)
             first[t] = samples[t].d.copy()
         return samples[t]
 
@@ -842,9 +844,7 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
     def make_exact(t: float, ks) -> PairDistances:
         """Replace the sample at t of the pairs ks by exact values (deformed geometry, model tol)."""
         st = states[t]
-        r = distances_detailed(model, st.sector_R, st.sector_p, st.vehicle_p, st.vertex_displacement,
-                               modal_amplitudes=st.modal_amplitudes, vehicle_R=st.vehicle_R, elastic=exact_mode,
-                               far_tol=model.tol, exact_pairs=True, only=ks)
+        r = distances_at(st, elastic=exact_mode, far_tol=model.tol, exact_pairs=True, only=ks)
         for name, arr in zip(PairDistances._fields, samples[t]):
             arr[ks] = getattr(r, name)[ks]
         return samples[t]
@@ -991,9 +991,7 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
                 st = states[t]
                 if sec_j[k] >= 0 and exact_mode == "exact" and st.modal_amplitudes is not None:
                     # two sectors: the banded bound first (no BVH refit of the deformed meshes)
-                    rb = distances_detailed(model, st.sector_R, st.sector_p, st.vehicle_p, st.vertex_displacement,
-                                            modal_amplitudes=st.modal_amplitudes, vehicle_R=st.vehicle_R,
-                                            elastic="bound", exact_pairs=True, only=(k,))
+                    rb = distances_at(st, elastic="bound", exact_pairs=True, only=(k,))
                     if rb.d[k] >= best - d_tol:
                         continue
                 make_exact(t, [k])
