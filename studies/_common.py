@@ -38,6 +38,16 @@ def run_into(folder: Path, case_name: str, overrides=(), label: str | None = Non
     return run_case(case, run, **kw).summary
 
 
+def save_figure(fig, path: Path, title: str) -> None:
+    """Title, tight layout and a 120-dpi PNG at path; the figure is closed."""
+    import matplotlib.pyplot as plt
+
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def markdown_table(header: list[str], rows: list[list]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]

@@ -20,7 +20,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from _common import markdown_table, out_dir, rivet_needs, run_into  # noqa: E402
+from _common import markdown_table, out_dir, rivet_needs, run_into, save_figure  # noqa: E402
 
 from plfsep_mb.case import load_case  # noqa: E402
 from plfsep_mb.geometry import profile_from_case  # noqa: E402
@@ -75,9 +75,7 @@ def main(argv: list[str]) -> int:
     for a in ax:
         a.set_xlabel("fairing length (ft)")
         a.grid(alpha=0.3)
-    fig.suptitle("Fleet study (flight environment, 1.5 g0)")
-    fig.tight_layout()
-    fig.savefig(folder / "fleet.png", dpi=120)
+    save_figure(fig, folder / "fleet.png", "Fleet study (flight environment, 1.5 g0)")
     print(f"wrote {folder / 'fleet.md'}, fleet.json, fleet.png")
     return 0
 

@@ -17,7 +17,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from _common import markdown_table, out_dir, run_into  # noqa: E402
+from _common import markdown_table, out_dir, run_into, save_figure  # noqa: E402
 
 TEST = {"titan4-flight": (5.64, 19.00), "titan4-force-margin": (None, None)}       # paper Table 1
 PAPER = {"titan4-flight": (5.49, 18.30), "titan4-force-margin": (None, None)}      # held out in this copy
@@ -61,9 +61,7 @@ def main(argv: list[str]) -> int:
         ax.set_ylabel(unit)
         ax.grid(axis="y", alpha=0.3)
     axes[0].legend(fontsize=8)
-    fig.suptitle("Table 1: separation rates, AEDC tests vs model")
-    fig.tight_layout()
-    fig.savefig(folder / "table1.png", dpi=120)
+    save_figure(fig, folder / "table1.png", "Table 1: separation rates, AEDC tests vs model")
     print(f"wrote {folder / 'table1.md'} and {folder / 'table1.png'}")
     return 0
 
