@@ -1,4 +1,4 @@
-"""Benchmark of the clearance kernels (plfsep_mb.clearance) on the default case `titan4-flight`.
+"""Benchmark of the clearance kernels (plfsep_mb.clearance.certify) on the default case `titan4-flight`.
 
 Measures (wall time, this machine):
   1. one distances() call (all 9 pairs) at a few instants of a plausible free flight;
@@ -18,9 +18,9 @@ import time
 
 import numpy as np
 
-from plfsep_mb.case import load_case
-from plfsep_mb.clearance import ClearanceModel, State, certify, distances, point_speed_bound, sector_meshes_from_case
-from plfsep_mb.geometry import SECTORS, sector_axes
+from plfsep_mb.inputs.case import load_case
+from plfsep_mb.clearance.certify import ClearanceModel, State, certify, distances, point_speed_bound, sector_meshes_from_case
+from plfsep_mb.physics.geometry import SECTORS, sector_axes
 
 G0 = 9.80665
 

@@ -17,9 +17,9 @@ import time
 
 import numpy as np
 
-from plfsep_mb.case import load_case
-from plfsep_mb.gas import network as nw
-from plfsep_mb.gas.params import setup_from_case
+from plfsep_mb.inputs.case import load_case
+from plfsep_mb.physics.gas import network as nw
+from plfsep_mb.physics.gas.params import setup_from_case
 
 
 def _run(model, t_end, dt, rate):

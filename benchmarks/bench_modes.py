@@ -20,8 +20,8 @@ def main(argv):
     case_name = argv[0] if argv and not argv[0].startswith("--") else "titan4-flight"
     sets = [argv[i + 1] for i, a in enumerate(argv) if a == "--set"]
     os.environ["PLFSEP_CACHE"] = tempfile.mkdtemp(prefix="plfsep_bench_")
-    from plfsep_mb.case import load_case
-    from plfsep_mb.structure.build import modal_model_and_hit
+    from plfsep_mb.inputs.case import load_case
+    from plfsep_mb.physics.structure.build import modal_model_and_hit
 
     case = load_case(case_name, overrides=tuple(sets))
     t0 = time.perf_counter()

@@ -11,10 +11,10 @@ import pstats
 import sys
 import time
 
-from plfsep_mb.case import load_case
-from plfsep_mb.runner import run_case
-from plfsep_mb.simulate import build_coupled, run_push
-from plfsep_mb.structure.build import modal_model_and_hit
+from plfsep_mb.inputs.case import load_case
+from plfsep_mb.run.runner import run_case
+from plfsep_mb.run.simulate import build_coupled, run_push
+from plfsep_mb.physics.structure.build import modal_model_and_hit
 
 PARTS = {
     "gas network": "network.py:.*\\(step\\)",

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from plfsep_mb.case import builtin_cases, load_case
-from plfsep_mb.simulate import Recorder, build_coupled, run_push, sector_rates
+from plfsep_mb.inputs.case import builtin_cases, load_case
+from plfsep_mb.run.simulate import Recorder, build_coupled, run_push, sector_rates
 
 
 def record(name: str) -> dict:

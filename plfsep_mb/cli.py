@@ -16,7 +16,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from plfsep_mb.case import Case, CaseError, builtin_descriptions, case_to_dict, field_units, load_case
+from plfsep_mb.inputs.case import Case, CaseError, builtin_descriptions, case_to_dict, field_units, load_case
 
 DEFAULT_CASE = "titan4-flight"
 
@@ -49,7 +49,7 @@ def cmd_cases() -> None:
 def cmd_check(case: CaseArg = DEFAULT_CASE, set_: SetOpt = None,
               as_json: Annotated[bool, typer.Option("--json", help="print the resolved case as JSON")] = False) -> None:
     """Validate a case; print it resolved in SI with derived quantities."""
-    from plfsep_mb.describe import derived_quantities
+    from plfsep_mb.outputs.describe import derived_quantities
 
     c = resolve(case, set_)
     if as_json:
@@ -107,7 +107,7 @@ def _print_case(c: Case) -> None:
 @app.command("geometry")
 def cmd_geometry(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("geometry"), set_: SetOpt = None) -> None:
     """Write sector meshes (GLB, STL) and joint lines/stations (JSON)."""
-    from plfsep_mb.geometry_export import write_geometry
+    from plfsep_mb.outputs.geometry_export import write_geometry
 
     c = resolve(case, set_)
     files = write_geometry(c, out)
@@ -118,7 +118,7 @@ def cmd_geometry(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("geometry"), s
 @app.command("modes")
 def cmd_modes(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("modes"), set_: SetOpt = None) -> None:
     """Sector modal model (normal + attachment modes): modes.json and mode-shape PNGs."""
-    from plfsep_mb.structure.report import run_modes
+    from plfsep_mb.physics.structure.report import run_modes
 
     c = resolve(case, set_)
     d = run_modes(c, out)
@@ -154,7 +154,7 @@ def cmd_run(case: CaseArg = DEFAULT_CASE,
     """Run the coupled separation simulation; write summary.json, timeseries.nc, replay.html, plots/."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from plfsep_mb.runner import run_case
+    from plfsep_mb.run.runner import run_case
 
     c = resolve(case, set_)
     out = out or Path("runs") / c.name
@@ -171,7 +171,7 @@ def cmd_run(case: CaseArg = DEFAULT_CASE,
     outputs = [out / "summary.json", out / "timeseries.nc"]
     if not no_replay:
         outputs += _build_views(out)
-    from plfsep_mb.report import show_summary
+    from plfsep_mb.outputs.report import show_summary
 
     show_summary(out, console=console)
     for f in outputs:
@@ -182,11 +182,11 @@ def _build_views(run_dir: Path) -> list[Path]:
     """replay.html and plots/ from a saved run (when those modules are available)."""
     written: list[Path] = []
     try:
-        from plfsep_mb.replay import build_replay
+        from plfsep_mb.outputs.replay import build_replay
     except ImportError:
         build_replay = None
     try:
-        from plfsep_mb.plots import make_plots
+        from plfsep_mb.outputs.plots import make_plots
     except ImportError:
         make_plots = None
     if build_replay is not None:
@@ -201,8 +201,8 @@ def cmd_gas(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("runs/gas"), set_: 
             opening: Annotated[str, typer.Option("--opening", help="'blocked' (rails held) or an opening "
                                                  "history CSV (format: plfsep_mb/gas/run.py)")] = "blocked") -> None:
     """Gas network alone (issue 3): blocked-joint bench test or a prescribed opening history."""
-    from plfsep_mb.gas.network import GasNetworkError
-    from plfsep_mb.gas.run import GasInputError, run_gas
+    from plfsep_mb.physics.gas.network import GasNetworkError
+    from plfsep_mb.physics.gas.run import GasInputError, run_gas
 
     c = resolve(case, set_)
     try:
@@ -223,8 +223,8 @@ RunDirArg = Annotated[Path, typer.Argument(help="a saved run directory (summary.
 @app.command("replay")
 def cmd_replay(run_dir: RunDirArg) -> None:
     """Rebuild replay.html and plots/ of a saved run directory (no re-simulation)."""
-    from plfsep_mb.plots import make_plots
-    from plfsep_mb.replay import RunDataError, build_replay
+    from plfsep_mb.outputs.plots import make_plots
+    from plfsep_mb.outputs.replay import RunDataError, build_replay
 
     try:
         files = [build_replay(run_dir)] + make_plots(run_dir)
@@ -237,8 +237,8 @@ def cmd_replay(run_dir: RunDirArg) -> None:
 @app.command("show")
 def cmd_show(run_dir: RunDirArg) -> None:
     """Print a saved run's summary as tables."""
-    from plfsep_mb.replay import RunDataError
-    from plfsep_mb.report import show_summary
+    from plfsep_mb.outputs.replay import RunDataError
+    from plfsep_mb.outputs.report import show_summary
 
     try:
         show_summary(run_dir, console)
@@ -246,7 +246,7 @@ def cmd_show(run_dir: RunDirArg) -> None:
         raise UsageError(str(exc)) from None
 
 
-from plfsep_mb.study import study_app  # noqa: E402  (issue 9: `plfsep study montecarlo ...`)
+from plfsep_mb.studies.montecarlo import study_app  # noqa: E402  (issue 9: `plfsep study montecarlo ...`)
 
 app.add_typer(study_app, name="study")
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from plfsep_mb.case import load_case
-from plfsep_mb.runner import run_case
+from plfsep_mb.inputs.case import load_case
+from plfsep_mb.run.runner import run_case
 
 STUDIES_OUT = Path(__file__).resolve().parent / "out"
 
@@ -57,9 +57,9 @@ def markdown_table(header: list[str], rows: list[list]) -> str:
 def rivet_needs(case) -> tuple[float, float]:
     """(energy J to shear every rivet of the three joints, peak shear force N of one joint's rivets)
     from the rivet curve: rivets × area under the curve, rivets × peak force."""
-    from plfsep_mb.case import rivet_curve_path
-    from plfsep_mb.geometry import profile_from_case, rivet_positions
-    from plfsep_mb.joint.rivets import load_rivet_curve
+    from plfsep_mb.inputs.case import rivet_curve_path
+    from plfsep_mb.physics.geometry import profile_from_case, rivet_positions
+    from plfsep_mb.physics.joint.rivets import load_rivet_curve
 
     curve = load_rivet_curve(rivet_curve_path(case.joint.rivets.curve))
     n = len(rivet_positions(profile_from_case(case), case.joint.rivets.pitch))

@@ -20,12 +20,12 @@ import numpy as np
 
 from _common import markdown_table, out_dir
 
-from plfsep_mb.case import load_case
-from plfsep_mb.simulate import build_coupled, run_push, sector_rates
-from plfsep_mb.structure.build import fe_params_from_case, modal_model_and_hit
-from plfsep_mb.structure.fe import build_sector_fe
-from plfsep_mb.structure.modes import modal_model
-from plfsep_mb.structure.report import case_attachment_check
+from plfsep_mb.inputs.case import load_case
+from plfsep_mb.run.simulate import build_coupled, run_push, sector_rates
+from plfsep_mb.physics.structure.build import fe_params_from_case, modal_model_and_hit
+from plfsep_mb.physics.structure.fe import build_sector_fe
+from plfsep_mb.physics.structure.modes import modal_model
+from plfsep_mb.physics.structure.report import case_attachment_check
 
 CASES = ("titan4-flight", "titan4-force-margin")
 

@@ -5,7 +5,7 @@
 
 Prints the sensitivity of velocity and pitch rate to each calibrated parameter and to the other
 uncertain parameters (elasticities d ln y / d ln x by central differences), runs a bounded
-least-squares fit of the calibrated parameters (plfsep_mb.calibration.PARAMETERS) from their
+least-squares fit of the calibrated parameters (plfsep_mb.studies.calibration.PARAMETERS) from their
 priors, checks the c.g. stays within its range, and writes calibration.json into DIR (default
 studies/out/calibration). The values it finds are the ones written, with their provenance, into
 assets/cases/titan4-flight.toml.
@@ -22,11 +22,11 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from plfsep_mb.calibration import (CG_FRACTION_RANGE, PARAMETERS, TARGET_CG_VELOCITY_M_S,
+from plfsep_mb.studies.calibration import (CG_FRACTION_RANGE, PARAMETERS, TARGET_CG_VELOCITY_M_S,
                                    TARGET_PITCH_RATE_DEG_S, overrides, residuals)
-from plfsep_mb.case import load_case
-from plfsep_mb.geometry import sector_mass_properties
-from plfsep_mb.runner import run_case
+from plfsep_mb.inputs.case import load_case
+from plfsep_mb.physics.geometry import sector_mass_properties
+from plfsep_mb.run.runner import run_case
 
 #: other uncertain inputs whose sensitivity is reported (not calibrated)
 OTHER = (

@@ -22,8 +22,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from _common import markdown_table, out_dir, rivet_needs, run_into, save_figure  # noqa: E402
 
-from plfsep_mb.case import load_case  # noqa: E402
-from plfsep_mb.geometry import profile_from_case  # noqa: E402
+from plfsep_mb.inputs.case import load_case  # noqa: E402
+from plfsep_mb.physics.geometry import profile_from_case  # noqa: E402
 
 LENGTHS_FT = (56, 66, 76, 86)
 BASE = "titan4-flight-env"

@@ -20,8 +20,8 @@ import xarray as xr
 
 from _common import markdown_table, out_dir, rivet_needs, run_into
 
-from plfsep_mb.case import load_case
-from plfsep_mb.geometry import profile_from_case
+from plfsep_mb.inputs.case import load_case
+from plfsep_mb.physics.geometry import profile_from_case
 
 CASES = {"3 strands (titan4-flight)": "titan4-flight", "2 strands (titan4-force-margin)": "titan4-force-margin"}
 

@@ -17,8 +17,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from plfsep_mb.case import CaseError, builtin_cases
-from plfsep_mb.study import print_outcome, run_study
+from plfsep_mb.inputs.case import CaseError, builtin_cases
+from plfsep_mb.studies.montecarlo import print_outcome, run_study
 
 DEFAULT_CASE = "titan4-flight-env"
 # the same environment as titan4-flight-env, for a tree where that case does not exist

@@ -22,8 +22,8 @@ from types import SimpleNamespace
 import numpy as np
 import xarray as xr
 
-from plfsep_mb import results
-from plfsep_mb.geometry import (JOINTS, SECTOR_JOINTS, SECTOR_SPANS, SECTORS, envelope_from_case,
+from plfsep_mb.outputs import results
+from plfsep_mb.physics.geometry import (JOINTS, SECTOR_JOINTS, SECTOR_SPANS, SECTORS, envelope_from_case,
                                 profile_from_case, rivet_positions, sector_axes, sector_mass_properties_from,
                                 sector_mesh, station_labels)
 

@@ -2,12 +2,12 @@
 
 import pytest
 
-from plfsep_mb.calibration import (CG_FRACTION_RANGE, PARAMETERS, TARGET_CG_VELOCITY_M_S, TARGET_PITCH_RATE_DEG_S,
+from plfsep_mb.studies.calibration import (CG_FRACTION_RANGE, PARAMETERS, TARGET_CG_VELOCITY_M_S, TARGET_PITCH_RATE_DEG_S,
                                    case_value)
-from plfsep_mb.case import case_to_dict, load_case
-from plfsep_mb.geometry import sector_mass_properties
-from plfsep_mb.runner import run_case
-from plfsep_mb.units import to_si
+from plfsep_mb.inputs.case import case_to_dict, load_case
+from plfsep_mb.physics.geometry import sector_mass_properties
+from plfsep_mb.run.runner import run_case
+from plfsep_mb.inputs.units import to_si
 
 
 def test_calibrated_parameters_stay_inside_their_ranges():

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from plfsep_mb.case import CaseError, case_to_dict, load_case
+from plfsep_mb.inputs.case import CaseError, case_to_dict, load_case
 
 
 def run_cli(*args, cwd=None):

@@ -1,4 +1,4 @@
-"""Clearance kernels (plfsep_mb.clearance): exact distances against brute force, a metamorphic
+"""Clearance kernels (plfsep_mb.clearance.certify): exact distances against brute force, a metamorphic
 check, certified recontact times (also for a pass-through a sampler would miss), and flexibility."""
 
 import math
@@ -6,11 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from plfsep_mb.case import load_case
-from plfsep_mb.clearance import (ClearanceModel, RevolutionBody, State, booster_body, certify, distances,
+from plfsep_mb.inputs.case import load_case
+from plfsep_mb.clearance.certify import (ClearanceModel, RevolutionBody, State, booster_body, certify, distances,
                                  distances_detailed, elastic_bound, mesh_revolution_distance,
                                  modal_energy_envelope, payload_body, revolution_sd, sector_meshes_from_case)
-from plfsep_mb.geometry import SECTOR_SPANS, SECTORS, envelope_from_case, profile_from_case, sector_axes, sector_mesh
+from plfsep_mb.physics.geometry import SECTOR_SPANS, SECTORS, envelope_from_case, profile_from_case, sector_axes, sector_mesh
 
 coal = pytest.importorskip("coal")
 
@@ -151,7 +151,7 @@ def _polytope(body: RevolutionBody, n: int, circumscribed: bool):
             pts.append([0.0, 0.0, z])
         else:
             pts.extend(np.stack([r * scale * np.cos(t), r * scale * np.sin(t), np.full(n, z)], 1))
-    from plfsep_mb.geometry import coal_convex
+    from plfsep_mb.physics.geometry import coal_convex
     return coal_convex(np.array(pts))
 
 
@@ -235,7 +235,7 @@ def test_enlarging_envelope_radius_by_delta_shrinks_min_clearance_by_delta(case)
     # panel, r(z) = R - 0.1 sin(π z / 9) on 0 ≤ z ≤ 9 m, has its nearest point at mid-height, well
     # inside the envelope cylinder (0 ≤ z ≤ 9.5 m); it dives in and back out along -e_r,
     # p(t) = p0 - 0.1 sin(π t) e_r, and the min clearance is the certified one over the trajectory.
-    from plfsep_mb.geometry import revolution_mesh
+    from plfsep_mb.physics.geometry import revolution_mesh
 
     env = envelope_from_case(case)
     z = np.linspace(0.0, 9.0, 31)
@@ -465,7 +465,7 @@ def test_banded_bound_is_a_tight_lower_bound_when_the_nose_vibrates(profile):
     # distance less the bands' largest displacements (a deformed band point lies within it).
     import coal
     from scipy.spatial.transform import Rotation
-    from plfsep_mb.clearance import banded_bound
+    from plfsep_mb.clearance.certify import banded_bound
     vs, fs, cgs = _two_sectors(profile, 12, 30)
     height = profile.height
     rng = np.random.default_rng(2)
@@ -497,7 +497,7 @@ def test_banded_bound_of_nested_sectors_is_the_min_over_all_band_pairs(profile, 
     # smallest hull bound is not the closest one). Rigid, the banded bound must equal the exact BVH
     # distance (min over all band pairs), and elastic='bound' must never exceed it.
     import coal
-    from plfsep_mb.clearance import banded_bound
+    from plfsep_mb.clearance.certify import banded_bound
     v, f = sector_mesh(profile, SECTOR_SPANS["S1"], 12, 30)
     w = v.copy()
     w[:, :2] *= scale_r

@@ -6,12 +6,12 @@ import math
 import numpy as np
 import pytest
 
-from plfsep_mb.case import load_case
-from plfsep_mb.geometry import sector_axes
-from plfsep_mb.multibody.model import sector_world_velocities
-from plfsep_mb.runner import run_case
-from plfsep_mb.simulate import build_coupled, energies, run_push
-from plfsep_mb.structure.build import modal_model_from_case
+from plfsep_mb.inputs.case import load_case
+from plfsep_mb.physics.geometry import sector_axes
+from plfsep_mb.physics.multibody.model import sector_world_velocities
+from plfsep_mb.run.runner import run_case
+from plfsep_mb.run.simulate import build_coupled, energies, run_push
+from plfsep_mb.physics.structure.build import modal_model_from_case
 
 
 @pytest.fixture(scope="module")
@@ -116,8 +116,8 @@ def test_rigid_limit_angular_momentum_is_angular_impulse(rigid_push):
 def test_locking_unreleased_sectors_conserves_momentum():
     # A joint that did not release locks its two sectors into one rigid body (perfectly inelastic):
     # linear momentum and angular momentum about the group c.g. are conserved, kinetic energy is lost.
-    from plfsep_mb.simulate import _apply_group, lock_group
-    from plfsep_mb.multibody.model import initial_configuration
+    from plfsep_mb.run.simulate import _apply_group, lock_group
+    from plfsep_mb.physics.multibody.model import initial_configuration
 
     cm = build_coupled(load_case("titan4-flight"), elastic=False)
     q = initial_configuration(cm.pin_model, cm.cg0)

@@ -3,7 +3,7 @@ import math
 
 import pytest
 
-from plfsep_mb.gas.charge import charge_gas, packed_diameter
+from plfsep_mb.physics.gas.charge import charge_gas, packed_diameter
 
 BASE = dict(strands=3, core_load=10 * 64.80e-6 / 0.3048, packing_density=1600.0, explosion_temperature=3788.0,
             gamma=1.25, gas_constant=289.0, sheath_inner_diameter=1.6e-3, sheath_outer_diameter=3.2e-3,

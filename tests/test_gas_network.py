@@ -4,9 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from plfsep_mb.gas import network as nw
-from plfsep_mb.gas.charge import charge_gas
-from plfsep_mb.gas.orifice import choked_flow_function
+from plfsep_mb.physics.gas import network as nw
+from plfsep_mb.physics.gas.charge import charge_gas
+from plfsep_mb.physics.gas.orifice import choked_flow_function
 
 R, CV = 235.0, 1308.0
 G = 1.0 + R / CV
@@ -235,8 +235,8 @@ def test_ignition_front_arrival():
 def test_ignition_front_at_case_stations():
     # Same law on the titan4-flight network (200 cells, AEDC stations, detonators at base and tip): the
     # station's cell ignites in the step containing x/V, and the cell centre is within l/2 of the station.
-    from plfsep_mb.case import load_case
-    from plfsep_mb.gas.params import setup_from_case
+    from plfsep_mb.inputs.case import load_case
+    from plfsep_mb.physics.gas.params import setup_from_case
 
     case = load_case("titan4-flight")
     S = setup_from_case(case)
@@ -285,8 +285,8 @@ def test_substeps_when_orifices_are_fast():
 
 
 def default_case_peaks(dt, t_end=0.009, method="euler"):
-    from plfsep_mb.case import load_case
-    from plfsep_mb.gas.params import setup_from_case
+    from plfsep_mb.inputs.case import load_case
+    from plfsep_mb.physics.gas.params import setup_from_case
 
     S = setup_from_case(load_case("titan4-flight"), method=method)
     st = nw.initial_state(S.model)
@@ -316,8 +316,8 @@ def test_run_gas_blocked_writes_outputs(tmp_path):
     import csv
     import json
 
-    from plfsep_mb.case import load_case
-    from plfsep_mb.gas.run import run_gas
+    from plfsep_mb.inputs.case import load_case
+    from plfsep_mb.physics.gas.run import run_gas
 
     res = run_gas(load_case("titan4-flight"), tmp_path, t_end=0.002)
     with (tmp_path / "pressures.csv").open() as f:
@@ -335,8 +335,8 @@ def test_run_gas_blocked_writes_outputs(tmp_path):
 def test_run_gas_opening_csv_vents_and_closes(tmp_path):
     # A prescribed opening past the stroke vents the bellows; work and vented enthalpy are booked and the
     # energy ledger still closes (initial + charge = gas + vented + heat + work).
-    from plfsep_mb.case import load_case
-    from plfsep_mb.gas.run import run_gas
+    from plfsep_mb.inputs.case import load_case
+    from plfsep_mb.physics.gas.run import run_gas
 
     csv_path = tmp_path / "open.csv"
     csv_path.write_text("# opening history\nt_s,0.0,17.7,J3:0.0,J3:17.7\n0.0,0,0,0,0\n"
@@ -353,7 +353,7 @@ def test_run_gas_opening_csv_vents_and_closes(tmp_path):
                                       ("t_s,0\n0.1,0\n0.0,0\n", "strictly increasing"),
                                       ("t_s,0\n0,abc\n", "non-numeric")])
 def test_opening_csv_errors(tmp_path, text, msg):
-    from plfsep_mb.gas.run import GasInputError, read_opening_csv
+    from plfsep_mb.physics.gas.run import GasInputError, read_opening_csv
 
     p = tmp_path / "bad.csv"
     p.write_text(text)
@@ -362,7 +362,7 @@ def test_opening_csv_errors(tmp_path, text, msg):
 
 
 def test_opening_history_interpolates():
-    from plfsep_mb.gas.run import OpeningHistory
+    from plfsep_mb.physics.gas.run import OpeningHistory
 
     h = OpeningHistory([0.0, 1.0], np.array([np.zeros((3, 2)), np.ones((3, 2))]))
     d, r = h.at(0.25)

@@ -4,7 +4,7 @@ import warnings
 import numpy as np
 import pytest
 
-from plfsep_mb.gas.orifice import critical_pressure_ratio, flow_function, mass_flow
+from plfsep_mb.physics.gas.orifice import critical_pressure_ratio, flow_function, mass_flow
 
 
 def textbook_choked(A, p0, T0, gamma, R, cd=1.0):

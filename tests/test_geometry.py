@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from plfsep_mb.geometry import (SECTOR_SPANS, frame_heights, make_profile, polyline_mass_properties,
+from plfsep_mb.physics.geometry import (SECTOR_SPANS, frame_heights, make_profile, polyline_mass_properties,
                                 revolution_mesh, sector_mesh, shell_mass_properties)
 
 R, L, SIGMA = 2.54, 10.0, 14.0

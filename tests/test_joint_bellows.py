@@ -4,7 +4,7 @@ piston/cylinder model)."""
 import numpy as np
 import pytest
 
-from plfsep_mb.joint.bellows import bellows_displaced_volume, bellows_force, bellows_power, bellows_vented
+from plfsep_mb.physics.joint.bellows import bellows_displaced_volume, bellows_force, bellows_power, bellows_vented
 
 
 def test_force_value():

@@ -9,7 +9,7 @@ v = v_o + w x r (Goldstein, "Classical Mechanics", ch. 4).
 import numpy as np
 import pytest
 
-from plfsep_mb.joint.kinematics import (
+from plfsep_mb.physics.joint.kinematics import (
     JOINT_ANGLES,
     JOINT_SIDES,
     SECTOR_START,

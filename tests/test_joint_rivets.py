@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from plfsep_mb.joint.rivets import (
+from plfsep_mb.physics.joint.rivets import (
     RivetState,
     backbone_force,
     backbone_work,

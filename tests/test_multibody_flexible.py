@@ -9,7 +9,7 @@ vibration, envelope e^{-zeta Omega t}); paper Eq 15 (decoupled modal equations).
 import numpy as np
 import pytest
 
-from plfsep_mb.multibody.flexible import ModalState, modal_energy, modal_recurrence, modal_step
+from plfsep_mb.physics.multibody.flexible import ModalState, modal_energy, modal_recurrence, modal_step
 
 
 def step_response(Om, z, t):

@@ -11,8 +11,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from plfsep_mb.joint.kinematics import JOINT_ANGLES, JOINT_SIDES, e_theta, side_forces
-from plfsep_mb.multibody.model import (
+from plfsep_mb.physics.joint.kinematics import JOINT_ANGLES, JOINT_SIDES, e_theta, side_forces
+from plfsep_mb.physics.multibody.model import (
     VehicleMotion,
     build_sector_model,
     environment_gravity,

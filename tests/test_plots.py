@@ -9,9 +9,9 @@ import shutil
 import numpy as np
 import pytest
 
-from plfsep_mb import results
-from plfsep_mb.plots import FIGURES, PLOTS_DIR, make_plots
-from plfsep_mb.replay import RunDataError
+from plfsep_mb.outputs import results
+from plfsep_mb.outputs.plots import FIGURES, PLOTS_DIR, make_plots
+from plfsep_mb.outputs.replay import RunDataError
 from synthetic_run import make_synthetic_run
 
 

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 import umsgpack
 
-from plfsep_mb import results
-from plfsep_mb.replay import (MAX_HTML_BYTES, REPLAY_FILE, OfflineWindow, RunDataError, build_replay,
+from plfsep_mb.outputs import results
+from plfsep_mb.outputs.replay import (MAX_HTML_BYTES, REPLAY_FILE, OfflineWindow, RunDataError, build_replay,
                               push_end_time, timeline)
 from synthetic_run import make_synthetic_run
 
@@ -238,7 +238,7 @@ BUILD_LOOP = """
 import faulthandler, signal, sys
 faulthandler.register(signal.SIGUSR1, all_threads=True)  # lets a hung child show where it is
 from pathlib import Path
-from plfsep_mb.replay import build_replay
+from plfsep_mb.outputs.replay import build_replay
 run = Path(sys.argv[1])
 print("building", flush=True)
 while True:

@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-from plfsep_mb.replay import RunDataError
-from plfsep_mb.report import show_summary
+from plfsep_mb.outputs.replay import RunDataError
+from plfsep_mb.outputs.report import show_summary
 from synthetic_run import make_synthetic_run
 
 REPO = Path(__file__).resolve().parents[1]

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from plfsep_mb.results import validate_summary
+from plfsep_mb.outputs.results import validate_summary
 
 
 @pytest.fixture(scope="module")

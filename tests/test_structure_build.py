@@ -1,16 +1,16 @@
-"""Case -> sector modal model on the built-in titan4-flight case (plfsep_mb.structure.build),
+"""Case -> sector modal model on the built-in titan4-flight case (plfsep_mb.physics.structure.build),
 external-model import, the `plfsep modes` job."""
 import json
 
 import numpy as np
 import pytest
 
-from plfsep_mb.case import load_case
-from plfsep_mb.geometry import sector_mass_properties
-from plfsep_mb.structure.build import fe_params_from_case, modal_model_and_hit
-from plfsep_mb.structure.external import load_external, save_external
-from plfsep_mb.structure.fe import build_sector_fe
-from plfsep_mb.structure.modes import modal_model, rigid_mass_properties
+from plfsep_mb.inputs.case import load_case
+from plfsep_mb.physics.geometry import sector_mass_properties
+from plfsep_mb.physics.structure.build import fe_params_from_case, modal_model_and_hit
+from plfsep_mb.physics.structure.external import load_external, save_external
+from plfsep_mb.physics.structure.fe import build_sector_fe
+from plfsep_mb.physics.structure.modes import modal_model, rigid_mass_properties
 
 from test_structure_modes import inertia_relief_errors, panel
 
@@ -72,7 +72,7 @@ def test_attachment_modes_resolve_the_riveted_joint(case, mm):
     #   dictates, which only the attachment modes carry. Normal modes alone misplace it
     #   (measured: opening 77 % median error, peak rivet force 64 % low); the reduced model
     #   reproduces the full FE within 1 %.
-    from plfsep_mb.structure.report import case_attachment_check
+    from plfsep_mb.physics.structure.report import case_attachment_check
     ac = case_attachment_check(case, mm)
     red, nm = ac["reduced"], ac["normal_only"]
     print("\nworst-node errors, reduced / normal modes alone: open deflection "
@@ -95,7 +95,7 @@ def test_attachment_modes_resolve_the_riveted_joint(case, mm):
 def test_mesh_convergence_first_five_elastic_frequencies(case):
     # h-convergence: the first five elastic frequencies change by < 2 % from the default
     # mesh (24 x 60) to a refined one (36 x 90).
-    from plfsep_mb.structure.modes import normal_modes
+    from plfsep_mb.physics.structure.modes import normal_modes
     f = []
     for ov in ((), ("structure.elements_circumferential=36", "structure.elements_meridional=90")):
         fe = build_sector_fe(fe_params_from_case(load_case("titan4-flight", overrides=ov)))
@@ -169,8 +169,8 @@ def test_run_modes_writes_modes_json_and_pngs(tmp_path, monkeypatch):
 def test_sector_placement_matches_geometry_for_all_sectors(tmp_path, monkeypatch):
     # The shared body-frame model placed for S1, S2, S3 (DESIGN 2.7 axes e_r, e_t, e_z):
     # c.g. against geometry.sector_mass_properties and axes against geometry.sector_axes.
-    from plfsep_mb.geometry import sector_axes
-    from plfsep_mb.structure.build import sector_placement
+    from plfsep_mb.physics.geometry import sector_axes
+    from plfsep_mb.physics.structure.build import sector_placement
     monkeypatch.setenv("PLFSEP_CACHE", str(tmp_path))
     case = load_case("titan4-flight", overrides=COARSE)
     mm, _ = modal_model_and_hit(case)
@@ -185,7 +185,7 @@ def test_sector_placement_matches_geometry_for_all_sectors(tmp_path, monkeypatch
 
 
 def test_missing_external_model_is_a_case_error():
-    from plfsep_mb.case import CaseError
+    from plfsep_mb.inputs.case import CaseError
     case = load_case("titan4-flight", overrides=("structure.model=/nonexistent/sector.npz",))
     with pytest.raises(CaseError, match="structure.model"):
         modal_model_and_hit(case)

@@ -1,12 +1,12 @@
-"""Disk cache of modal models keyed by the structural inputs (plfsep_mb.structure.cache)."""
+"""Disk cache of modal models keyed by the structural inputs (plfsep_mb.physics.structure.cache)."""
 import dataclasses
 
 import numpy as np
 import pytest
 
-from plfsep_mb.structure import cache
-from plfsep_mb.structure.fe import build_sector_fe
-from plfsep_mb.structure.modes import modal_model
+from plfsep_mb.physics.structure import cache
+from plfsep_mb.physics.structure.fe import build_sector_fe
+from plfsep_mb.physics.structure.modes import modal_model
 
 from test_structure_modes import panel
 

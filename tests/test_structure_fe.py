@@ -1,10 +1,10 @@
-"""Element and shell benchmarks of the built-in FE (plfsep_mb.structure.fe, pyfe3d Quad4/BeamC)."""
+"""Element and shell benchmarks of the built-in FE (plfsep_mb.physics.structure.fe, pyfe3d Quad4/BeamC)."""
 import numpy as np
 import pytest
 import scipy.sparse.linalg as spla
 
-from plfsep_mb.structure.fe import DOF, assemble, beam_prop, sector_mesh, smeared_shell_prop
-from plfsep_mb.structure.modes import normal_modes
+from plfsep_mb.physics.structure.fe import DOF, assemble, beam_prop, sector_mesh, smeared_shell_prop
+from plfsep_mb.physics.structure.modes import normal_modes
 
 # MacNeal & Harder (1985), Fig. 2: 0.24 x 0.12 rectangle, four interior nodes, five elements
 PATCH_XY = np.array([[0, 0], [0.24, 0], [0.24, 0.12], [0, 0.12],

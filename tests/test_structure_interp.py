@@ -1,7 +1,7 @@
-"""Cubic-spline transfer joint nodes <-> rivets / gas cells (plfsep_mb.structure.interp)."""
+"""Cubic-spline transfer joint nodes <-> rivets / gas cells (plfsep_mb.physics.structure.interp)."""
 import numpy as np
 
-from plfsep_mb.structure.interp import interpolate, lump, spline_matrix
+from plfsep_mb.physics.structure.interp import interpolate, lump, spline_matrix
 
 
 def test_spline_exact_for_cubics():

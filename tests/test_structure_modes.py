@@ -1,11 +1,11 @@
 """Free-free modes, rigid-body checks, attachment modes and the reduced model
-(plfsep_mb.structure.modes) on a small cylinder-cone sector built from plain parameters."""
+(plfsep_mb.physics.structure.modes) on a small cylinder-cone sector built from plain parameters."""
 import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from plfsep_mb.structure.fe import DOF, SectorFEParams, build_sector_fe
-from plfsep_mb.structure.modes import (attachment_modes, joint_load_vectors, modal_model,
+from plfsep_mb.physics.structure.fe import DOF, SectorFEParams, build_sector_fe
+from plfsep_mb.physics.structure.modes import (attachment_modes, joint_load_vectors, modal_model,
                                        reduced_modes, rigid_body_modes,
                                        rigid_mass_properties, sturm_count)
 
@@ -155,7 +155,7 @@ def test_stored_joint_flexibility_is_the_full_fe_solution(fe, mm):
     # (another clamp node: any statically determinate support gives the same solution), and
     # the reduced model's flexibility at the joint nodes equals it (attachment modes complete
     # the residual flexibility for loads at the joint DOFs: MacNeal 1971).
-    from plfsep_mb.structure.flexibility import reduced_joint_flexibility
+    from plfsep_mb.physics.structure.flexibility import reduced_joint_flexibility
     red = reduced_modes(fe, 250.0)
     F = joint_load_vectors(fe.K.shape[0], fe.joint_nodes, fe.joint_dirs)
     _, U = attachment_modes(fe.K, fe.M, red["Phi_r"], red["Phi_n"], red["lam_n"], F,
@@ -174,7 +174,7 @@ def test_attachment_check_of_unpaired_edges_keeps_the_open_joint_part(mm):
     # An external model whose two edges' joint nodes are not at the same heights cannot be paired
     # across a joint: the riveted part is left out with the reason, the open-joint part stays.
     import dataclasses
-    from plfsep_mb.structure.flexibility import attachment_check
+    from plfsep_mb.physics.structure.flexibility import attachment_check
     rivets = np.linspace(0.0, mm.joint_s[0][-1], 200)
     both = attachment_check(mm, rivets, 2.75e7)
     shifted = dataclasses.replace(mm, joint_s=(mm.joint_s[0], mm.joint_s[1] + 0.01))
@@ -188,7 +188,7 @@ def test_riveted_response_of_uncoupled_nodes():
     # Rivets at the joint nodes (the spline is then the identity) and a diagonal flexibility g:
     # the unit force at a node is shared between the structure (flexibility g) and its rivet
     # (stiffness k), so the opening is g / (1 + g k) and the rivet carries g k / (1 + g k).
-    from plfsep_mb.structure.flexibility import riveted_response
+    from plfsep_mb.physics.structure.flexibility import riveted_response
     s = np.linspace(0.0, 3.0, 7)
     g = np.linspace(1e-8, 4e-8, 7)
     k = 5e7

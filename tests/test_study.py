@@ -2,7 +2,7 @@
 seeds / worker counts / interrupts, failures recorded), and the statistics (Wilson interval,
 percentiles, Spearman ranking).
 
-The study tests use the cheap analytic surrogate of the run (plfsep_mb.study.surrogate_summary);
+The study tests use the cheap analytic surrogate of the run (plfsep_mb.studies.montecarlo.surrogate_summary);
 one slow test runs the real coupled model twice on a short, coarse case.
 """
 
@@ -18,10 +18,10 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from plfsep_mb.case import load_case
-from plfsep_mb.dispersions import DispersionError, load_dispersions, parse_dispersions
-from plfsep_mb.geometry import sector_axes
-from plfsep_mb.study import (StudyError, case_snapshot_toml, comparable, describe, run_study, spearman_ranking,
+from plfsep_mb.inputs.case import load_case
+from plfsep_mb.studies.dispersions import DispersionError, load_dispersions, parse_dispersions
+from plfsep_mb.physics.geometry import sector_axes
+from plfsep_mb.studies.montecarlo import (StudyError, case_snapshot_toml, comparable, describe, run_study, spearman_ranking,
                              surrogate_summary, wilson_interval)
 
 CASE = "titan4-flight"

@@ -1,0 +1,1 @@
+"""Recontact: exact distances, bounds and the certified clearance check of a run."""

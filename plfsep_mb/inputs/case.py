@@ -1,0 +1,507 @@
+"""Case files: TOML with units → a validated, immutable `Case` in SI.
+
+A case is a TOML file (built-in ones live in assets/cases/). Every dimensional value is a string
+with units, converted once here with pint (plfsep_mb.inputs.units) and validated with pydantic (types,
+dimensions, ranges, cross-field consistency). A case may say `extends = "<built-in name or path>"`
+and override keys; `--set dotted.key=value` overrides are applied to the raw TOML before
+validation, so they pass the same checks.
+
+Bad input raises `CaseError` with one message naming the file, the key, what was expected and
+what was given; the CLI turns it into exit code 2.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+
+from plfsep_mb.inputs.paths import asset_dir
+from plfsep_mb.inputs.units import SI_UNITS, UnitError, to_si
+
+
+class CaseError(Exception):
+    """A case that cannot be used: message names file, key, expected and given."""
+
+
+# ----------------------------------------------------------------------------------------------
+# Quantity fields: strings with units in, SI floats out.
+
+
+def _quantity(dimension: str, gt: float | None = None, ge: float | None = None,
+              lt: float | None = None, le: float | None = None):
+    """Annotated float parsed from a unit string; range limits apply to the SI value."""
+
+    def parse(value: Any) -> float:
+        try:
+            x = to_si(value, dimension)
+        except UnitError as exc:
+            raise ValueError(f"expected {exc}") from None
+        if not math.isfinite(x):
+            raise ValueError(f"expected a finite {dimension}")
+        for bound, ok, word in ((gt, lambda a, b: a > b, ">"), (ge, lambda a, b: a >= b, ">="),
+                                (lt, lambda a, b: a < b, "<"), (le, lambda a, b: a <= b, "<=")):
+            if bound is not None and not ok(x, bound):
+                raise ValueError(f"expected a {dimension.replace('_', ' ')} {word} {bound:g} (SI)")
+        return x
+
+    return Annotated[float, BeforeValidator(parse), SIUnit(SI_UNITS[dimension])]
+
+
+@dataclass(frozen=True)
+class SIUnit:
+    """Marker on a quantity field: the SI unit of its float."""
+
+    unit: str
+
+
+def field_units(model: type[BaseModel] = None, prefix: str = "") -> dict[str, str]:
+    """Dotted key → SI unit for every quantity field of the schema (lists as key.*)."""
+    model = model or Case
+    out: dict[str, str] = {}
+    for name, field in model.model_fields.items():
+        key = f"{prefix}{name}"
+        ann = field.annotation
+        inner = ann.__args__[0] if getattr(ann, "__origin__", None) is list else ann
+        marks = [m for m in field.metadata if isinstance(m, SIUnit)]
+        inner_meta = getattr(inner, "__metadata__", ())
+        marks += [m for m in inner_meta if isinstance(m, SIUnit)]
+        if marks:
+            out[key] = marks[0].unit
+        elif isinstance(inner, type) and issubclass(inner, BaseModel):
+            out.update(field_units(inner, f"{key}.*." if inner is not ann else f"{key}."))
+    return out
+
+
+Length = _quantity("length", gt=0)
+LengthGE0 = _quantity("length", ge=0)
+Area = _quantity("area", gt=0)
+SecondMoment = _quantity("second_moment", gt=0)
+LineMass = _quantity("line_mass", ge=0)
+ArealMass = _quantity("areal_mass", gt=0)
+Density = _quantity("density", gt=0)
+Time = _quantity("time", gt=0)
+TimeGE0 = _quantity("time", ge=0)
+Frequency = _quantity("frequency", gt=0)
+Velocity = _quantity("velocity", gt=0)
+AccelerationGE0 = _quantity("acceleration", ge=0)
+Temperature = _quantity("temperature", gt=0)
+Pressure = _quantity("pressure", gt=0)
+PressureGE0 = _quantity("pressure", ge=0)
+SpecificEnergy = _quantity("specific_energy", gt=0)
+SpecificEnergyGE0 = _quantity("specific_energy", ge=0)
+GasConstant = _quantity("gas_constant", gt=0)
+HeatTransfer = _quantity("heat_transfer", ge=0)
+HalfAngle = _quantity("angle", gt=0, lt=math.pi / 2)
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+def _fraction(lo_open: bool = False, hi_open: bool = False):
+    return Field(gt=0 if lo_open else None, ge=None if lo_open else 0,
+                 lt=1 if hi_open else None, le=None if hi_open else 1)
+
+
+# ----------------------------------------------------------------------------------------------
+# Sections
+
+
+class Fairing(_Section):
+    """Surface of revolution: cylinder + biconic nose + spherical cap, and its mass data."""
+
+    length: Length
+    diameter: Length
+    nose: Literal["biconic"] = "biconic"
+    cone1_half_angle: HalfAngle
+    cone_break_radius: Length
+    cone2_half_angle: HalfAngle
+    cap_radius: Length
+    areal_mass: ArealMass
+    rail_line_mass: LineMass
+    frame_line_mass: LineMass
+    base_frame_line_mass: LineMass
+    frame_spacing: Length
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        radius = self.diameter / 2
+        if not self.cone_break_radius < radius:
+            raise ValueError(f"cone_break_radius ({self.cone_break_radius:g} m) must be smaller than "
+                             f"diameter/2 ({radius:g} m)")
+        if not self.cap_radius * math.cos(self.cone2_half_angle) < self.cone_break_radius:
+            raise ValueError("cap_radius too large: the cap must be tangent to the forward cone below the "
+                             "cone break (cap_radius*cos(cone2_half_angle) < cone_break_radius)")
+        return self
+
+
+class Charge(_Section):
+    """Linear explosive assembly: PETN strands in polyester sheaths (paper Eqs 1-7)."""
+
+    strands: int = Field(ge=1, le=8)
+    core_load: _quantity("line_mass", gt=0)
+    packing_density: Density
+    detonation_velocity: Velocity
+    explosion_temperature: Temperature
+    explosion_energy: SpecificEnergy
+    gamma: float = Field(gt=1.0, lt=1.7)
+    gas_constant: GasConstant
+    sheath_inner_diameter: Length
+    sheath_outer_diameter: Length
+    sheath_density: Density
+    sheath_gasified_fraction: float = _fraction()
+    sheath_gas_cv: GasConstant
+    sheath_gas_constant: GasConstant
+    sheath_heat_of_gasification: SpecificEnergyGE0
+
+    @property
+    def core_diameter(self) -> float:
+        """Packed PETN diameter D0 (m): q = rho * pi D0^2 / 4."""
+        return math.sqrt(4.0 * self.core_load / (math.pi * self.packing_density))
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        if not self.core_diameter < self.sheath_inner_diameter < self.sheath_outer_diameter:
+            raise ValueError(
+                f"expected packed core diameter D0 ({self.core_diameter * 1e3:.3f} mm, from core_load and "
+                f"packing_density) < sheath_inner_diameter ({self.sheath_inner_diameter * 1e3:.3f} mm) < "
+                f"sheath_outer_diameter ({self.sheath_outer_diameter * 1e3:.3f} mm)")
+        return self
+
+
+class Bellows(_Section):
+    """Bellows between the rails: subcell C, thrust (p_C - p_amb) w l, stroke, venting."""
+
+    width: Length
+    initial_area: Area
+    stroke: Length
+    vent_ramp: Length
+    vent_area_per_length: Length
+
+
+class Rivets(_Section):
+    """One row of rivets along the joint, with a shear force-displacement curve from assets/rivets."""
+
+    curve: str
+    pitch: Length
+    strength_scale: float = Field(default=1.0, ge=0.0)
+    enabled: bool = True
+
+    @model_validator(mode="after")
+    def _curve_exists(self):
+        path = rivet_curve_path(self.curve)
+        if not path.is_file():
+            known = sorted(p.stem for p in (asset_dir() / "rivets").glob("*.csv"))
+            raise ValueError(f"expected a rivet curve name in assets/rivets ({', '.join(known) or 'none'}); "
+                             f"no file {path.name}")
+        return self
+
+
+class Joint(_Section):
+    """A thrusting separation joint: tubes, vent holes, charge, bellows, rivets (same for J1-J3)."""
+
+    cells: int = Field(ge=4, le=5000)
+    inner_tube_outer_diameter: Length
+    inner_tube_wall: Length
+    outer_tube_inner_diameter: Length
+    inner_vent_diameter: Length
+    inner_vent_pitch: Length
+    outer_vent_diameter: Length
+    outer_vent_pitch: Length
+    discharge_coefficient: float = Field(gt=0.0, le=1.0)
+    rail_contact_stiffness: Pressure
+    charge: Charge
+    bellows: Bellows
+    rivets: Rivets
+
+    @property
+    def inner_tube_inner_diameter(self) -> float:
+        """Di (m), the bore of the inner tube (subcell A)."""
+        return self.inner_tube_outer_diameter - 2.0 * self.inner_tube_wall
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        di = self.inner_tube_inner_diameter
+        if di <= 0:
+            raise ValueError("inner_tube_wall must be less than half of inner_tube_outer_diameter")
+        if not self.outer_tube_inner_diameter > self.inner_tube_outer_diameter:
+            raise ValueError("outer_tube_inner_diameter must exceed inner_tube_outer_diameter (annulus B)")
+        strands_area = self.charge.strands * math.pi / 4 * self.charge.sheath_outer_diameter ** 2
+        if not strands_area < math.pi / 4 * di ** 2:
+            raise ValueError(f"{self.charge.strands} strands of {self.charge.sheath_outer_diameter * 1e3:g} mm "
+                             f"do not fit in the inner tube bore of {di * 1e3:g} mm")
+        return self
+
+
+class Detonator(_Section):
+    """A detonator at the base or the tip of one joint."""
+
+    joint: Literal["J1", "J2", "J3"]
+    position: Literal["base", "tip"]
+    delay: TimeGE0 = 0.0
+    enabled: bool = True
+
+
+class Gas(_Section):
+    mixing_rule: Literal["first-law", "paper"] = "first-law"
+    wall_heat_transfer: HeatTransfer
+    wall_temperature: Temperature
+
+
+class Structure(_Section):
+    """Sector FE model: shells for the isogrid skin, beams for rails and frames."""
+
+    model: str = "builtin"
+    elements_circumferential: int = Field(ge=4, le=400)
+    elements_meridional: int = Field(ge=8, le=1000)
+    youngs_modulus: Pressure
+    poisson_ratio: float = Field(gt=0.0, lt=0.5)
+    membrane_thickness: Length
+    bending_thickness: Length
+    rail_area: Area
+    rail_inertia: SecondMoment
+    frame_area: Area
+    frame_inertia: SecondMoment
+    cutoff: Frequency
+    damping_ratio: float = Field(ge=0.0, lt=1.0)
+
+
+class Environment(_Section):
+    kind: Literal["ground", "flight"]
+    gravity: AccelerationGE0
+    vehicle_acceleration: AccelerationGE0
+    ambient_pressure: PressureGE0
+    ambient_temperature: Temperature
+
+
+class Vehicle(_Section):
+    """Payload dynamic envelope (cylinder + cone frustum) and booster, for recontact."""
+
+    payload_envelope_diameter: Length
+    payload_envelope_cylinder_length: Length
+    payload_envelope_cone_length: Length
+    payload_envelope_tip_diameter: LengthGE0
+    booster_diameter: Length
+    booster_length: Length
+    required_clearance: LengthGE0
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        if not self.payload_envelope_tip_diameter < self.payload_envelope_diameter:
+            raise ValueError("payload_envelope_tip_diameter must be smaller than payload_envelope_diameter")
+        return self
+
+
+class Solver(_Section):
+    dt: Time
+    push_t_max: Time
+    free_flight_dt: Time
+    t_end: Time
+    output_interval: Time
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        if not self.dt <= self.output_interval:
+            raise ValueError("output_interval must be at least dt")
+        if not self.push_t_max < self.t_end:
+            raise ValueError("t_end must exceed push_t_max")
+        return self
+
+
+class Outputs(_Section):
+    stations: list[LengthGE0] = Field(min_length=1)
+
+
+class Case(_Section):
+    """A validated case in SI. `name` is the built-in name or the file stem."""
+
+    name: str
+    description: str = ""
+    fairing: Fairing
+    joint: Joint
+    detonators: list[Detonator]
+    gas: Gas
+    structure: Structure
+    environment: Environment
+    vehicle: Vehicle
+    solver: Solver
+    outputs: Outputs
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        if self.vehicle.payload_envelope_diameter >= self.fairing.diameter:
+            raise ValueError("vehicle.payload_envelope_diameter must be smaller than fairing.diameter")
+        return self
+
+
+# ----------------------------------------------------------------------------------------------
+# Loading: built-in registry, extends, overrides, error messages.
+
+SECTION_MODELS: dict[str, type[BaseModel]] = {
+    name: field.annotation for name, field in Case.model_fields.items()  # type: ignore[misc]
+    if isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel)
+}
+
+
+def cases_dir() -> Path:
+    return asset_dir() / "cases"
+
+
+def rivet_curve_path(name: str) -> Path:
+    """Path of a rivet shear curve in assets/rivets by name (without .csv)."""
+    return asset_dir() / "rivets" / f"{name}.csv"
+
+
+def builtin_cases() -> dict[str, Path]:
+    """Built-in case names → TOML paths."""
+    return {p.stem: p for p in sorted(cases_dir().glob("*.toml"))}
+
+
+def builtin_descriptions() -> dict[str, str]:
+    """Built-in case names → one-line description (from the resolved case)."""
+    out = {}
+    for name in builtin_cases():
+        raw, _ = _resolve_raw(name, set())
+        out[name] = str(raw.get("description", ""))
+    return out
+
+
+def _locate(spec: str, relative_to: Path | None) -> Path:
+    known = builtin_cases()
+    if spec in known:
+        return known[spec]
+    path = Path(spec)
+    if not path.is_absolute() and relative_to is not None and not path.exists():
+        path = relative_to.parent / path
+    if not path.is_file():
+        where = f"{relative_to}: key 'extends'" if relative_to else "case"
+        raise CaseError(f"{where}: expected a built-in case name ({', '.join(known)}) or an existing TOML "
+                        f"file; given {spec!r} (no such file)")
+    return path
+
+
+def _read_toml(path: Path) -> dict:
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise CaseError(f"{path}: expected valid TOML; given malformed TOML ({exc})") from None
+    except OSError as exc:
+        raise CaseError(f"{path}: expected a readable case file; given {exc.strerror}") from None
+
+
+def _merge(base: dict, over: dict) -> dict:
+    """Deep merge: tables merge key by key, everything else (lists included) is replaced."""
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def _resolve_raw(spec: str, seen: set[Path], relative_to: Path | None = None) -> tuple[dict, Path]:
+    path = _locate(spec, relative_to).resolve()
+    if path in seen:
+        raise CaseError(f"{path}: key 'extends': expected a chain without cycles; given a cycle through "
+                        f"{path.name}")
+    raw = _read_toml(path)
+    parent = raw.pop("extends", None)
+    if parent is not None:
+        if not isinstance(parent, str):
+            raise CaseError(f"{path}: key 'extends': expected a case name or path string; given {parent!r}")
+        base, _ = _resolve_raw(parent, seen | {path}, relative_to=path)
+        base.pop("name", None)
+        raw = _merge(base, raw)
+    return raw, path
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """'joint.charge.strands=2' → (['joint','charge','strands'], 2). Values are TOML literals when
+    they parse as such (numbers, booleans, quoted strings, arrays), else plain strings ('5 m')."""
+    if "=" not in text:
+        raise CaseError(f"--set {text!r}: expected dotted.key=value; given no '='")
+    key, value = text.split("=", 1)
+    key = key.strip()
+    if not key or any(not part for part in key.split(".")):
+        raise CaseError(f"--set {text!r}: expected dotted.key=value; given an empty key part")
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()
+    return key.split("."), parsed
+
+
+def _apply_override(raw: dict, parts: list[str], value: Any, source: str) -> None:
+    """Set raw[parts] = value, refusing keys the schema does not have."""
+    model: Any = Case
+    node: Any = raw
+    dotted = ".".join(parts)
+    for i, part in enumerate(parts):
+        last = i == len(parts) - 1
+        if isinstance(node, list):
+            if not part.isdigit() or int(part) >= len(node):
+                raise CaseError(f"{source}: --set key '{dotted}': expected an index below {len(node)}; "
+                                f"given {part!r}")
+            if last:
+                node[int(part)] = value
+                return
+            node = node[int(part)]
+            continue
+        fields = model.model_fields if isinstance(model, type) and issubclass(model, BaseModel) else {}
+        if part not in fields:
+            raise CaseError(f"{source}: --set key '{dotted}': expected one of {', '.join(fields) or '(none)'}"
+                            f" at '{'.'.join(parts[:i]) or 'top level'}'; given unknown key {part!r}")
+        ann = fields[part].annotation
+        if last:
+            node[part] = value
+            return
+        node = node.setdefault(part, {})
+        origin = getattr(ann, "__origin__", None)
+        model = ann.__args__[0] if origin is list else ann
+
+
+def _format_validation(err: ValidationError, path: Path) -> str:
+    lines = []
+    for item in err.errors():
+        loc = ".".join(str(p) for p in item["loc"])
+        given = item.get("input")
+        kind = item["type"]
+        if kind == "extra_forbidden":
+            lines.append(f"{path}: key '{loc}': unknown key (expected a key of the schema); given {given!r}")
+        elif kind == "missing":
+            lines.append(f"{path}: key '{loc}': missing (expected a value); given nothing")
+        else:
+            msg = item["msg"].removeprefix("Value error, ")
+            if not msg.startswith("expected"):
+                msg = "expected " + msg[0].lower() + msg[1:]
+            shown = given if not isinstance(given, dict) else "{...}"
+            lines.append(f"{path}: key '{loc or '(top)'}': {msg}; given {shown!r}")
+    return lines[0] if len(lines) == 1 else lines[0] + f" (and {len(lines) - 1} more: " + \
+        "; ".join(lines[1:]) + ")"
+
+
+def load_case(spec: str | Path, overrides: tuple[str, ...] | list[str] = ()) -> Case:
+    """Load a built-in case by name or a TOML file, resolve `extends`, apply `--set` overrides,
+    validate and convert to SI."""
+    raw, path = _resolve_raw(str(spec), set())
+    for text in overrides:
+        parts, value = parse_override(text)
+        _apply_override(raw, parts, value, str(path))
+    raw.setdefault("name", path.stem)
+    try:
+        return Case.model_validate(raw)
+    except ValidationError as err:
+        raise CaseError(_format_validation(err, path)) from None
+
+
+def case_to_dict(case: Case) -> dict:
+    """The resolved case as plain JSON-able data (SI floats)."""
+    return case.model_dump(mode="json")

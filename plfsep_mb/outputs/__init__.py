@@ -1,0 +1,1 @@
+"""What a run leaves: results (summary.json, timeseries.nc), replay, plots, printed reports."""

@@ -1,0 +1,1 @@
+"""The physics model builders: geometry, gas network, joint (rivets, bellows), structure (FE and modes), multibody (Pinocchio)."""

@@ -1,0 +1,1 @@
+"""The separation joint: rivet shear law, bellows, joint kinematics."""

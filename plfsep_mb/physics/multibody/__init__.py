@@ -1,0 +1,1 @@
+"""Rigid sectors on Pinocchio and their modal (flexible) state."""

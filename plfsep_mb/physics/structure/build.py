@@ -1,0 +1,152 @@
+"""Case -> plain FE parameters -> cached :class:`~plfsep_mb.physics.structure.modes.ModalModel`.
+
+The only module of ``structure`` that reads a Case (DESIGN 3: a small builder turns a Case
+into the kernels' plain parameters). Usage::
+
+    from plfsep_mb.inputs.case import load_case
+    from plfsep_mb.physics.structure.build import modal_model_from_case
+    mm = modal_model_from_case(load_case("titan4-flight"))
+
+The three sectors are identical (shared model, body frame of :class:`ModalModel`); the model
+is built for S1 (theta in [0, 120 deg]) and used by S2, S3 turned about e_z.
+
+Built-in mesh: meridian rows from the base to the spherical cap's tangency, with rows at
+every ring frame and profile break; element length ~ Profile.length/elements_meridional
+(so the case's element count is the base-to-tip count); the cap above the tangency is lumped
+as non-structural mass on the top row (see fe.sector_mesh).
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from plfsep_mb.physics.geometry import SECTOR_SPANS, frame_heights, profile_from_case
+from . import cache as _cache
+from .external import load_external
+from .fe import SectorFEParams, build_sector_fe
+from .modes import modal_model
+
+
+def meridian_stations(profile, n_elements, required_s):
+    """Node-row arc lengths (m) on [0, s_top]: the ``required_s`` (sorted, first 0, last s_top)
+    plus uniform subdivisions of each interval, ~``n_elements`` over the full profile length.
+    Largest-remainder rounding keeps the total element count close to the target."""
+    req = np.unique(np.asarray(required_s, float))
+    h = profile.length / n_elements
+    # stations closer than h/10 (e.g. a frame next to a profile break) share one row, so no
+    # sliver elements appear; the later station (a break) wins
+    keep = np.r_[np.diff(req) > 0.1 * h, True]
+    keep[0] = True
+    req = req[keep]
+    seg = np.diff(req)
+    want = seg / h
+    k = np.maximum(1, np.floor(want).astype(int))
+    target = max(len(seg), int(round(req[-1] / h)))
+    rem = want - k
+    for i in np.argsort(-rem):
+        if k.sum() >= target:
+            break
+        k[i] += 1
+    s = [req[0]]
+    for a, b, n in zip(req[:-1], req[1:], k):
+        s.extend(np.linspace(a, b, n + 1)[1:])
+    return np.array(s)
+
+
+def fe_params_from_case(case, sector="S1") -> SectorFEParams:
+    """Plain :class:`SectorFEParams` of the built-in model of ``sector`` from a Case."""
+    f, st = case.fairing, case.structure
+    prof = profile_from_case(case)
+    s_top = float(prof.s_breaks[2])                       # cap tangency: top structural row
+    s_frames = prof.s_at_height(frame_heights(prof, f.frame_spacing))
+    s_frames = s_frames[s_frames <= s_top + 1e-9]
+    required = np.r_[0.0, prof.s_breaks[:3], s_frames]
+    required = np.unique(np.round(required, 9))
+    s = meridian_stations(prof, st.elements_meridional, required)
+    r, z = prof.rz(s)
+    frame_rows = tuple(int(np.argmin(np.abs(s - sf))) for sf in s_frames)
+    span = SECTOR_SPANS[sector]
+    dth = span[1] - span[0]
+    # cap (s_top .. tip): skin area = dth * rc * h_cap (sphere zone), plus both rails
+    cap_h = prof.cap_radius * (1.0 - math.sin(prof.cone2_half_angle))
+    nsm = f.areal_mass * dth * prof.cap_radius * cap_h + 2 * f.rail_line_mass * (prof.length - s_top)
+    return SectorFEParams(
+        s=tuple(s.tolist()), r=tuple(r.tolist()), z=tuple(z.tolist()),
+        theta_start=float(span[0]), theta_end=float(span[1]),
+        n_circ=int(st.elements_circumferential), E=st.youngs_modulus, nu=st.poisson_ratio,
+        t_membrane=st.membrane_thickness, t_bending=st.bending_thickness,
+        areal_mass=f.areal_mass, rail_area=st.rail_area, rail_inertia=st.rail_inertia,
+        rail_line_mass=f.rail_line_mass, frame_area=st.frame_area,
+        frame_inertia=st.frame_inertia, frame_line_mass=f.frame_line_mass,
+        frame_rows=frame_rows, nsm_top=float(nsm),
+        base_frame_line_mass=getattr(f, "base_frame_line_mass", None))
+
+
+def _inputs(case):
+    st = case.structure
+    common = {"cutoff_hz": st.cutoff, "damping_ratio": st.damping_ratio}
+    if st.model == "builtin":
+        p = fe_params_from_case(case)
+        import dataclasses
+
+        import pyfe3d
+        return {"builtin": dataclasses.asdict(p), "pyfe3d": pyfe3d.__version__, **common}, p
+    path = Path(st.model)
+    if not (path.is_file() or (path / "model.npz").is_file()):
+        from plfsep_mb.inputs.case import CaseError
+        raise CaseError(f"{getattr(case, 'name', 'case')}: structure.model: expected \"builtin\" "
+                        f"or an existing external model (.npz file, or a directory with K.mtx, "
+                        f"M.mtx, model.npz; see structure/external.py), given {st.model!r}")
+    digest = hashlib.sha256(path.read_bytes() if path.is_file() else b"".join(
+        (path / n).read_bytes() for n in ("K.mtx", "M.mtx", "model.npz"))).hexdigest()
+    return {"external": digest, **common}, path
+
+
+def _load_external(case, path):
+    try:
+        return load_external(path)
+    except (ValueError, KeyError) as exc:  # a malformed user file is bad input (exit 2)
+        from plfsep_mb.inputs.case import CaseError
+        raise CaseError(f"{getattr(case, 'name', 'case')}: structure.model {str(path)!r}: "
+                        f"expected the format of plfsep_mb/structure/external.py; {exc}") from None
+
+
+def modal_model_from_case(case, use_cache=True, cache_dir=None):
+    """ModalModel of a sector of ``case`` (built-in FE or external model), through the cache.
+
+    Returns the ModalModel; ``mm.info["cache_hit"]`` tells whether it was loaded.
+    """
+    mm, _ = modal_model_and_hit(case, use_cache, cache_dir)
+    return mm
+
+
+def modal_model_and_hit(case, use_cache=True, cache_dir=None):
+    """(ModalModel, cache hit?) -- see :func:`modal_model_from_case`."""
+    inputs, src = _inputs(case)
+    st = case.structure
+
+    def build():
+        t0 = time.perf_counter()
+        fe = build_sector_fe(src) if isinstance(src, SectorFEParams) else _load_external(case, src)
+        mm = modal_model(fe, st.cutoff, st.damping_ratio, theta_span=SECTOR_SPANS["S1"])
+        mm.info["build_s"] = time.perf_counter() - t0
+        return mm
+
+    if not use_cache:
+        return build(), False
+    return _cache.cached(inputs, build, cache_dir)
+
+
+def sector_placement(mm, sector):
+    """(cg (3,), R (3, 3)) of ``sector`` in vehicle axes for the shared ModalModel ``mm``:
+    the reference sector's c.g. and body axes turned about e_z by the angle between the
+    sectors' start edges, so x_vehicle = cg + R @ x_body for that sector. The model's edge 0
+    is the sector's start-edge joint, edge 1 its end-edge joint (geometry.SECTOR_JOINTS)."""
+    a = SECTOR_SPANS[sector][0] - mm.ref_theta[0]
+    c, s = math.cos(a), math.sin(a)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return Rz @ np.asarray(mm.cg_vehicle), Rz @ np.asarray(mm.body_rotation)

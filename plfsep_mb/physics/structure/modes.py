@@ -1,0 +1,372 @@
+"""Free-free modal model of a sector: normal + inertia-relief attachment modes (paper Eqs 8-13).
+
+Kernel module (NumPy/SciPy, SI units, no I/O). Pipeline of :func:`modal_model`:
+
+1. Normal modes of Eq 8, ``K phi = omega^2 M phi``, by sparse shift-invert Lanczos (ARPACK)
+   with a negative shift (K is singular, free-free), up to the cutoff; the number of
+   eigenvalues below the cutoff is confirmed by a Sturm count (Sylvester's law of inertia:
+   negative pivots of the LDL^T factors of ``K - omega_c^2 M``).
+2. Exactly six rigid-body modes: the six lowest eigenvalues must lie below (1e-3 omega_1)^2 and
+   span the geometric rigid-body space (translations, rotations about the c.g.), which is then
+   used exactly; rigid mass, c.g. and inertia come from ``Phi_r^T M Phi_r``.
+3. One attachment mode per joint node (paper Eq 9), load = unit force in the separation
+   direction, with inertia relief ``f_e = (I - M Phi_r Phi_r^T) f`` (free-interface residual
+   flexibility: MacNeal 1971, Craig & Chang 1977), solved for the M-orthogonal-to-rigid
+   displacement, then minus the retained normal modes' static part
+   ``Phi_n Lambda_n^-1 Phi_n^T f`` (residual-flexibility attachment mode).
+4. Reduced matrices in ``[phi_n phi_a]`` (Eq 11), small eigenproblem -> Omega^2, Phi (Eq 12),
+   modal damping zeta (Eq 13). Final mass-normalised shapes ``Psi = [phi_n phi_a] Phi``
+   (Eq 14) are stored at the joint nodes and at every mesh vertex.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+DOF = 6
+
+
+# --------------------------------------------------------------------------- rigid body
+def rigid_body_modes(coords, origin=(0.0, 0.0, 0.0)):
+    """Geometric rigid-body modes (6 n, 6): unit translations x, y, z, then unit rotations
+    about x, y, z through ``origin`` (u = t + w x (x - origin); rotation DOFs = w)."""
+    coords = np.asarray(coords, float)
+    n = len(coords)
+    d = coords - np.asarray(origin, float)
+    R = np.zeros((n, DOF, 6))
+    for k in range(3):
+        R[:, k, k] = 1.0
+        e = np.zeros(3)
+        e[k] = 1.0
+        R[:, 0:3, 3 + k] = np.cross(e, d)
+        R[:, 3 + k, 3 + k] = 1.0
+    return R.reshape(n * DOF, 6)
+
+
+def rigid_mass_properties(M, coords):
+    """Mass (kg), c.g. (m) and inertia tensor about the c.g. (kg m^2), in the axes of
+    ``coords``, from the rigid-body mass matrix ``Phi_r^T M Phi_r`` (Phi_r about the origin).
+
+    Translation-rotation block = -m [c]x gives the c.g.; the rotation block is the inertia
+    about the origin, shifted to the c.g. by the parallel-axis theorem.
+    """
+    Phi = rigid_body_modes(coords)
+    Mrr = Phi.T @ (M @ Phi)
+    m = Mrr[0, 0]
+    S = Mrr[0:3, 3:6]
+    c = np.array([S[1, 2], S[2, 0], S[0, 1]]) / m
+    Io = Mrr[3:6, 3:6]
+    Icg = Io - m * (np.dot(c, c) * np.eye(3) - np.outer(c, c))
+    return float(m), c, 0.5 * (Icg + Icg.T)
+
+
+# --------------------------------------------------------------------------- eigen
+def sturm_count(K, M, sigma):
+    """Number of eigenvalues of K phi = lam M phi below ``sigma`` (rad^2/s^2).
+
+    Sylvester's law of inertia: with a symmetric permutation and no row pivoting, the LU
+    factors of the symmetric matrix ``K - sigma M`` are ``L (D L^T)`` and the number of
+    negative entries of diag(U) is the number of negative eigenvalues.
+    """
+    lu = factor_symmetric(K - sigma * M)
+    return int(np.count_nonzero(lu.U.diagonal() < 0))
+
+
+def factor_symmetric(A):
+    """SuperLU factors of a symmetric sparse matrix with a symmetric fill-reducing ordering
+    and diagonal pivots only (LDL^T-like; fast and inertia-preserving)."""
+    return spla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                     options={"SymmetricMode": True, "Equil": False})
+
+
+def _eigsh(K, M, k, sigma):
+    k = min(k, K.shape[0] - 2)
+    ncv = min(K.shape[0] - 1, max(2 * k + 1, k + 40))
+    # our own symmetric-ordering factorization of K - sigma M (several times faster than
+    # the default column-pivoted SuperLU that eigsh would build)
+    lu = factor_symmetric(K - sigma * M)
+    opinv = spla.LinearOperator(K.shape, matvec=lu.solve, dtype=float)
+    # fixed start vector: the same inputs give the same modes (and signs) on every build
+    v0 = np.random.default_rng(12345).standard_normal(K.shape[0])
+    lam, vec = spla.eigsh(K, k=k, M=M, sigma=sigma, which="LM", ncv=ncv, tol=1e-10,
+                          OPinv=opinv, v0=v0)
+    o = np.argsort(lam)
+    return lam[o], vec[:, o]
+
+
+def normal_modes(K, M, cutoff_hz, n_rigid=6, max_modes=3000):
+    """All eigenpairs of Eq 8 with frequency below ``cutoff_hz``, rigid ones included.
+
+    Shift sigma = -omega_1^2/2 (a first small solve estimates omega_1): a shift too close to
+    0 makes K - sigma M nearly singular on the rigid modes and spoils the Lanczos basis.
+    Returns (lam (rad^2/s^2), vectors (6n, k) M-orthonormal, sturm count below cutoff).
+    """
+    lam0, _ = _eigsh(K, M, n_rigid + 6, sigma=-(2 * np.pi * 0.5) ** 2)
+    w1sq = max(lam0[n_rigid], 1e-6)
+    sigma = -0.5 * w1sq
+    lam_c = (2 * np.pi * cutoff_hz) ** 2
+    n_below = sturm_count(K, M, lam_c)
+    if n_below > max_modes:
+        raise ValueError(f"{n_below} modes below {cutoff_hz} Hz exceed max_modes={max_modes}")
+    lam, vec = _eigsh(K, M, n_below + 4, sigma=sigma)
+    keep = lam < lam_c
+    if keep.sum() != n_below:
+        raise RuntimeError(f"eigen solution found {keep.sum()} modes below {cutoff_hz} Hz, "
+                           f"Sturm count says {n_below}")
+    return lam[keep], vec[:, keep], n_below
+
+
+# --------------------------------------------------------------------------- attachment
+def attachment_modes(K, M, Phi_r, Phi_n, lam_n, F, clamp_node=0):
+    """Inertia-relief residual-flexibility attachment modes (paper Eq 9), one per column of F.
+
+    Phi_r: (6n, 6) M-orthonormal rigid modes; Phi_n, lam_n: retained elastic modes.
+    f_e = F - M Phi_r Phi_r^T F is self-equilibrated; K u = f_e is solved with one node
+    clamped (any 6-DOF statically determinate support: the reactions vanish), then made
+    M-orthogonal to the rigid modes; the normal-mode static part Phi_n Lambda^-1 Phi_n^T F is
+    removed. Returns (psi_a (6n, na), u_ir (6n, na) the full inertia-relief deflections).
+    """
+    N = K.shape[0]
+    Fe = F - M @ (Phi_r @ (Phi_r.T @ F))
+    free = np.ones(N, bool)
+    free[DOF * clamp_node:DOF * clamp_node + DOF] = False
+    lu = factor_symmetric(K[free][:, free])
+    U = np.zeros((N, F.shape[1]))
+    U[free] = lu.solve(np.asarray(Fe[free]))
+    U -= Phi_r @ (Phi_r.T @ (M @ U))
+    psi = U - Phi_n @ ((Phi_n.T @ F) / lam_n[:, None])
+    return psi, U
+
+
+def joint_load_vectors(n_dof, joint_nodes, joint_dirs):
+    """Unit nodal forces (6n, sum n_j) in the separation directions at the joint nodes."""
+    nodes = np.concatenate(joint_nodes)
+    dirs = np.concatenate(joint_dirs)
+    F = np.zeros((n_dof, len(nodes)))
+    cols = np.arange(len(nodes))
+    for k in range(3):
+        F[DOF * nodes + k, cols] = dirs[:, k]
+    return F
+
+
+# --------------------------------------------------------------------------- model
+@dataclass(frozen=True)
+class ModalModel:
+    """Immutable reduced model of one sector for the time loop (paper Eqs 11-15).
+
+    Frame: the sector *body frame* -- origin at the sector's c.g. (from M), axes
+    ``(e_r, e_t, e_z)`` with e_z the vehicle axis (base -> nose), e_r the outward radial unit
+    vector through the middle of the sector's arc, e_t = e_z x e_r. ``body_rotation`` (3x3)
+    has these axes as columns in vehicle coordinates of the reference sector (``ref_theta``
+    span), ``cg_vehicle`` is that sector's c.g. in vehicle coordinates: x_vehicle =
+    cg_vehicle + body_rotation @ x_body. The three sectors share the model; sector k is the
+    reference one turned by its angle about e_z. Elastic modes are M-orthogonal to the rigid
+    modes, i.e. this is a mean-axis (Tisserand) frame.
+
+    Arrays (all SI, body frame):
+      omega (m,) rad/s final frequencies Omega (Eq 12); zeta (m,) modal damping (Eq 13);
+      modal masses are 1 (shapes mass-normalised).
+      joint_shapes: tuple of 2 arrays (n_j, 3, m): translations of the final modes at the
+        joint nodes of edge 0 (theta_start side) and edge 1 (theta_end side); u = shapes @ Q.
+      joint_s: tuple of 2 (n_j,) arc lengths from the base (m); joint_nodes: vertex indices;
+      joint_dirs: tuple of 2 (n_j, 3) separation-force directions (into the sector).
+      vertices (n, 3) m; faces (nf, 4) quads (vertex indices); vertex_shapes (n, 3, m).
+      rigid_shapes (n, 3, 6): vertex translations for unit rigid motions (translations along
+        the body axes, rotations about body axes through the c.g.; not mass-normalised);
+        joint_rigid_shapes: same at the joint nodes (tuple of 2 (n_j, 3, 6)).
+      mass kg; cg_vehicle m; inertia (3, 3) kg m^2 about the c.g. in body axes.
+      normal_frequencies_hz (elastic normal modes of Eq 8 below cutoff), rigid_frequencies_hz
+      (6, numerical rigid eigenvalues, should be ~0), n_normal, n_attachment, cutoff_hz.
+      joint_flexibility (n0+n1, n0+n1) m/N: full-FE inertia-relief flexibility of the joint
+        nodes (edge 0 then edge 1) in their separation directions, G = F^T U (step 3);
+        joint_flexibility_normal: the same from the retained normal modes alone,
+        F^T Phi_n Lambda_n^-1 Phi_n^T F. Empty without attachment modes. They let
+        :mod:`plfsep_mb.physics.structure.flexibility` show what the attachment modes add.
+    """
+    omega: np.ndarray
+    zeta: np.ndarray
+    joint_shapes: tuple
+    joint_s: tuple
+    joint_nodes: tuple
+    joint_dirs: tuple
+    joint_rigid_shapes: tuple
+    vertices: np.ndarray
+    faces: np.ndarray
+    vertex_shapes: np.ndarray
+    rigid_shapes: np.ndarray
+    mass: float
+    cg_vehicle: np.ndarray
+    inertia: np.ndarray
+    body_rotation: np.ndarray
+    normal_frequencies_hz: np.ndarray
+    rigid_frequencies_hz: np.ndarray
+    n_normal: int
+    n_attachment: int
+    cutoff_hz: float
+    ref_theta: tuple = (0.0, 2 * np.pi / 3)
+    joint_flexibility: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    joint_flexibility_normal: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        # immutable model: freeze every array so per-run code cannot alter shared data
+        for v in self.__dict__.values():
+            for a in (v if isinstance(v, tuple) else (v,)):
+                if isinstance(a, np.ndarray):
+                    a.flags.writeable = False
+
+    @property
+    def final_frequencies_hz(self):
+        """Final frequencies Omega/(2 pi) after Eq 13 (Hz)."""
+        return self.omega / (2 * np.pi)
+
+    @property
+    def n_modes(self):
+        """Number of final modes (normal + attachment)."""
+        return len(self.omega)
+
+    def joint_displacements(self, Q):
+        """Elastic joint-node displacements (m, body axes) for modal coordinates Q (m,):
+        u = Psi Q (Eq 14), as (edge-0 (n0, 3), edge-1 (n1, 3))."""
+        return tuple(a @ Q for a in self.joint_shapes)
+
+    def modal_forces(self, f0, f1):
+        """Generalised forces Psi^T F (N, the right-hand side of Eq 13/15) of joint-node
+        forces f0 (n0, 3), f1 (n1, 3) in body axes."""
+        return (np.einsum("jcm,jc->m", self.joint_shapes[0], f0)
+                + np.einsum("jcm,jc->m", self.joint_shapes[1], f1))
+
+    def strain_energy(self, Q):
+        """Elastic strain energy (J) 1/2 sum Omega_k^2 Q_k^2 (mass-normalised modes)."""
+        return 0.5 * float(np.sum((self.omega * Q) ** 2))
+
+
+def body_rotation_for_span(theta_start, theta_end):
+    """Columns (e_r, e_t, e_z) of the sector spanning [theta_start, theta_end] (rad)."""
+    tm = 0.5 * (theta_start + theta_end)
+    er = np.array([np.cos(tm), np.sin(tm), 0.0])
+    ez = np.array([0.0, 0.0, 1.0])
+    return np.column_stack([er, np.cross(ez, er), ez])
+
+
+def reduce_model(K, M, Phi_n, lam_n, psi_a):
+    """Eqs 11-13: reduced matrices in T = [phi_n phi_a] and their eigen solution.
+
+    Attachment modes are first scaled to unit modal mass (conditioning only). Returns
+    (Omega^2, Psi = T Phi (6n, m) mass-normalised).
+    """
+    mm = np.sqrt(np.einsum("ij,ij->j", psi_a, M @ psi_a))
+    T = np.hstack([Phi_n, psi_a / mm])
+    Kr = T.T @ (K @ T)
+    Mr = T.T @ (M @ T)
+    Kr = 0.5 * (Kr + Kr.T)
+    Mr = 0.5 * (Mr + Mr.T)
+    w2, Phi = sla.eigh(Kr, Mr)
+    return w2, _sign_convention(T @ Phi)
+
+
+def _sign_convention(Psi):
+    """Make the largest-magnitude entry of each mode positive (reproducible mode signs)."""
+    return Psi * np.sign(Psi[np.argmax(np.abs(Psi), axis=0), np.arange(Psi.shape[1])])
+
+
+def reduced_modes(fe, cutoff_hz, with_attachment=True):
+    """Steps 1-4 of the module on an ``fe.FEModel`` (vehicle axes, full DOF vectors).
+
+    Returns a dict: ``w2`` (Omega^2, rad^2/s^2), ``Psi`` (6n, m) final mass-normalised modes
+    (Eqs 12, 14), ``Phi_r`` (6n, 6) M-orthonormal rigid modes about the c.g., ``Phi_n``,
+    ``lam_n`` (retained elastic normal modes), ``lam_r`` (6 numerical rigid eigenvalues),
+    ``mass``, ``cg``, ``inertia`` (vehicle axes), ``n_attachment``, ``joint_flexibility`` and
+    ``joint_flexibility_normal`` (see :class:`ModalModel`), timings.
+    Raises if there are not exactly six rigid modes.
+    """
+    t0 = time.perf_counter()
+    K, M, X = fe.K, fe.M, np.asarray(fe.coords, float)
+    N = K.shape[0]
+    lam, vec, n_below = normal_modes(K, M, cutoff_hz)
+    t_eig = time.perf_counter() - t0
+    mass, cg, inertia = rigid_mass_properties(M, X)
+    Phi_r = rigid_body_modes(X, cg)
+    Mrr = Phi_r.T @ (M @ Phi_r)
+    Phi_r = Phi_r @ np.linalg.inv(np.linalg.cholesky(Mrr)).T   # M-orthonormal
+    lam_r, lam_e = lam[:6], lam[6:]
+    if len(lam_e) == 0 or np.sqrt(np.abs(lam_r).max()) > 1e-3 * np.sqrt(lam_e[0]):
+        raise RuntimeError(f"expected exactly 6 rigid modes below 1e-3 omega_1; eigenvalues "
+                           f"{lam[:8]}")
+    # the solver's 6 lowest vectors must span the geometric rigid space
+    resid = vec[:, :6] - Phi_r @ (Phi_r.T @ (M @ vec[:, :6]))
+    rig_err = float(np.sqrt(np.einsum("ij,ij->j", resid, M @ resid)).max())
+    if rig_err > 1e-3:
+        raise RuntimeError(f"lowest six modes are not rigid-body modes (residual {rig_err})")
+    Phi_n = vec[:, 6:]
+    Phi_n = Phi_n - Phi_r @ (Phi_r.T @ (M @ Phi_n))
+    t1 = time.perf_counter()
+    if with_attachment:
+        F = joint_load_vectors(N, fe.joint_nodes, fe.joint_dirs)
+        psi_a, U = attachment_modes(K, M, Phi_r, Phi_n, lam_e, F,
+                                    clamp_node=int(len(X) // 2))
+        w2, Psi = reduce_model(K, M, Phi_n, lam_e, psi_a)
+        na = psi_a.shape[1]
+        # joint flexibility of the full FE and of the normal modes alone (structure.flexibility)
+        G_full = F.T @ U
+        FPhi = F.T @ Phi_n
+        G_normal = (FPhi / lam_e) @ FPhi.T
+    else:
+        w2, Psi, na = lam_e.copy(), _sign_convention(Phi_n), 0
+        G_full = G_normal = np.zeros((0, 0))
+    t_att = time.perf_counter() - t1
+    if np.any(w2 <= 0):
+        raise RuntimeError(f"non-positive reduced eigenvalue {w2.min()}")
+    return {"w2": w2, "Psi": Psi, "Phi_r": Phi_r, "Phi_n": Phi_n, "lam_n": lam_e,
+            "lam_r": lam_r, "mass": mass, "cg": cg, "inertia": inertia, "n_attachment": na,
+            "joint_flexibility": 0.5 * (G_full + G_full.T),
+            "joint_flexibility_normal": 0.5 * (G_normal + G_normal.T),
+            "info": {"eig_s": t_eig, "attachment_s": t_att, "sturm_below_cutoff": n_below,
+                     "rigid_subspace_residual": rig_err}}
+
+
+def modal_model(fe, cutoff_hz, damping_ratio, theta_span=(0.0, 2 * np.pi / 3),
+                with_attachment=True):
+    """Build the :class:`ModalModel` of an assembled sector (an ``fe.FEModel``).
+
+    ``theta_span`` (rad) defines the body axes (sector mid-arc). ``damping_ratio``: scalar
+    zeta for every final mode (Eq 13). Raises if there are not exactly six rigid modes.
+    """
+    X = np.asarray(fe.coords, float)
+    red = reduced_modes(fe, cutoff_hz, with_attachment)
+    w2, Psi, cg, lam_r, lam_e = red["w2"], red["Psi"], red["cg"], red["lam_r"], red["lam_n"]
+    R = body_rotation_for_span(*theta_span)
+    n = len(X)
+    Psi3 = Psi.reshape(n, DOF, -1)[:, 0:3, :]
+    vshape = np.einsum("ji,njm->nim", R, Psi3)             # vehicle -> body components
+    rig = np.zeros((n, 3, 6))
+    Xb = (X - cg) @ R
+    for k in range(3):
+        rig[:, k, k] = 1.0
+        e = np.zeros(3)
+        e[k] = 1.0
+        rig[:, :, 3 + k] = np.cross(e, Xb)
+    inertia = R.T @ red["inertia"] @ R
+    jn = tuple(np.asarray(j, int) for j in fe.joint_nodes)
+    info = dict(fe.info)
+    info.update(red["info"])
+    info.update({"assembly_s": fe.assembly_s, "joint_nodes_per_edge": [len(j) for j in jn]})
+    return ModalModel(
+        omega=np.sqrt(w2), zeta=np.full(len(w2), float(damping_ratio)),
+        joint_shapes=tuple(vshape[j] for j in jn),
+        joint_s=tuple(np.asarray(s, float) for s in fe.joint_s),
+        joint_nodes=jn, joint_dirs=tuple(np.asarray(d) @ R for d in fe.joint_dirs),
+        joint_rigid_shapes=tuple(rig[j] for j in jn),
+        vertices=Xb, faces=np.asarray(fe.quads, int), vertex_shapes=vshape,
+        rigid_shapes=rig, mass=red["mass"], cg_vehicle=cg, inertia=inertia, body_rotation=R,
+        normal_frequencies_hz=np.sqrt(lam_e) / (2 * np.pi),
+        rigid_frequencies_hz=np.sqrt(np.abs(lam_r)) / (2 * np.pi),
+        n_normal=len(lam_e), n_attachment=red["n_attachment"], cutoff_hz=float(cutoff_hz),
+        ref_theta=tuple(float(t) for t in theta_span),
+        joint_flexibility=red["joint_flexibility"],
+        joint_flexibility_normal=red["joint_flexibility_normal"], info=info)

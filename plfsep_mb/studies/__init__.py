@@ -1,0 +1,1 @@
+"""Studies over many runs: dispersions, Monte Carlo on dask, calibration."""
