@@ -51,7 +51,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
+
+from plfsep_mb.core import gas as core_gas
+from plfsep_mb.core import status as core_status
 
 from .orifice import choked_flow_function, critical_pressure_ratio
 
@@ -117,7 +119,7 @@ class GasNetwork:
     cd_vent: float
     pr_crit: float                   # critical pressure ratio (paper c3)
     psi_crit: float                  # choked flow function (paper c4 sqrt(R))
-    incidence: object = field(repr=False)  # scipy CSR (N+1, links): -1 at a, +1 at b
+    packed: tuple = field(repr=False)   # (par, ipar, cells, link_ab, link_cda) for core.gas
 
     @property
     def n_subcells(self) -> int:
@@ -130,9 +132,15 @@ class GasNetwork:
         return self.cv + self.R
 
 
+_LEDGER = ("vented_mass", "vented_energy", "heat_loss", "work", "charge_mass", "charge_energy",
+           "chemical_energy", "substeps")
+
+
 @dataclass(eq=False)
 class GasState:
-    """Per-run state (SI). m, U: (J, n, 3) kg, J. opening: (J, n) m. Ledger entries are totals."""
+    """Per-run state (SI). m, U: (J, n, 3) kg, J. opening: (J, n) m. ledger: core.gas layout (totals:
+    vented mass kg / enthalpy J, heat loss J, p dV work J, charge mass kg / internal energy J /
+    chemical energy J, substeps, next ignition time s), read through the named properties."""
 
     m: np.ndarray
     U: np.ndarray
@@ -141,20 +149,26 @@ class GasState:
     t: float = 0.0
     initial_mass: float = 0.0
     initial_energy: float = 0.0
-    charge_mass: float = 0.0            # kg put in by ignition
-    charge_energy: float = 0.0          # J  internal energy put in by ignition
-    chemical_energy: float = 0.0        # J  N q e of the ignited cells (budget only)
-    vented_mass: float = 0.0            # kg net to ambient
-    vented_energy: float = 0.0          # J  net enthalpy to ambient (cv T flux for the paper rule)
-    heat_loss: float = 0.0              # J  to the walls
-    work: float = 0.0                   # J  p dV done by the bellows gas on the rails
-    substeps: int = 0
-    scratch: object = field(default=None, repr=False, compare=False)  # hot-loop cache, not state
+    ledger: np.ndarray = field(default_factory=lambda: np.array([0.0] * 8 + [-math.inf]))
+    work_arrays: object = field(default=None, repr=False, compare=False)  # kernel scratch, not state
 
     def copy(self) -> "GasState":
         """Independent copy (arrays copied, scratch dropped)."""
         return GasState(**{k: (v.copy() if isinstance(v, np.ndarray) else v)
-                           for k, v in vars(self).items() if k != "scratch"})
+                           for k, v in vars(self).items() if k != "work_arrays"})
+
+
+def _ledger_property(i, name):
+    def get(self):
+        return float(self.ledger[i]) if name != "substeps" else int(self.ledger[i])
+
+    def put(self, value):
+        self.ledger[i] = value
+    return property(get, put, doc=f"{name} (ledger entry {i})")
+
+
+for _i, _name in enumerate(_LEDGER):
+    setattr(GasState, _name, _ledger_property(_i, _name))
 
 
 def _ro(a):
@@ -249,8 +263,6 @@ def build_network(*, n_cells, cell_length, inner_bore, inner_tube_outer_diameter
     link_b = np.concatenate(b_list).astype(np.intp)
     link_cda = np.concatenate(cda_list)
     nl = link_a.size
-    incidence = sp.csr_matrix((np.r_[-np.ones(nl), np.ones(nl)],
-                               (np.r_[link_a, link_b], np.r_[np.arange(nl), np.arange(nl)])), shape=(N + 1, nl))
     for arr in (link_a, link_b, link_cda, cc_left, cc_right):
         arr.setflags(write=False)
 
@@ -275,7 +287,12 @@ def build_network(*, n_cells, cell_length, inner_bore, inner_tube_outer_diameter
         cc_slice=slice(cc_start, cc_stop), vent_slice=slice(cc_stop, vent_stop),
         cc_left=cc_left, cc_right=cc_right, cd_axial_C=float(cd_axial), cd_vent=float(cd_vent),
         pr_crit=float(critical_pressure_ratio(gamma)), psi_crit=float(choked_flow_function(gamma)),
-        incidence=incidence)
+        packed=_pack(J * n, R, cv, h_wall, T_wall, p_amb, T_amb, cfl, limiter, bellows_area0, w, stroke,
+                     vent_ramp, cd_axial, cd_vent, mixing_rule, method, cc_start, cc_stop, vent_stop, a_A * L,
+                     a_B * L, bellows_area0 * L, w * L, vent_area_per_length * L, math.pi * inner_bore * L,
+                     math.pi * (inner_tube_outer_diameter + outer_tube_bore) * L, 2.0 * (w + bellows_area0 / w) * L,
+                     2.0 * L, charge_mass_per_length * L, charge_energy_per_length * L,
+                     chemical_energy_per_length * L, t_ign, link_a, link_b, link_cda))
 
 
 def volumes(model: GasNetwork, opening) -> np.ndarray:
@@ -337,122 +354,24 @@ def energy_audit(model: GasNetwork, state: GasState) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------
-# time stepping
+# time stepping: the compiled kernel core.gas.gas_step is the one implementation
 
-def _link_areas(model: GasNetwork, delta_flat, out):
-    """Fill the variable C-C and vent Cd*A (m^2) into `out` for openings delta (flat, J*n)."""
-    if model.cc_left.size:
-        # Passage between two bellows cells: the mean of their free cross-sections A0 + w delta.
-        out[model.cc_slice] = model.cd_axial_C * (
-            model.C_area0 + model.bellows_width * 0.5 * (delta_flat[model.cc_left] + delta_flat[model.cc_right]))
-    # Bellows vent: area ramps linearly from 0 at the stroke to full at stroke + vent_ramp.
-    frac = np.clip((delta_flat - model.stroke) / max(model.vent_ramp, 1e-12), 0.0, 1.0)
-    out[model.vent_slice] = model.cd_vent * model.vent_area_full.ravel() * frac
-    return out
-
-
-class _Scratch:
-    """Per-state scratch for the hot loop (preallocated arrays, cached opening-dependent terms)."""
-
-    def __init__(self, model: GasNetwork):
-        N = model.n_subcells
-        self.model = model      # the scratch belongs to one model (checked in _scratch)
-        self.N = N
-        self.cda = model.link_cda.copy()
-        self.p = np.zeros(N + 1)
-        self.p[N] = model.p_amb
-        self.T = np.zeros(N + 1)
-        self.T[N] = model.T_amb
-        self.V = np.empty(N)
-        self.V[0::3] = model.V_A.ravel()
-        self.V[1::3] = model.V_B.ravel()
-        self.Vinv = np.zeros(N + 1)  # ambient: 1/V = 0 (an infinite reservoir)
-        self.Vinv[0:N:3] = 1.0 / model.V_A.ravel()
-        self.Vinv[1:N:3] = 1.0 / model.V_B.ravel()
-        self.wall0 = np.empty(N)
-        self.wall0[0::3] = model.wall_A.ravel()
-        self.wall0[1::3] = model.wall_B.ravel()
-        self.wall0[2::3] = model.wall_C0.ravel()
-        self.wall = self.wall0.copy()
-        self.delta_key = None   # opening the cached link terms were computed for
-        self.h_key = None
-        self.G_max = 0.0        # max over subcells of sum_links Cd A / V (1/m)
-        self.G_key = None       # opening G_max was computed for
-        self.lim = None         # per-link limiter coefficient
-        self.X = np.empty((model.link_a.size, 2))  # link mass and energy flows
-        self._absD = abs(model.incidence)           # |incidence|: sum of link areas per subcell
-        touches_C = (model.link_a % 3 == 2) | ((model.link_b % 3 == 2) & (model.link_b < N))
-        self.c_links = np.flatnonzero(touches_C)    # B-C, C-C and vent links
-        self.ca, self.cb = model.link_a[self.c_links], model.link_b[self.c_links]
-        self.next_ignition = -math.inf              # earliest ignition time not yet fired
-
-    def refresh(self, model: GasNetwork, delta_flat, h, force=False, need_G=True):
-        """Recompute the opening-dependent link areas, volumes and limiter terms if needed.
-
-        need_G: also the substep bound G_max (only needed once per step).
-        """
-        if not force and h == self.h_key and self.delta_key is not None \
-                and np.array_equal(delta_flat, self.delta_key):
-            return
-        N = self.N
-        _link_areas(model, delta_flat, self.cda)
-        VC = model.V_C0.ravel() + model.dVC_ddelta.ravel() * delta_flat  # DESIGN 2.3
-        self.V[2::3] = VC
-        self.Vinv[2:N:3] = 1.0 / VC
-        # dm that equalises p_a, p_b: |dp| / (gamma R T_up (1/V_a + 1/V_b)); times limiter / h,
-        # times 1/(R T_up) in _rates. Only links touching a bellows see their volumes change.
-        if self.lim is None or h != self.h_key:
-            self.lim = model.limiter / (h * model.gamma * (self.Vinv[model.link_a] + self.Vinv[model.link_b]))
-        else:
-            self.lim[self.c_links] = model.limiter / (h * model.gamma * (self.Vinv[self.ca] + self.Vinv[self.cb]))
-        if need_G:
-            self.update_G(model, delta_flat)
-        if model.h_wall > 0.0:
-            self.wall[2::3] = model.wall_C0.ravel() + model.wall_C_per_opening.ravel() * np.maximum(delta_flat, 0.0)
-        self.delta_key = delta_flat.copy()
-        self.h_key = h
-
-    def update_G(self, model: GasNetwork, delta_flat):
-        """G_max = max_k sum_links Cd A / V_k (1/m) for the current areas and volumes."""
-        N = self.N
-        G = abs(model.incidence) @ self.cda if self._absD is None else self._absD @ self.cda
-        G = G[:N] * self.Vinv[:N]
-        self.G_max = float(G.max()) if G.size else 0.0
-        self.G_key = delta_flat.copy()
-
-
-def _rates(model, m, U, sc):
-    """dm/dt, dU/dt (flat, N+1 with the ambient last): paper Eqs 16-19 with DESIGN 2.3 energy."""
-    N = sc.N
-    g = model.gamma
-    p, T = sc.p, sc.T
-    np.multiply(U, sc.Vinv[:N], out=p[:N])
-    p[:N] *= (g - 1.0)                  # paper Eq 24 written with U = m cv T
-    np.divide(U, m * model.cv + _TINY, out=T[:N])
-    a, b = model.link_a, model.link_b
-    pa, pb = p[a], p[b]
-    dp = pa - pb
-    fwd = dp >= 0.0
-    hi = np.maximum(pa, pb)
-    Tu = np.where(fwd, T[a], T[b])
-    pr = np.minimum(pa, pb) / (hi + _TINY)   # paper Eq 16 (0 when both sides are empty)
-    s = pr ** (1.0 / g)
-    # psi: paper Eq 17 unchoked (pr^(2/g) - pr^((g+1)/g) = s (s - pr)), Eq 18 choked.
-    psi = np.sqrt(np.maximum((2.0 * g / (g - 1.0)) * s * (s - pr), 0.0))
-    np.putmask(psi, pr < model.pr_crit, model.psi_crit)
-    rTu = 1.0 / np.sqrt(model.R * Tu + _TINY)
-    mdot = sc.cda * hi * psi * rTu       # paper Eqs 17-18, >= 0
-    # Limiter (module docstring): never more than `limiter` x the equalising mass per substep.
-    np.minimum(mdot, np.abs(dp) * sc.lim * (rTu * rTu), out=mdot)
-    np.copysign(mdot, dp, out=mdot)      # signed, positive a -> b
-    c_e = model.cp if model.mixing_rule == "first-law" else model.cv  # DESIGN 2.3 vs paper Eq 22
-    X = sc.X
-    X[:, 0] = mdot
-    np.multiply(mdot, Tu, out=X[:, 1])
-    X[:, 1] *= c_e
-    # paper Eq 19: net inflow per subcell, sum in - sum out, as one incidence-matrix product
-    F = model.incidence @ X
-    return F[:, 0], F[:, 1]
+def _pack(nc, R, cv, h_wall, T_wall, p_amb, T_amb, cfl, limiter, area0, w, stroke, vent_ramp, cd_axial, cd_vent,
+          mixing_rule, method, cc_start, cc_stop, vent_stop, V_A, V_B, V_C0, dVC, vent_full, wall_A, wall_B,
+          wall_C0, dwall_C, charge_m, charge_u, chem, t_ign, link_a, link_b, link_cda):
+    """The plain arrays of core.gas (its module docstring gives the layout)."""
+    gamma = 1.0 + float(R) / float(cv)
+    c_e = cv + R if mixing_rule == "first-law" else cv   # DESIGN 2.3 vs paper Eq 22
+    par = np.array([R, cv, gamma, h_wall, T_wall, p_amb, T_amb, cfl, limiter, critical_pressure_ratio(gamma),
+                    choked_flow_function(gamma), area0, w, stroke, vent_ramp, cd_axial, cd_vent, c_e], dtype=float)
+    ipar = np.array([1 if method == "heun" else 0, cc_start, cc_stop, cc_stop, vent_stop], dtype=np.int64)
+    rows = [V_A, V_B, V_C0, dVC, vent_full, wall_A, wall_B, wall_C0, dwall_C, charge_m, charge_u, chem, t_ign]
+    cells = np.stack([np.broadcast_to(np.asarray(r, dtype=float), (nc,)) if np.ndim(r) == 0
+                      else np.asarray(r, dtype=float).ravel() for r in rows])
+    link_ab = np.stack([link_a, link_b]).astype(np.int64)
+    for a in (par, ipar, cells, link_ab):
+        a.setflags(write=False)
+    return par, ipar, cells, link_ab, np.asarray(link_cda, dtype=float)
 
 
 def _fail(model, t, what, flat_index, value):
@@ -463,139 +382,47 @@ def _fail(model, t, what, flat_index, value):
         f"(s = {model.s_center[j, i]:.4g} m), subcell {SUBCELLS[sub]}")
 
 
-def _check(model, t, m, U):
-    """Raise GasNetworkError on a NaN/inf or negative mass or internal energy (fail loudly)."""
-    if m.min() >= 0.0 and U.min() >= 0.0 and math.isfinite(m.max() + U.max()):
+def raise_gas_status(model: GasNetwork, status: int, info) -> None:
+    """Turn a core.gas status into a GasNetworkError naming time, joint, cell, subcell, quantity."""
+    if status == core_status.OK:
         return
-    for name, arr in (("mass (kg)", m), ("internal energy (J)", U)):
-        bad = np.flatnonzero(~np.isfinite(arr))
-        if bad.size:
-            _fail(model, t, "non-finite " + name, bad[0], float(arr[bad[0]]))
-        bad = np.flatnonzero(arr < 0.0)
-        if bad.size:
-            k = int(bad[np.argmin(arr[bad])])
-            _fail(model, t, "negative " + name, k, float(arr[k]))
+    what, t, k, value = core_status.describe(status, info)
+    if k < 0:
+        raise GasNetworkError(f"gas network: {what} = {value!r} at t = {t:.9g} s")
+    _fail(model, t, what, k, value)
 
 
-def _isentropic_C(model, U, V_old, V_new, state, t):
-    """U_C <- U_C (V_old/V_new)^(gamma-1): adiabatic volume change, exact p dV (paper Eq 23)."""
-    if V_new.min() <= 0.0:
-        k = int(np.argmin(V_new))
-        j, i = divmod(k, model.n_cells)
-        raise GasNetworkError(f"gas network: bellows volume {V_new[k]!r} m^3 <= 0 at t = {t:.9g} s, "
-                              f"joint {model.joint_names[j]}, cell {i} (opening too negative)")
-    UC = U[2::3]
-    UC_new = UC * (V_old / V_new) ** (model.gamma - 1.0)
-    state.work += float(UC.sum() - UC_new.sum())
-    U[2::3] = UC_new
+def _work_arrays(model: GasNetwork, state: GasState):
+    if state.work_arrays is None:
+        state.work_arrays = core_gas.new_work_arrays(model.n_subcells, model.link_a.size)
+    return state.work_arrays
 
 
 def substeps_needed(model: GasNetwork, state: GasState, dt: float) -> int:
-    """Substeps k the next step of length dt would take (see module docstring)."""
-    sc = _scratch(model, state)
-    sc.refresh(model, state.opening.ravel(), dt, force=True)
-    return _substeps(model, state, dt, sc, state.t)
-
-
-def _substeps(model, state, dt, sc, t):
-    if model.cfl <= 0.0:
-        return 1
-    # sigma_max <= c(T_max) * max_k sum Cd A / V_k: the fastest orifice filling rate (1/s).
-    T_max = float((state.U / (state.m * model.cv + _TINY)).max())
-    if not (T_max < math.inf and state.m.min() >= 0.0 and state.U.min() >= 0.0):
-        # a corrupted state from the caller (NaN, inf, negative), named before it spreads
-        _check(model, t, state.m.ravel(), state.U.ravel())
-        raise GasNetworkError(f"gas network: non-finite temperature at t = {t:.9g} s")
-    T_max = max(T_max, model.T_amb)
-    sigma = math.sqrt(model.gamma * model.R * T_max) * sc.G_max
-    return max(1, int(math.ceil(dt * sigma / model.cfl - 1e-9)))
-
-
-def _scratch(model, state):
-    sc = state.scratch
-    if sc is None or sc.model is not model:
-        sc = state.scratch = _Scratch(model)
-    return sc
-
-
-def _ignite(model, state, fire):
-    """Deposit the charge gas (mass, internal energy) in subcell A of the cells in `fire` (J, n)."""
-    if not fire.any():
-        return
-    state.m[..., 0][fire] += model.charge_mass[fire]
-    state.U[..., 0][fire] += model.charge_energy[fire]
-    state.ignited |= fire
-    state.charge_mass += float(model.charge_mass[fire].sum())
-    state.charge_energy += float(model.charge_energy[fire].sum())
-    state.chemical_energy += float(model.chemical_energy[fire].sum())
+    """Substeps k the next step of length dt would take (see module docstring), from a trial step."""
+    trial = state.copy()
+    before = trial.ledger[core_gas.SUBSTEPS]
+    zero = np.zeros(model.n_joints * model.n_cells)
+    step(model, trial, trial.t, dt, trial.opening, zero)
+    return int(trial.ledger[core_gas.SUBSTEPS] - before)
 
 
 def step(model: GasNetwork, state: GasState, t: float, dt: float, opening, opening_rate) -> GasState:
-    """Advance `state` IN PLACE from t to t + dt (s) and return it.
+    """Advance `state` IN PLACE from t to t + dt (s) and return it (core.gas.gas_step).
 
     opening: rail opening delta (m) per cell at time t, shape (J, n) (scalars broadcast);
     opening_rate: d delta/dt (m/s) over the step. Sub-steps automatically when the orifice
     filling time constant is shorter than dt / cfl (module docstring).
     """
     J, n = model.n_joints, model.n_cells
-    N = model.n_subcells
-    delta0 = np.broadcast_to(np.asarray(opening, dtype=float), (J, n)).ravel()
-    rate = np.broadcast_to(np.asarray(opening_rate, dtype=float), (J, n)).ravel()
-    moving = bool(rate.any())
-    m = state.m.reshape(N)
-    U = state.U.reshape(N)
-    sc = _scratch(model, state)
-
-    # Ignition (paper: t_i = x_i/V): at the start of the step that contains t_i.
-    if t + dt > sc.next_ignition:
-        fire = (~state.ignited) & (model.t_ignition < t + dt)
-        _ignite(model, state, fire)
-        left = model.t_ignition[~state.ignited]
-        sc.next_ignition = float(left.min()) if left.size else math.inf
-
-    old = state.opening.ravel()
-    if not np.array_equal(delta0, old):
-        # The caller's opening jumped: instantaneous adiabatic volume change of C, work booked.
-        _isentropic_C(model, U, model.V_C0.ravel() + model.dVC_ddelta.ravel() * old,
-                      model.V_C0.ravel() + model.dVC_ddelta.ravel() * delta0, state, t)
-
-    sc.refresh(model, delta0, dt)
-    if sc.G_key is None or not np.array_equal(delta0, sc.G_key):
-        sc.update_G(model, delta0)
-    k = _substeps(model, state, dt, sc, t)
-    h = dt / k
-    cv = model.cv
-    for sub in range(k):
-        tau1 = (sub + 1) * h
-        if moving:
-            # 1. bellows volume over the substep, isentropic (exact p dV; paper Eq 23 correction)
-            delta1 = delta0 + rate * tau1
-            V_old = sc.V[2::3].copy()
-            sc.refresh(model, delta1, h, force=True, need_G=False)
-            _isentropic_C(model, U, V_old, sc.V[2::3], state, t + tau1)
-        elif k > 1 and sub == 0:
-            sc.refresh(model, delta0, h)
-        # 2. orifice flows (paper Eqs 16-20 / DESIGN 2.3), explicit
-        dm, dU = _rates(model, m, U, sc)
-        if model.method == "heun":
-            dm2, dU2 = _rates(model, m + h * dm[:N], U + h * dU[:N], sc)
-            dm += dm2
-            dm *= 0.5
-            dU += dU2
-            dU *= 0.5
-        m += h * dm[:N]
-        U += h * dU[:N]
-        state.vented_mass += h * float(dm[N])
-        state.vented_energy += h * float(dU[N])
-        # 3. wall heat loss Q = h_w A (T - T_w), exact relaxation at fixed mass (stable for any h_w)
-        if model.h_wall > 0.0:
-            mcv = m * cv
-            U_eq = mcv * model.T_wall
-            U_new = U_eq + (U - U_eq) * np.exp(-(model.h_wall * h) * sc.wall / (mcv + _TINY))
-            state.heat_loss += float(U.sum() - U_new.sum())
-            U[:] = U_new
-        _check(model, t + tau1, m, U)
-    state.opening = (delta0 + rate * dt).reshape(J, n)
+    delta0 = np.ascontiguousarray(np.broadcast_to(np.asarray(opening, dtype=float), (J, n))).ravel()
+    rate = np.ascontiguousarray(np.broadcast_to(np.asarray(opening_rate, dtype=float), (J, n))).ravel()
+    wk, lw = _work_arrays(model, state)
+    info = core_status.new_info()
+    par, ipar, cells, link_ab, link_cda = model.packed
+    st = core_gas.gas_step(par, ipar, cells, link_ab, link_cda, state.m.reshape(-1), state.U.reshape(-1),
+                           state.opening.reshape(-1), state.ignited.reshape(-1), state.ledger, wk, lw,
+                           float(t), float(dt), delta0, rate, info)
+    raise_gas_status(model, st, info)
     state.t = t + dt
-    state.substeps += k
     return state

@@ -1,0 +1,315 @@
+"""Compiled gas-network step (DESIGN 2.3; paper Eqs 16-24): the one implementation the runs use.
+
+`physics.gas.network` builds the model (topology, volumes, charge) and packs it into the plain
+arrays below (`GasArrays`); `gas_step` advances the state in place. Physics per substep h (operator
+split, each part conservative; details in `physics.gas.network`'s docstring):
+
+1. bellows volume V_C = V_C0 + w l delta, adiabatic: U_C <- U_C (V_old/V_new)^(gamma-1) (paper Eq 23),
+   the p dV work booked;
+2. orifice flows, paper Eqs 16-18: unchoked psi = sqrt(2 gamma/(gamma-1) (pr^(2/gamma) - pr^((gamma+1)/gamma))),
+   choked psi = psi*; mdot = Cd A p_up psi / sqrt(R T_up); energy carried as c_e T_up mdot
+   (c_e = cp: exact first law; cv: the paper's mixing rule, Eq 22); explicit Euler or Heun with the
+   flux limiter (no link more than `limiter` x equalises its two pressures in one substep);
+3. wall heat loss Q = h_w A_wall (T - T_wall), exact exponential relaxation at fixed mass.
+
+Packed layout (flat subcell k = 3 c + sub, c = j n + i the flat cell, sub 0 A / 1 B / 2 C; the
+ambient is node N = 3 J n):
+
+* `par` (float): R, cv, gamma, h_wall, T_wall, p_amb, T_amb, cfl, limiter, pr_crit, psi_crit, C_area0,
+  bellows width, stroke, vent_ramp, cd_axial_C, cd_vent, c_e   (SI)
+* `ipar` (int): heun, cc_start, cc_stop, vent_start, vent_stop
+* `cells` (13, J n): V_A, V_B, V_C0, dV_C/ddelta, vent_area_full, wall_A, wall_B, wall_C0,
+  dwall_C/ddelta, charge mass, charge internal energy, chemical energy, ignition time
+* `link_ab` (2, L) int: the subcells each link joins (b may be the ambient N); `link_cda` (L,) Cd A
+  of the fixed links (the C-C and vent areas follow the opening)
+* `ledger` (9,): vented mass, vented energy, heat loss, p dV work, charge mass, charge internal
+  energy, chemical energy, substeps taken, next ignition time
+* work arrays: `wk` (8, N + 1) and `lw` (2, L), owned by the state (scratch, not state).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from . import status as S
+
+TINY = 1e-300  # keeps U/(m cv) finite (= 0) in an empty subcell without a branch
+
+# par indices
+R_, CV, GAMMA, H_WALL, T_WALL, P_AMB, T_AMB, CFL, LIMITER, PR_CRIT, PSI_CRIT, C_AREA0, WIDTH, STROKE, \
+    VENT_RAMP, CD_AXIAL_C, CD_VENT, C_E = range(18)
+# ipar indices
+HEUN, CC_START, CC_STOP, VENT_START, VENT_STOP = range(5)
+# cells rows
+V_A, V_B, V_C0, DVC, VENT_FULL, WALL_A, WALL_B, WALL_C0, DWALL_C, CHARGE_M, CHARGE_U, CHEM, T_IGN = range(13)
+# ledger entries
+VENT_M, VENT_E, HEAT, WORK, CHG_M, CHG_U, CHG_CHEM, SUBSTEPS, NEXT_IGN = range(9)
+# wk rows
+WP, WT, WVINV, WDM, WDU, WM2, WU2, WWALL = range(8)
+
+
+@njit(cache=True)
+def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw):
+    """Opening-dependent link areas, C volumes, wall areas and limiter coefficients at `delta`."""
+    nc = delta.size
+    N = 3 * nc
+    cda, lim = lw[0], lw[1]
+    for c in range(nc):
+        wk[WVINV, 3 * c] = 1.0 / cells[V_A, c]
+        wk[WVINV, 3 * c + 1] = 1.0 / cells[V_B, c]
+        wk[WVINV, 3 * c + 2] = 1.0 / (cells[V_C0, c] + cells[DVC, c] * delta[c])  # DESIGN 2.3
+        if par[H_WALL] > 0.0:
+            wk[WWALL, 3 * c] = cells[WALL_A, c]
+            wk[WWALL, 3 * c + 1] = cells[WALL_B, c]
+            wk[WWALL, 3 * c + 2] = cells[WALL_C0, c] + cells[DWALL_C, c] * max(delta[c], 0.0)
+    wk[WVINV, N] = 0.0  # the ambient is an infinite reservoir
+    for l in range(ipar[CC_START]):
+        cda[l] = link_cda[l]
+    for l in range(ipar[CC_START], ipar[CC_STOP]):
+        # passage between two bellows cells: the mean of their free cross-sections A0 + w delta
+        a = link_ab[0, l] // 3
+        b = link_ab[1, l] // 3
+        cda[l] = par[CD_AXIAL_C] * (par[C_AREA0] + par[WIDTH] * 0.5 * (delta[a] + delta[b]))
+    ramp = max(par[VENT_RAMP], 1e-12)
+    for l in range(ipar[VENT_START], ipar[VENT_STOP]):
+        # bellows vent: area ramps linearly from 0 at the stroke to full at stroke + vent_ramp
+        c = link_ab[0, l] // 3
+        frac = min(max((delta[c] - par[STROKE]) / ramp, 0.0), 1.0)
+        cda[l] = par[CD_VENT] * cells[VENT_FULL, c] * frac
+    g = par[GAMMA]
+    for l in range(cda.size):
+        # dm that equalises p_a, p_b: |dp| / (gamma R T_up (1/V_a + 1/V_b)), times limiter / h
+        lim[l] = par[LIMITER] / (h * g * (wk[WVINV, link_ab[0, l]] + wk[WVINV, link_ab[1, l]]))
+
+
+@njit(cache=True)
+def _g_max(link_ab, wk, lw, nsub):
+    """max over subcells of sum over their links of Cd A / V (1/m): the fastest filling rate / c."""
+    acc = np.zeros(nsub + 1)
+    cda = lw[0]
+    for l in range(cda.size):
+        acc[link_ab[0, l]] += cda[l]
+        acc[link_ab[1, l]] += cda[l]
+    g = 0.0
+    for k in range(nsub):
+        g = max(g, acc[k] * wk[WVINV, k])
+    return g
+
+
+@njit(cache=True)
+def _rates(par, link_ab, m, U, wk, lw, dm, dU):
+    """dm/dt, dU/dt (N + 1 with the ambient last): paper Eqs 16-19 with DESIGN 2.3 energy."""
+    N = m.size
+    g = par[GAMMA]
+    p, T, Vinv = wk[WP], wk[WT], wk[WVINV]
+    for k in range(N):
+        p[k] = U[k] * Vinv[k] * (g - 1.0)       # paper Eq 24 written with U = m cv T
+        T[k] = U[k] / (m[k] * par[CV] + TINY)
+    p[N] = par[P_AMB]
+    T[N] = par[T_AMB]
+    dm[:] = 0.0
+    dU[:] = 0.0
+    cda, lim = lw[0], lw[1]
+    k_unch = 2.0 * g / (g - 1.0)
+    inv_g = 1.0 / g
+    R = par[R_]
+    c_e = par[C_E]
+    for l in range(cda.size):
+        a = link_ab[0, l]
+        b = link_ab[1, l]
+        pa, pb = p[a], p[b]
+        dp = pa - pb
+        if dp >= 0.0:
+            hi, lo, Tu = pa, pb, T[a]
+        else:
+            hi, lo, Tu = pb, pa, T[b]
+        if cda[l] == 0.0 or dp == 0.0:
+            continue
+        pr = lo / (hi + TINY)                    # paper Eq 16
+        if pr < par[PR_CRIT]:
+            psi = par[PSI_CRIT]                  # paper Eq 18, choked
+        else:
+            s = pr ** inv_g                      # paper Eq 17: pr^(2/g) - pr^((g+1)/g) = s (s - pr)
+            psi = math.sqrt(max(k_unch * s * (s - pr), 0.0))
+        rTu = 1.0 / math.sqrt(R * Tu + TINY)
+        mdot = cda[l] * hi * psi * rTu
+        mlim = abs(dp) * lim[l] * (rTu * rTu)
+        if mlim < mdot:
+            mdot = mlim
+        if dp < 0.0:
+            mdot = -mdot                         # signed, positive a -> b
+        e = (mdot * Tu) * c_e
+        dm[a] -= mdot
+        dm[b] += mdot
+        dU[a] -= e
+        dU[b] += e
+
+
+@njit(cache=True)
+def _check(m, U, t, info):
+    """Status of the state: a NaN/inf or a negative mass or internal energy, located in `info`."""
+    for k in range(m.size):
+        if not math.isfinite(m[k]):
+            info[0], info[1], info[2] = t, k, m[k]
+            return S.GAS_NONFINITE_MASS
+        if not math.isfinite(U[k]):
+            info[0], info[1], info[2] = t, k, U[k]
+            return S.GAS_NONFINITE_ENERGY
+    worst, kw = 0.0, -1
+    for k in range(m.size):
+        if m[k] < worst:
+            worst, kw = m[k], k
+    if kw >= 0:
+        info[0], info[1], info[2] = t, kw, worst
+        return S.GAS_NEGATIVE_MASS
+    for k in range(U.size):
+        if U[k] < worst:
+            worst, kw = U[k], k
+    if kw >= 0:
+        info[0], info[1], info[2] = t, kw, worst
+        return S.GAS_NEGATIVE_ENERGY
+    return S.OK
+
+
+@njit(cache=True)
+def _isentropic_C(par, cells, U, delta_old, delta_new, ledger, t, info):
+    """U_C <- U_C (V_old/V_new)^(gamma-1): adiabatic volume change, exact p dV (paper Eq 23)."""
+    ex = par[GAMMA] - 1.0
+    before = 0.0
+    after = 0.0
+    for c in range(delta_new.size):
+        Vn = cells[V_C0, c] + cells[DVC, c] * delta_new[c]
+        if Vn <= 0.0:
+            info[0], info[1], info[2] = t, 3 * c + 2, Vn
+            return S.GAS_BELLOWS_VOLUME
+        Vo = cells[V_C0, c] + cells[DVC, c] * delta_old[c]
+        uc = U[3 * c + 2]
+        un = uc * (Vo / Vn) ** ex
+        before += uc
+        after += un
+        U[3 * c + 2] = un
+    ledger[WORK] += before - after
+    return S.OK
+
+
+@njit(cache=True)
+def gas_step(par, ipar, cells, link_ab, link_cda, m, U, opening, ignited, ledger, wk, lw,
+             t, dt, delta0, rate, info):
+    """Advance the gas (m, U, opening, ignited, ledger: in place) from t to t + dt (s).
+
+    delta0: opening (m) of every cell at t; rate: its rate (m/s) over the step. A jump of delta0
+    from the opening the state was left at is applied first as an instantaneous adiabatic volume
+    change. Sub-steps k = ceil(dt sigma_max / cfl), sigma_max = c(T_max) max_k sum Cd A / V_k.
+    Ignition (paper: t_i = x_i / V): subcell A of a cell receives the charge gas at the start of the
+    step that contains its ignition time. Returns a status code (core.status).
+    """
+    nc = opening.size
+    N = 3 * nc
+    if t + dt > ledger[NEXT_IGN]:
+        nxt = math.inf
+        for c in range(nc):
+            if not ignited[c]:
+                if cells[T_IGN, c] < t + dt:
+                    m[3 * c] += cells[CHARGE_M, c]
+                    U[3 * c] += cells[CHARGE_U, c]
+                    ignited[c] = True
+                    ledger[CHG_M] += cells[CHARGE_M, c]
+                    ledger[CHG_U] += cells[CHARGE_U, c]
+                    ledger[CHG_CHEM] += cells[CHEM, c]
+                else:
+                    nxt = min(nxt, cells[T_IGN, c])
+        ledger[NEXT_IGN] = nxt
+    jump = False
+    moving = False
+    for c in range(nc):
+        if delta0[c] != opening[c]:
+            jump = True
+        if rate[c] != 0.0:
+            moving = True
+    if jump:
+        st = _isentropic_C(par, cells, U, opening, delta0, ledger, t, info)
+        if st != S.OK:
+            return st
+    _refresh(par, ipar, cells, link_ab, link_cda, delta0, dt, wk, lw)
+    k = 1
+    if par[CFL] > 0.0:
+        T_max = 0.0
+        for q in range(N):
+            T_max = max(T_max, U[q] / (m[q] * par[CV] + TINY))
+        if not (T_max < math.inf):
+            st = _check(m, U, t, info)
+            if st != S.OK:
+                return st
+            info[0], info[1], info[2] = t, -1, T_max
+            return S.GAS_NONFINITE_TEMPERATURE
+        st = _check(m, U, t, info)
+        if st != S.OK:
+            return st
+        T_max = max(T_max, par[T_AMB])
+        sigma = math.sqrt(par[GAMMA] * par[R_] * T_max) * _g_max(link_ab, wk, lw, N)
+        k = max(1, int(math.ceil(dt * sigma / par[CFL] - 1e-9)))
+    h = dt / k
+    if k > 1 and not moving:
+        _refresh(par, ipar, cells, link_ab, link_cda, delta0, h, wk, lw)
+    dm, dU = wk[WDM], wk[WDU]
+    m2, U2 = wk[WM2, :N], wk[WU2, :N]
+    d_prev = delta0.copy()
+    d_next = np.empty(nc)
+    heun = ipar[HEUN] != 0
+    for sub in range(k):
+        tau1 = (sub + 1) * h
+        if moving:
+            for c in range(nc):
+                d_next[c] = delta0[c] + rate[c] * tau1
+            _refresh(par, ipar, cells, link_ab, link_cda, d_next, h, wk, lw)
+            st = _isentropic_C(par, cells, U, d_prev, d_next, ledger, t + tau1, info)
+            if st != S.OK:
+                return st
+            d_prev[:] = d_next
+        _rates(par, link_ab, m, U, wk, lw, dm, dU)
+        if heun:
+            dm1 = dm.copy()
+            dU1 = dU.copy()
+            for q in range(N):
+                m2[q] = m[q] + h * dm1[q]
+                U2[q] = U[q] + h * dU1[q]
+            _rates(par, link_ab, m2, U2, wk, lw, dm, dU)
+            for q in range(N + 1):
+                dm[q] = 0.5 * (dm[q] + dm1[q])
+                dU[q] = 0.5 * (dU[q] + dU1[q])
+        for q in range(N):
+            m[q] += h * dm[q]
+            U[q] += h * dU[q]
+        ledger[VENT_M] += h * dm[N]
+        ledger[VENT_E] += h * dU[N]
+        if par[H_WALL] > 0.0:
+            lost = 0.0
+            for q in range(N):
+                mcv = m[q] * par[CV]
+                U_eq = mcv * par[T_WALL]
+                U_new = U_eq + (U[q] - U_eq) * math.exp(-(par[H_WALL] * h) * wk[WWALL, q] / (mcv + TINY))
+                lost += U[q] - U_new
+                U[q] = U_new
+            ledger[HEAT] += lost
+        st = _check(m, U, t + tau1, info)
+        if st != S.OK:
+            return st
+    for c in range(nc):
+        opening[c] = delta0[c] + rate[c] * dt
+    ledger[SUBSTEPS] += k
+    return S.OK
+
+
+@njit(cache=True)
+def bellows_pressure(par, cells, U, opening, out):
+    """Bellows (subcell C) pressure p_C (Pa) per flat cell: (gamma - 1) U_C / V_C (paper Eq 24)."""
+    for c in range(opening.size):
+        out[c] = (par[GAMMA] - 1.0) * U[3 * c + 2] / (cells[V_C0, c] + cells[DVC, c] * opening[c])
+
+
+def new_work_arrays(n_subcells: int, n_links: int) -> tuple[np.ndarray, np.ndarray]:
+    """Scratch arrays (wk (8, N + 1), lw (2, L)) for `gas_step`."""
+    return np.zeros((8, n_subcells + 1)), np.zeros((2, n_links))
