@@ -18,19 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-JOINTS = ("J1", "J2", "J3")
-JOINT_ANGLES = (0.0, 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0)
-SECTORS = ("S1", "S2", "S3")
-#: sector name → (start angle, end angle) in rad; the start edge is the joint at the start angle.
-SECTOR_SPANS = {
-    "S1": (0.0, 2.0 * math.pi / 3.0),
-    "S2": (2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0),
-    "S3": (4.0 * math.pi / 3.0, 2.0 * math.pi),
-}
-#: sector name → (joint at its start edge, joint at its end edge)
-SECTOR_JOINTS = {"S1": ("J1", "J2"), "S2": ("J2", "J3"), "S3": ("J3", "J1")}
-#: joint name → (sector ending at the joint, sector starting at the joint)
-JOINT_SECTORS = {"J1": ("S3", "S1"), "J2": ("S1", "S2"), "J3": ("S2", "S3")}
+from plfsep_mb.physics.topology import (JOINT_ANGLES, JOINT_SECTORS, JOINTS, SECTOR_JOINTS,  # noqa: F401
+                                         SECTOR_SPANS, SECTORS)
 
 
 @dataclass(frozen=True)

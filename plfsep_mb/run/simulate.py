@@ -41,24 +41,24 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
+from plfsep_mb.core import push as core
+from plfsep_mb.core import status as core_status
+from plfsep_mb.core.spline import build_spline_map
 from plfsep_mb.physics.gas import network as gasnet
 from plfsep_mb.physics.gas.params import GasSetup, setup_from_case
-from plfsep_mb.physics.geometry import JOINT_ANGLES, SECTORS, profile_from_case, sector_axes
-from plfsep_mb.physics.joint.rivets import RivetCurve, RivetState, load_rivet_curve, rivet_stations, rivet_step
-from plfsep_mb.physics.multibody.flexible import ModalRecurrence, modal_recurrence, modal_step
+from plfsep_mb.physics.geometry import profile_from_case, sector_axes
+from plfsep_mb.physics.joint.rivets import RivetCurve, RivetState, curve_arrays, load_rivet_curve, rivet_stations
+from plfsep_mb.physics.multibody.flexible import ModalRecurrence, modal_recurrence, modal_step, recurrence_coefficients
 from plfsep_mb.physics.multibody.model import (VehicleMotion, build_sector_model, environment_gravity,
-                                       initial_configuration, rigid_step_momentum, sector_poses,
-                                       world_wrenches_to_fext)
-from plfsep_mb.physics.structure.interp import spline_matrix
+                                               initial_configuration, sector_joint_ids, sector_poses)
 from plfsep_mb.physics.structure.modes import ModalModel
+from plfsep_mb.physics.topology import JOINT_ANGLES, JOINT_SIDES, JOINTS as JOINTS_NAMES, SECTORS, joint_normal, side_table
 
-#: JOINT_SIDES[j] = (minus-side sector index, plus-side sector index); the minus side meets the joint
-#: with its end edge (edge 1), the plus side with its start edge (edge 0).
-JOINT_SIDES = ((2, 0), (0, 1), (1, 2))
+BELLOWS_RULES = {"latched": core.BELLOWS_LATCHED, "v1": core.BELLOWS_V1}
 
 
 class SimulationError(RuntimeError):
-    """A non-physical or diverging state, naming the time and the quantity."""
+    """A non-physical or diverging state, naming the time, the place and the quantity."""
 
 
 def rot_z(angle: float) -> np.ndarray:
@@ -68,7 +68,8 @@ def rot_z(angle: float) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class CoupledModel:
-    """Everything fixed for a run (SI). Built once by `build_coupled`."""
+    """Everything fixed for a run (SI). Built once by `build_coupled`; `core_*` are the plain arrays
+    of the compiled core (`core.push`'s docstring gives the side layout)."""
 
     case_name: str
     strands: int
@@ -82,24 +83,24 @@ class CoupledModel:
     inertia_world: np.ndarray        # (3, 3, 3) about c.g., world axes at t = 0
     R0: np.ndarray                   # (3, 3, 3) structural body frame → multibody body frame per sector
     normals: np.ndarray              # (3 joints, 3) world-fixed joint normals e_θ(θ_j)
-    # The six joint sides, index 2 j + (0 minus, 1 plus), stacked for vectorized kinematics:
-    side_sector: np.ndarray          # (6,) sector index of each side
+    side_sector: np.ndarray          # (6,) sector of each joint side (2 j + 0 minus / 1 plus)
+    side_edge: np.ndarray            # (6,) edge of that sector at the joint (1 minus, 0 plus)
     side_sign: np.ndarray            # (6,) -1 minus, +1 plus
-    side_X0_cells: np.ndarray        # (6, n_cells, 3) material points, sector body frame (m)
-    side_X0_rivets: np.ndarray       # (6, n_rivets, 3)
-    side_shapes: np.ndarray          # (6, n_nodes, 3, n_modes) joint-node mode shapes, body frame
-    side_S_cells: np.ndarray         # (6, n_cells, n_nodes) spline maps nodes → cells
-    side_S_rivets: np.ndarray        # (6, n_rivets, n_nodes)
+    side_X0: np.ndarray              # (6, n_cells + n_rivets, 3) material points, body frame (m)
+    Phi: np.ndarray                  # (2 edges, 3 n_nodes, m) joint-node mode shapes, structural frame
+    n_nodes: np.ndarray              # (2,) joint nodes per edge
+    spline: tuple                    # (bands, B, B_start, q_index, q_weight), stacked per edge
     cell_s: np.ndarray               # (n_cells,) m
     rivet_s: np.ndarray              # (n_rivets,) m
     cell_length: float               # m
     bellows_width: float             # m
-    engage_limit: float              # m, stroke + vent_ramp: the bellows disengages beyond it
+    engage_limit: float              # m, stroke + vent_ramp: the bellows disengages there
+    bellows_rule: int                # core.BELLOWS_LATCHED (default) | core.BELLOWS_V1
     contact_stiffness: float         # N/m per cell: rails bearing on each other at negative opening
-    min_gas_opening: float           # m, the most negative opening handed to the gas (half the bellows' free depth)
+    min_gas_opening: float           # m, the most negative opening the bellows allows (half its free depth)
     p_amb: float                     # Pa
     rivet_curve: RivetCurve
-    rivet_scale: float
+    rivet_scale: np.ndarray          # (3 n_rivets,) strength scale per rivet
     rivets_enabled: bool
     dt: float
     push_t_max: float
@@ -108,11 +109,17 @@ class CoupledModel:
     output_interval: float
     sector_axes: np.ndarray          # (3 sectors, 3 axes e_r/e_t/e_z, 3) world
     rec_push: ModalRecurrence = field(repr=False)
+    coef_push: np.ndarray = field(repr=False)   # (8, 3 m) core.modal coefficients
     elastic: bool = True
+
+    @property
+    def n_cells(self) -> int:
+        return self.cell_s.size
 
 
 def build_coupled(case, *, modal: ModalModel | None = None, elastic: bool = True,
-                  cells: int | None = None, sector_mass_scale=None, sector_cg_offset=None) -> CoupledModel:
+                  cells: int | None = None, sector_mass_scale=None, sector_cg_offset=None,
+                  bellows_rule: str = "latched") -> CoupledModel:
     """Build the immutable coupled model of a validated Case.
 
     `modal`: a prebuilt ModalModel (else from the structure cache); `elastic=False` drops the
@@ -120,10 +127,13 @@ def build_coupled(case, *, modal: ModalModel | None = None, elastic: bool = True
     `sector_mass_scale` (3,) and `sector_cg_offset` (3, 3) m (world) disperse the rigid mass
     properties of each sector (Monte Carlo) without rebuilding the modes: the inertia about the
     c.g. scales with the mass, the c.g. moves by the offset (the joint lines stay where they are).
+    `bellows_rule`: "latched" (default) or "v1", the rule before issue 13 (`core.push` docstring).
     """
     from plfsep_mb.inputs.case import rivet_curve_path
     from plfsep_mb.physics.structure.build import modal_model_from_case
 
+    if bellows_rule not in BELLOWS_RULES:
+        raise ValueError(f"bellows_rule must be one of {sorted(BELLOWS_RULES)}, got {bellows_rule!r}")
     profile = profile_from_case(case)
     gas = setup_from_case(case, profile, cells=cells)
     mm = modal if modal is not None else modal_model_from_case(case)
@@ -145,46 +155,60 @@ def build_coupled(case, *, modal: ModalModel | None = None, elastic: bool = True
     accel = case.environment.vehicle_acceleration if case.environment.kind == "flight" else 0.0
     vehicle = VehicleMotion(acceleration=accel)
 
-    r_c, z_c = profile.rz(cell_s)
-    r_r, z_r = profile.rz(rivet_s)
-    sector_of, sign, X0c, X0r, shapes, Sc, Sr = [], [], [], [], [], [], []
-    for j, (minus, plus) in enumerate(JOINT_SIDES):
-        c, s_ = math.cos(JOINT_ANGLES[j]), math.sin(JOINT_ANGLES[j])
-        for sector, edge, sgn in ((minus, 1, -1.0), (plus, 0, 1.0)):
-            sector_of.append(sector)
-            sign.append(sgn)
-            # body axes = world axes at t = 0, origin at the c.g.
-            X0c.append(np.stack([r_c * c, r_c * s_, z_c], axis=1) - cg0[sector])
-            X0r.append(np.stack([r_r * c, r_r * s_, z_r], axis=1) - cg0[sector])
-            s_nodes = np.asarray(mm.joint_s[edge], dtype=float)
-            if elastic:
-                shapes.append(np.einsum("ij,njm->nim", R0[sector], mm.joint_shapes[edge]))
-            else:
-                shapes.append(np.zeros((len(s_nodes), 3, 0)))
-            Sc.append(spline_matrix(s_nodes, cell_s))
-            Sr.append(spline_matrix(s_nodes, rivet_s))
-    normals = np.stack([[-math.sin(t), math.cos(t), 0.0] for t in JOINT_ANGLES])
+    side_sector, side_edge, side_sign = side_table()
+    s_query = np.concatenate([cell_s, rivet_s])
+    r_q, z_q = profile.rz(s_query)
+    X0 = []
+    for s in range(6):
+        th = JOINT_ANGLES[s // 2]
+        X0.append(np.stack([r_q * math.cos(th), r_q * math.sin(th), z_q], axis=1) - cg0[side_sector[s]])
+    n_modes = mm.omega.size if elastic else 0
+    nn = np.array([len(mm.joint_s[e]) for e in range(2)], dtype=np.int64)
+    Phi = np.zeros((2, 3 * nn.max(), n_modes))
+    maps = []
+    for e in range(2):
+        if elastic:
+            Phi[e, : 3 * nn[e]] = np.asarray(mm.joint_shapes[e], dtype=float).reshape(3 * nn[e], n_modes)
+        maps.append(build_spline_map(np.asarray(mm.joint_s[e], dtype=float), s_query))
+    nmax = int(nn.max())
+
+    def stack(attr, width=None):
+        rows = []
+        for sm in maps:
+            a = getattr(sm, attr)
+            pad = [(0, 0)] * a.ndim
+            if width is not None:
+                pad[width] = (0, nmax - a.shape[width])
+            rows.append(np.pad(a, pad))
+        return np.ascontiguousarray(np.stack(rows))
+
+    spline = (stack("bands", 1), stack("B", 0), stack("B_start", 0), stack("q_index"), stack("q_weight"))
     sol = case.solver
     omega = mm.omega if elastic else np.zeros(0)
     zeta = mm.zeta if elastic else np.zeros(0)
+    rec = modal_recurrence(np.tile(omega, 3), np.tile(zeta, 3), sol.dt)
+    n_r = rivet_s.size
+    rscale = np.ascontiguousarray(np.broadcast_to(np.asarray(case.joint.rivets.strength_scale, dtype=float),
+                                                  (3 * n_r,)))
     return CoupledModel(
         case_name=case.name, strands=case.joint.charge.strands, gas=gas, modal=mm, pin_model=pm,
-        gravity=g, vehicle=vehicle, masses=masses, cg0=cg0, inertia_world=inertia, R0=R0,
-        normals=normals, side_sector=np.array(sector_of), side_sign=np.array(sign),
-        side_X0_cells=np.stack(X0c), side_X0_rivets=np.stack(X0r),
-        side_shapes=np.ascontiguousarray(np.stack(shapes)), side_S_cells=np.stack(Sc),
-        side_S_rivets=np.stack(Sr), cell_s=cell_s, rivet_s=rivet_s,
+        gravity=g, vehicle=vehicle, masses=masses, cg0=cg0, inertia_world=inertia, R0=np.ascontiguousarray(R0),
+        normals=np.stack([joint_normal(th) for th in JOINT_ANGLES]),
+        side_sector=side_sector, side_edge=side_edge, side_sign=side_sign,
+        side_X0=np.ascontiguousarray(np.stack(X0)), Phi=Phi, n_nodes=nn, spline=spline,
+        cell_s=cell_s, rivet_s=rivet_s,
         cell_length=float(gas.model.cell_length[0]), bellows_width=case.joint.bellows.width,
         engage_limit=case.joint.bellows.stroke + case.joint.bellows.vent_ramp,
+        bellows_rule=BELLOWS_RULES[bellows_rule],
         contact_stiffness=case.joint.rail_contact_stiffness * float(gas.model.cell_length[0]),
         min_gas_opening=-0.5 * case.joint.bellows.initial_area / case.joint.bellows.width,
         p_amb=case.environment.ambient_pressure,
         rivet_curve=load_rivet_curve(rivet_curve_path(case.joint.rivets.curve)),
-        rivet_scale=case.joint.rivets.strength_scale, rivets_enabled=case.joint.rivets.enabled,
+        rivet_scale=rscale, rivets_enabled=case.joint.rivets.enabled,
         dt=sol.dt, push_t_max=sol.push_t_max, free_dt=sol.free_flight_dt, t_end=sol.t_end,
         output_interval=sol.output_interval,
         sector_axes=np.stack([np.stack(sector_axes(name)) for name in SECTORS]),
-        rec_push=modal_recurrence(np.tile(omega, 3), np.tile(zeta, 3), sol.dt), elastic=elastic,
+        rec_push=rec, coef_push=np.ascontiguousarray(recurrence_coefficients(rec)), elastic=elastic,
     )
 
 
@@ -194,7 +218,7 @@ def build_coupled(case, *, modal: ModalModel | None = None, elastic: bool = True
 
 @dataclass(eq=False)
 class PushState:
-    """Per-run state of the coupled system (SI). Mutated in place by `push_step`."""
+    """Per-run state of the coupled system (SI), mutated in place by `push_step` (and the kernels)."""
 
     t: float
     q: np.ndarray                    # (21,) Pinocchio configuration of the three free-flyers
@@ -203,137 +227,166 @@ class PushState:
     V: np.ndarray                    # (3 * n_modes,) modal velocities
     gas: gasnet.GasState
     rivets: RivetState               # 3 * n_rivets rivets, joint-major
-    delta_cells: np.ndarray          # (3, n_cells) opening at t (m)
-    delta_gas_prev: np.ndarray       # (3, n_cells) opening handed to the gas at the previous step
-    delta_rivets: np.ndarray         # (3, n_rivets)
+    delta: np.ndarray                # (3, n_cells + n_rivets) openings at t (m): cells, then rivets
+    delta_prev: np.ndarray           # (3, n_cells + n_rivets) the openings of the step before
+    engaged: np.ndarray              # (3, n_cells) bool: the bellows still pushes
+    d_gas: np.ndarray                # (3, n_cells) the opening the gas network is at (m)
+    d_gas_prev: np.ndarray           # (3, n_cells)
     rivet_failure_time: np.ndarray   # (3, n_rivets) s, NaN while intact
-    bellows_work: float = 0.0        # J, Σ F_bellows Δδ on the rails
-    damping_loss: float = 0.0        # J, modal damping dissipation
-    gravity_work: float = 0.0        # J, work of gravity on the sectors
+    p: np.ndarray                    # (3, 3) c.g. positions at t
+    R: np.ndarray                    # (3, 3, 3) orientations at t
+    Y: np.ndarray                    # (3, 2, 3 n_nodes) joint-node displacements, structural frame
+    nbs: np.ndarray                  # (6, 3) joint normals in the structural frames
+    ledger: np.ndarray = field(default_factory=lambda: np.zeros(3))  # bellows work, damping, gravity work (J)
     impulse: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  # N s, Σ F_joint dt per sector
     angular_impulse: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  # N m s, Σ M_cg dt (world)
+    f_bellows: np.ndarray | None = None  # (3, n_cells) bellows force of the last step (N)
+    f_rivet: np.ndarray | None = None    # (3, n_rivets) rivet force of the last step (N)
     steps: int = 0
+
+    @property
+    def delta_cells(self) -> np.ndarray:
+        """(3, n_cells) openings at the gas cells at t (m)."""
+        return self.delta[:, : self.engaged.shape[1]]
+
+    @property
+    def delta_rivets(self) -> np.ndarray:
+        """(3, n_rivets) openings at the rivets at t (m)."""
+        return self.delta[:, self.engaged.shape[1]:]
+
+    @property
+    def bellows_work(self) -> float:
+        """J, Σ F_bellows Δδ on the rails."""
+        return float(self.ledger[core.L_BELLOWS_WORK])
+
+    @property
+    def damping_loss(self) -> float:
+        """J, modal damping dissipation."""
+        return float(self.ledger[core.L_DAMPING])
+
+    @property
+    def gravity_work(self) -> float:
+        """J, work of gravity on the sectors."""
+        return float(self.ledger[core.L_GRAVITY_WORK])
+
+
+def _kinematics(cm: CoupledModel, st: PushState) -> None:
+    """Openings, poses and joint-node displacements of st at its configuration (core.push.kinematics)."""
+    core.kinematics(st.q, st.Q.reshape(3, -1), cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge,
+                    cm.side_sign, cm.normals, cm.side_X0, *cm.spline, st.p, st.R, st.Y, st.nbs, st.delta)
 
 
 def initial_push_state(cm: CoupledModel) -> PushState:
     """Sectors at rest in their assembled positions, gas empty at ambient, rivets intact."""
     n_modes = cm.rec_push.omega.size
     J, n = cm.gas.model.n_joints, cm.gas.model.n_cells
-    zeros_c = np.zeros((J, n))
     n_r = cm.rivet_s.size
-    return PushState(
+    zeros_c = np.zeros((J, n))
+    st = PushState(
         t=0.0, q=initial_configuration(cm.pin_model, cm.cg0), v=np.zeros(cm.pin_model.nv),
         Q=np.zeros(n_modes), V=np.zeros(n_modes), gas=gasnet.initial_state(cm.gas.model, zeros_c),
-        rivets=RivetState.zeros(3 * n_r), delta_cells=zeros_c.copy(), delta_gas_prev=zeros_c.copy(),
-        delta_rivets=np.zeros((3, n_r)), rivet_failure_time=np.full((3, n_r), np.nan))
+        rivets=RivetState.zeros(3 * n_r), delta=np.zeros((3, n + n_r)), delta_prev=np.zeros((3, n + n_r)),
+        engaged=np.ones((3, n), dtype=bool), d_gas=zeros_c.copy(), d_gas_prev=zeros_c.copy(),
+        rivet_failure_time=np.full((3, n_r), np.nan), p=np.zeros((3, 3)), R=np.zeros((3, 3, 3)),
+        Y=np.zeros((3, 2, cm.Phi.shape[1])), nbs=np.zeros((6, 3)),
+        f_bellows=np.zeros((3, n)), f_rivet=np.zeros((3, n_r)))
+    _kinematics(cm, st)
+    st.delta_prev[:] = st.delta
+    return st
 
 
-def joint_kinematics(cm: CoupledModel, q: np.ndarray, Q: np.ndarray):
-    """Openings at cells and rivets, and the world positions of those points on every side.
+class _Work:
+    """Per-run scratch of the push loop (outputs of the kernels, Pinocchio forces), not state."""
 
-    Returns (delta_cells (3, n_c), delta_rivets (3, n_r), x_cells (6, n_c, 3), x_rivets (6, n_r, 3),
-    p (3, 3), R (3, 3, 3)): x = p_k + R_k (X0 + S Φ Q_k), δ = (x_plus - x_minus) · n_j.
-    """
-    p, R = sector_poses(q)
-    Xc, Xr = cm.side_X0_cells, cm.side_X0_rivets
-    if cm.elastic:
-        Qs = Q.reshape(3, -1)[cm.side_sector]                                   # (6, m)
-        n_nodes = cm.side_shapes.shape[1]
-        U = np.matmul(cm.side_shapes.reshape(6, 3 * n_nodes, -1), Qs[:, :, None]).reshape(6, n_nodes, 3)
-        Xc = Xc + np.matmul(cm.side_S_cells, U)
-        Xr = Xr + np.matmul(cm.side_S_rivets, U)
-    RsT, ps = R[cm.side_sector].transpose(0, 2, 1), p[cm.side_sector]
-    xc = np.matmul(Xc, RsT) + ps[:, None, :]
-    xr = np.matmul(Xr, RsT) + ps[:, None, :]
-    dc = np.matmul(xc[1::2] - xc[0::2], cm.normals[:, :, None])[..., 0]
-    dr = np.matmul(xr[1::2] - xr[0::2], cm.normals[:, :, None])[..., 0]
-    return dc, dr, xc, xr, p, R
+    def __init__(self, cm: CoupledModel):
+        m = cm.rec_push.omega.size // 3
+        self.F, self.M = np.zeros((3, 3)), np.zeros((3, 3))
+        self.f_local, self.m_local = np.zeros((3, 3)), np.zeros((3, 3))
+        self.f_modal = np.zeros((3, m))
+        self.v_w, self.w, self.dq = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(cm.pin_model.nv)
+        self.info = core_status.new_info()
+        self.tau = np.zeros(cm.pin_model.nv)
+        self.jids = sector_joint_ids(cm.pin_model)
+        self.fext = pin.StdVec_Force()
+        for _ in range(cm.pin_model.njoints):
+            self.fext.append(pin.Force.Zero())
+        self.twozw = np.ascontiguousarray(2.0 * cm.rec_push.zeta * cm.rec_push.omega)
 
 
-def joint_loads(cm: CoupledModel, R: np.ndarray, p: np.ndarray, xc, xr, f_cells, f_rivets):
-    """Rigid wrenches (world, about each c.g.) and modal forces of the separating forces.
-
-    f_cells (3, n_c), f_rivets (3, n_r): net separating force per point (N, positive apart), acting
-    as ±F n_j on the plus / minus side. Every force of a side is along the same n, so
-    Σ (x - p) × F n = (Σ F (x - p)) × n and Sᵀ(F Rᵀn) = (Sᵀ F) Rᵀn.
-    Returns (F (3, 3), M (3, 3), f_modal (3 * n_modes,)).
-    """
-    sign = cm.side_sign[:, None]
-    fc = sign * np.repeat(f_cells, 2, axis=0)                                      # (6, n_c) along n
-    fr = sign * np.repeat(f_rivets, 2, axis=0)
-    n = np.repeat(cm.normals, 2, axis=0)                                           # (6, 3)
-    total = fc.sum(1) + fr.sum(1)                                                  # (6,)
-    ps = p[cm.side_sector]
-    lever = (np.matmul(fc[:, None, :], xc)[:, 0] + np.matmul(fr[:, None, :], xr)[:, 0]) - total[:, None] * ps
-    F = np.zeros((3, 3))
-    M = np.zeros((3, 3))
-    np.add.at(F, cm.side_sector, total[:, None] * n)
-    np.add.at(M, cm.side_sector, np.cross(lever, n))
-    if not cm.elastic:
-        return F, M, np.zeros(0)
-    nb = np.matmul(R[cm.side_sector].transpose(0, 2, 1), n[:, :, None])[:, :, 0]  # Rᵀ n, body frame
-    node_f = np.matmul(fc[:, None, :], cm.side_S_cells)[:, 0] + np.matmul(fr[:, None, :], cm.side_S_rivets)[:, 0]
-    f_nodes = node_f[:, :, None] * nb[:, None, :]                                  # (6, n_nodes, 3) = Sᵀ f
-    n_nodes = cm.side_shapes.shape[1]
-    f_side = np.matmul(f_nodes.reshape(6, 1, 3 * n_nodes),
-                       cm.side_shapes.reshape(6, 3 * n_nodes, -1))[:, 0, :]        # Φᵀ Sᵀ f
-    f_modal = np.zeros((3, f_side.shape[1]))
-    np.add.at(f_modal, cm.side_sector, f_side)
-    return F, M, f_modal.ravel()
-
-
-def push_step(cm: CoupledModel, data: pin.Data, st: PushState) -> dict:
-    """Advance the coupled system by one push-phase step cm.dt (module docstring). Returns the
-    step's diagnostics (forces, pressures) for recording."""
-    dt = cm.dt
-    gm = cm.gas.model
-    dc, dr, xc, xr, p, R = joint_kinematics(cm, st.q, st.Q)
-    # Gas sees the opening frozen at the disengagement limit (bellows off the rails past it).
-    d_gas = np.clip(dc, cm.min_gas_opening, cm.engage_limit)
-    engaged = dc < cm.engage_limit
-    p_c = gasnet.bellows_pressure(gm, st.gas)
-    f_bellows = np.where(engaged, (p_c - cm.p_amb) * cm.bellows_width * cm.cell_length, 0.0)  # DESIGN 2.5
-    # rails pushed together bear on each other (penalty contact, conservative)
-    f_contact = -cm.contact_stiffness * np.minimum(dc, 0.0)
-    if cm.rivets_enabled:
-        f_riv, newly = rivet_step(cm.rivet_curve, st.rivets, dr.ravel(), cm.rivet_scale)
-        f_riv = f_riv.reshape(dr.shape)
-        newly = newly.reshape(dr.shape)
-        st.rivet_failure_time[newly] = st.t
+def _raise(cm: CoupledModel, status: int, info) -> None:
+    """A kernel status as a SimulationError naming time, place and quantity."""
+    if status == core_status.OK:
+        return
+    if status in core_status.GAS_STATUSES:
+        try:
+            gasnet.raise_gas_status(cm.gas.model, status, info)
+        except gasnet.GasNetworkError as exc:
+            raise SimulationError(str(exc)) from None
+    what, t, k, value = core_status.describe(status, info)
+    n, n_r = cm.n_cells, cm.rivet_s.size
+    if status == core_status.RAIL_INTERPENETRATION:
+        j, i = divmod(k, n)
+        where = (f"joint {JOINTS_NAMES[j]}, cell {i} (s = {cm.cell_s[i]:.3f} m); raise joint.rail_contact_stiffness")
+    elif status == core_status.RIVET_NONFINITE_OPENING:
+        j, i = divmod(k, n_r)
+        where = f"joint {JOINTS_NAMES[j]}, rivet {i} (s = {cm.rivet_s[i]:.3f} m)"
+    elif status == core_status.NONFINITE_FORCE:
+        where = f"joint {JOINTS_NAMES[k // 2]}, side of sector {SECTORS[cm.side_sector[k]]}"
+    elif status == core_status.NONFINITE_MODAL:
+        m = max(1, cm.rec_push.omega.size // 3)
+        where = f"sector {SECTORS[k // m]}, mode {k % m}"
     else:
-        f_riv = np.zeros_like(dr)
-    # Work of the bellows on the rails over the last step: F(δ_n-1) (δ_n - δ_n-1), explicit coupling.
-    F, M, f_modal = joint_loads(cm, R, p, xc, xr, f_bellows + f_contact, -f_riv)
-    fext = world_wrenches_to_fext(cm.pin_model, st.q, F, M, p)
-    st.impulse += F * dt
-    st.angular_impulse += M * dt
-    q1, v1 = rigid_step_momentum(cm.pin_model, data, st.q, st.v, fext, dt)
-    if cm.elastic:
-        V0 = st.V
-        st.Q, st.V = modal_step(cm.rec_push, st.Q, st.V, f_modal)
-        twozw = 2.0 * cm.rec_push.zeta * cm.rec_push.omega
-        st.damping_loss += dt * float(np.sum(twozw * 0.25 * (V0 + st.V) ** 2))
-    p1, _ = sector_poses(q1)
-    st.gravity_work += float(np.sum(cm.masses[:, None] * cm.gravity[None, :] * (p1 - p)))
-    st.q, st.v = q1, v1
-    rate = (d_gas - st.delta_gas_prev) / dt if st.steps > 0 else np.zeros_like(d_gas)
-    gasnet.step(gm, st.gas, st.t, dt, d_gas, rate)
-    st.bellows_work += float(np.sum(f_bellows * (dc - st.delta_cells)))
-    if dc.min() < cm.min_gas_opening:
-        raise SimulationError(f"t = {st.t:.6f} s: rails interpenetrate by {-dc.min() * 1e3:.2f} mm "
-                              f"(joint {int(np.argmin(dc.min(axis=1))) + 1}); raise joint.rail_contact_stiffness")
-    st.delta_gas_prev = d_gas
-    st.delta_cells = dc
-    st.delta_rivets = dr
+        where = f"index {k}"
+    raise SimulationError(f"t = {t:.6f} s: {what} = {value!r} at {where}")
+
+
+def push_step(cm: CoupledModel, data: pin.Data, st: PushState, work: _Work | None = None) -> None:
+    """Advance the coupled system by one push-phase step cm.dt (module docstring, `core.push`)."""
+    w = work if work is not None else _Work(cm)
+    dt = cm.dt
+    gm, gs = cm.gas.model, st.gas
+    par, ipar, cells, link_ab, link_cda = gm.packed
+    r = st.rivets
+    status = core.forces_and_loads(
+        st.t, dt, cm.bellows_rule, cm.n_cells, st.delta, st.delta_prev, st.engaged, par, cells,
+        gs.U.reshape(-1), gs.opening.reshape(-1), cm.bellows_width * cm.cell_length, cm.p_amb,
+        cm.contact_stiffness, cm.min_gas_opening, *curve_arrays(cm.rivet_curve), r.opening, r.plastic,
+        r.max_opening, r.failed, r.work, cm.rivet_scale, cm.rivets_enabled, st.rivet_failure_time,
+        cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign, cm.normals, cm.side_X0,
+        *cm.spline, st.p, st.R, st.Y, st.nbs, st.f_bellows, st.f_rivet, w.F, w.M, w.f_local, w.m_local,
+        w.f_modal, st.impulse, st.angular_impulse, st.ledger, w.info)
+    _raise(cm, status, w.info)
+    for k, jid in enumerate(w.jids):
+        f = w.fext[jid]
+        f.linear = w.f_local[k]
+        f.angular = w.m_local[k]
+    a = pin.aba(cm.pin_model, data, st.q, st.v, w.tau, w.fext)
+    core.rigid_increment(st.R, st.v, a, dt, w.v_w, w.w, w.dq)
+    st.q = pin.integrate(cm.pin_model, st.q, w.dq)
+    status = core.advance(
+        st.t, dt, cm.bellows_rule, st.steps, cm.n_cells, st.q, st.v, w.v_w, w.w, cm.masses, cm.gravity,
+        cm.coef_push, w.twozw, st.Q, st.V, w.f_modal, cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge,
+        cm.side_sign, cm.normals, cm.side_X0, *cm.spline, st.p, st.R, st.Y, st.nbs, st.delta, st.delta_prev,
+        st.engaged, st.f_bellows, cm.engage_limit, cm.min_gas_opening, st.d_gas, st.d_gas_prev,
+        par, ipar, cells, link_ab, link_cda, gs.m.reshape(-1), gs.U.reshape(-1), gs.opening.reshape(-1),
+        gs.ignited.reshape(-1), gs.ledger, *gasnet.work_arrays(gm, gs), st.ledger, w.info)
+    _raise(cm, status, w.info)
+    gs.t = st.t + dt
     st.t += dt
     st.steps += 1
-    return {"p_c": p_c, "f_bellows": f_bellows, "f_rivets": f_riv, "F": F, "M": M}
 
 
 def push_finished(cm: CoupledModel, st: PushState) -> bool:
-    """Every rivet failed (or rivets off) and every bellows cell past stroke + vent ramp."""
+    """Every rivet failed (or rivets off) and every bellows cell disengaged (past stroke + vent ramp)."""
     rivets_done = (not cm.rivets_enabled) or bool(st.rivets.failed.all())
-    return rivets_done and bool(np.all(st.delta_cells >= cm.engage_limit))
+    if cm.bellows_rule == core.BELLOWS_V1:
+        return rivets_done and bool(np.all(st.delta_prev[:, : cm.n_cells] >= cm.engage_limit))
+    return rivets_done and not bool(st.engaged.any())
+
+
+def _ledger_delta(cm: CoupledModel, st: PushState) -> np.ndarray:
+    """The cell openings the contact energy is evaluated at (those of the last force evaluation in v1)."""
+    return st.delta_prev[:, : cm.n_cells] if cm.bellows_rule == core.BELLOWS_V1 else st.delta_cells
 
 
 def energies(cm: CoupledModel, data: pin.Data, st: PushState) -> dict:
@@ -342,9 +395,9 @@ def energies(cm: CoupledModel, data: pin.Data, st: PushState) -> dict:
     kinetic = float(pin.computeKineticEnergy(cm.pin_model, data, st.q, st.v))
     strain = 0.5 * float(np.sum((cm.rec_push.omega * st.Q) ** 2))
     modal_kinetic = 0.5 * float(np.sum(st.V ** 2))
-    ambient = cm.p_amb * float(np.sum(cm.bellows_width * cm.cell_length * st.delta_gas_prev))
+    ambient = cm.p_amb * float(np.sum(cm.bellows_width * cm.cell_length * st.d_gas))
     rivet = st.rivets.total_work
-    contact = 0.5 * cm.contact_stiffness * float(np.sum(np.minimum(st.delta_cells, 0.0) ** 2))
+    contact = 0.5 * cm.contact_stiffness * float(np.sum(np.minimum(_ledger_delta(cm, st), 0.0) ** 2))
     gas_initial = audit["charge_energy_J"]
     # the ambient gas the network starts with is in the ledger too
     closure = gas_initial + audit["initial_energy_J"] + st.gravity_work - (audit["gas_energy_J"] + audit["vented_energy_J"]
@@ -454,8 +507,9 @@ def run_push(cm: CoupledModel, rec: Recorder | None = None, progress=None) -> tu
     if rec is not None:
         rec.sample(cm, st.t, 0, st.q, st.v, st.Q, st.V, station_pressures(cm, st), energies(cm, data, st))
     released = False
+    work = _Work(cm)
     for n in range(1, n_max + 1):
-        push_step(cm, data, st)
+        push_step(cm, data, st, work)
         released = push_finished(cm, st)
         if rec is not None and (n % every == 0 or released or n == n_max):
             e = energies(cm, data, st)

@@ -392,7 +392,8 @@ def raise_gas_status(model: GasNetwork, status: int, info) -> None:
     _fail(model, t, what, k, value)
 
 
-def _work_arrays(model: GasNetwork, state: GasState):
+def work_arrays(model: GasNetwork, state: GasState):
+    """The kernel scratch (wk, lw) of a state, made on first use."""
     if state.work_arrays is None:
         state.work_arrays = core_gas.new_work_arrays(model.n_subcells, model.link_a.size)
     return state.work_arrays
@@ -417,7 +418,7 @@ def step(model: GasNetwork, state: GasState, t: float, dt: float, opening, openi
     J, n = model.n_joints, model.n_cells
     delta0 = np.ascontiguousarray(np.broadcast_to(np.asarray(opening, dtype=float), (J, n))).ravel()
     rate = np.ascontiguousarray(np.broadcast_to(np.asarray(opening_rate, dtype=float), (J, n))).ravel()
-    wk, lw = _work_arrays(model, state)
+    wk, lw = work_arrays(model, state)
     info = core_status.new_info()
     par, ipar, cells, link_ab, link_cda = model.packed
     st = core_gas.gas_step(par, ipar, cells, link_ab, link_cda, state.m.reshape(-1), state.U.reshape(-1),

@@ -43,6 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
+from plfsep_mb.core import rivets as core_rivets
+
 
 @dataclass(frozen=True)
 class RivetCurve:
@@ -129,17 +131,15 @@ def load_rivet_curve(path) -> RivetCurve:
 
 def backbone_force(curve: RivetCurve, delta) -> np.ndarray:
     """Test-curve force F_b(delta) [N] for 0 <= delta <= d_f [m] (linear interpolation of the CSV)."""
-    return np.interp(delta, curve.displacement, curve.force)
+    c = curve
+    return np.vectorize(lambda x: core_rivets.backbone_force(c.displacement, c.force, float(x)))(delta)
 
 
 def backbone_work(curve: RivetCurve, delta) -> np.ndarray:
     """Area under the test curve from 0 to delta [J] (exact for the piecewise-linear curve), 0 <= delta <= d_f."""
-    d, f, cum = curve.displacement, curve.force, curve.cumulative_work
-    x = np.clip(np.asarray(delta, dtype=float), 0.0, d[-1])
-    i = np.clip(np.searchsorted(d, x, side="right") - 1, 0, d.size - 2)
-    slope = (f[i + 1] - f[i]) / (d[i + 1] - d[i])
-    h = x - d[i]
-    return cum[i] + f[i] * h + 0.5 * slope * h * h
+    c = curve
+    return np.vectorize(lambda x: core_rivets.backbone_work(c.displacement, c.force, c.cumulative_work,
+                                                            float(x)))(delta)
 
 
 def rivet_stations(joint_length: float, pitch: float) -> np.ndarray:
@@ -197,61 +197,32 @@ def rivet_force(curve: RivetCurve, state: RivetState, delta, strength_scale=1.0)
     return force
 
 
+def curve_arrays(curve: RivetCurve) -> tuple:
+    """The curve as the plain arguments of ``core.rivets.rivet_step``: (d, F, W, k, d_1, F_1, d_f)."""
+    return (curve.displacement, curve.force, curve.cumulative_work, curve.stiffness, curve.yield_displacement,
+            curve.yield_force, curve.failure_displacement)
+
+
 def rivet_step(curve: RivetCurve, state: RivetState, delta, strength_scale=1.0):
     """Advance every rivet to shear displacement ``delta`` [m] (array, one per rivet); update ``state`` in place.
 
-    Implements the elastoplastic law of the module docstring: ``F = s * clip(k (delta - delta_p), -Y,
-    upper)`` with ``upper = F_b(delta)`` beyond ``max(delta_max, d_1)`` and ``Y`` below it, latched
-    failure at ``|delta| >= d_f``, and the exact work increment
-    ``dW = s * [(F_new^2 - F_old^2) / 2k + plastic dissipation]`` for delta linear within the step.
+    Implements the elastoplastic law of the module docstring (``core.rivets.rivet_step``, the kernel
+    the coupled run calls): ``F = s * clip(k (delta - delta_p), -Y, upper)`` with ``upper = F_b(delta)``
+    beyond ``max(delta_max, d_1)`` and ``Y`` below it, latched failure at ``|delta| >= d_f``, and the
+    exact work increment ``dW = s * [(F_new^2 - F_old^2) / 2k + plastic dissipation]``.
 
     Returns ``(force, newly_failed)``: force [N] per rivet (positive = pulling the rails together) and a
     boolean mask of the rivets that failed in this step (the caller records the time).
     """
-    c = curve
-    k = c.stiffness
-    d_new = np.asarray(delta, dtype=float)
+    d_new = np.ascontiguousarray(delta, dtype=float)
     if d_new.shape != state.opening.shape:
         raise ValueError(f"rivet_step: delta has shape {d_new.shape}, state has {state.opening.shape}")
-    if not np.all(np.isfinite(d_new)):
-        bad = int(np.flatnonzero(~np.isfinite(d_new))[0])
-        raise FloatingPointError(f"rivet_step: non-finite shear displacement at rivet {bad}")
-    s = np.broadcast_to(np.asarray(strength_scale, dtype=float), d_new.shape)
-
-    alive = ~state.failed
-    d_old, dp_old, dmax_old = state.opening, state.plastic, state.max_opening
-    fail_now = alive & (np.abs(d_new) >= c.failure_displacement)
-    # Past failure the rivet is gone: integrate the work only up to the failure displacement.
-    d_e = np.clip(d_new, -c.failure_displacement, c.failure_displacement)
-
-    knee = np.maximum(dmax_old, c.yield_displacement)
-    y_old = np.maximum(c.yield_force, backbone_force(c, dmax_old))
-    trial = k * (d_e - dp_old)
-    beyond = d_e > knee
-    upper = np.where(beyond, backbone_force(c, np.minimum(d_e, c.failure_displacement)), y_old)
-    f = np.clip(trial, -y_old, upper)
-    dp_new = d_e - f / k
-
-    # Plastic dissipation, closed form (delta linear in the step).
-    # Beyond the knee the elastic line always lies above the (concave) backbone, so it is flow.
-    fwd = (trial > upper) | beyond
-    rev = trial < -y_old
-    d_cap = dp_old + y_old / k  # where the elastic line reaches +Y
-    cap_len = np.maximum(0.0, np.minimum(d_e, knee) - d_cap)
-    f_knee = backbone_force(c, knee)
-    bb = (backbone_work(c, d_e) - backbone_work(c, knee)) - (upper**2 - f_knee**2) / (2.0 * k)
-    diss_fwd = y_old * cap_len + np.where(beyond, bb, 0.0)
-    diss_rev = y_old * np.maximum(0.0, (dp_old - y_old / k) - d_e)
-    diss = np.where(fwd, diss_fwd, 0.0) + np.where(rev, diss_rev, 0.0)
-
-    f_old = k * (d_old - dp_old)
-    d_work = s * ((f * f - f_old * f_old) / (2.0 * k) + diss)
-
-    state.work[:] = np.where(alive, state.work + d_work, state.work)
-    state.plastic[:] = np.where(alive, dp_new, dp_old)
-    state.max_opening[:] = np.where(alive, np.maximum(dmax_old, d_e), dmax_old)
-    state.opening[:] = np.where(alive, d_e, d_old)
-    state.failed[:] = state.failed | fail_now
-
-    force = np.where(state.failed, 0.0, s * f)
-    return force, fail_now
+    s = np.ascontiguousarray(np.broadcast_to(np.asarray(strength_scale, dtype=float), d_new.shape))
+    force = np.empty_like(d_new)
+    newly = np.zeros(d_new.shape, dtype=bool)
+    info = np.zeros(3)
+    st = core_rivets.rivet_step(*curve_arrays(curve), state.opening, state.plastic, state.max_opening,
+                                state.failed, state.work, d_new, s, force, newly, info)
+    if st != 0:
+        raise FloatingPointError(f"rivet_step: non-finite shear displacement at rivet {int(info[1])}")
+    return force, newly

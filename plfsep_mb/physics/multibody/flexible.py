@@ -49,6 +49,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
+from plfsep_mb.core import modal as core_modal
+
 
 @dataclass(frozen=True)
 class ModalRecurrence:
@@ -163,23 +165,33 @@ def modal_recurrence(omega, zeta, dt: float) -> ModalRecurrence:
     return ModalRecurrence(omega=om, zeta=ze, dt=h, **arrays)
 
 
+def recurrence_coefficients(rec: ModalRecurrence) -> np.ndarray:
+    """The coefficients packed as ``core.modal``'s ``coef`` (8, n)."""
+    return np.stack([rec.a_qq, rec.a_qv, rec.a_vq, rec.a_vv, rec.b_q0, rec.b_q1, rec.b_v0, rec.b_v1])
+
+
 def modal_step(rec: ModalRecurrence, Q, V, f0, f1=None):
     """Advance modal displacements Q and velocities V by one step ``rec.dt`` (exact for f linear in the step).
 
     f0, f1: modal forces at the start and end of the step (f1 defaults to f0, zero-order hold).
-    Returns (Q_new, V_new). Implements the recurrence of the module docstring (Chopra sec. 5.2).
+    Returns (Q_new, V_new). The recurrence of the module docstring (Chopra sec. 5.2), by the kernel
+    ``core.modal.modal_step`` the coupled run uses.
     """
-    if f1 is None:
-        f1 = f0
-    Qn = rec.a_qq * Q + rec.a_qv * V + rec.b_q0 * f0 + rec.b_q1 * f1
-    Vn = rec.a_vq * Q + rec.a_vv * V + rec.b_v0 * f0 + rec.b_v1 * f1
+    Q = np.ascontiguousarray(Q, dtype=float)
+    V = np.ascontiguousarray(V, dtype=float)
+    f0 = np.ascontiguousarray(np.broadcast_to(np.asarray(f0, dtype=float), Q.shape))
+    f1 = f0 if f1 is None else np.ascontiguousarray(np.broadcast_to(np.asarray(f1, dtype=float), Q.shape))
+    Qn, Vn = np.empty_like(Q), np.empty_like(V)
+    core_modal.modal_step(recurrence_coefficients(rec), Q.ravel(), V.ravel(), f0.ravel(), f1.ravel(),
+                          Qn.ravel(), Vn.ravel())
     return Qn, Vn
 
 
 def modal_energy(omega, Q, V) -> tuple[float, float]:
     """(strain, kinetic) energy [J] of mass-normalized modes: 1/2 sum Omega^2 Q^2, 1/2 sum V^2."""
-    om = np.asarray(omega, dtype=float)
-    return 0.5 * float(np.sum((om * Q) ** 2)), 0.5 * float(np.sum(np.asarray(V) ** 2))
+    return core_modal.modal_energy(np.ascontiguousarray(omega, dtype=float).ravel(),
+                                   np.ascontiguousarray(Q, dtype=float).ravel(),
+                                   np.ascontiguousarray(V, dtype=float).ravel())
 
 
 @dataclass

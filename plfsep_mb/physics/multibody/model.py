@@ -56,6 +56,8 @@ from typing import Callable, Sequence
 import numpy as np
 import pinocchio as pin
 
+from plfsep_mb.core import rotation as core_rotation
+
 SECTOR_NAMES = ("S1", "S2", "S3")
 
 
@@ -158,12 +160,11 @@ def initial_configuration(model: pin.Model, cgs) -> np.ndarray:
 
 def sector_poses(q) -> tuple[np.ndarray, np.ndarray]:
     """World c.g. positions p (n, 3) [m] and body-to-world rotations R (n, 3, 3) of the sectors from q."""
-    q = np.asarray(q, dtype=float)
+    q = np.ascontiguousarray(q, dtype=float)
     n = q.size // 7
-    p = q.reshape(n, 7)[:, :3].copy()
+    p = np.empty((n, 3))
     R = np.empty((n, 3, 3))
-    for k in range(n):
-        R[k] = pin.Quaternion(q[7 * k + 3 : 7 * k + 7]).normalized().toRotationMatrix()
+    core_rotation.poses(q, p, R)
     return p, R
 
 

@@ -1,0 +1,330 @@
+"""Compiled push-phase step (DESIGN 2.5): joint kinematics, joint forces and their loads, the modal
+recurrence, the gas step and the energy ledger, over plain SI arrays.
+
+The rigid sectors stay on Pinocchio: `run.simulate` calls, per step n,
+
+    forces_and_loads(state at t_n)        -> world wrenches F, M about each c.g., local ones for aba,
+                                             modal forces f (rivets advanced, failure times set)
+    pin.aba(q_n, v_n, fext)               -> a
+    rigid_increment(R_n, v_n, a, dt)      -> dq, v_w, w   (c.g. velocity updated in world axes)
+    pin.integrate(q_n, dq)                -> q_n+1
+    advance(q_n+1, ...)                   -> v_n+1, modes, openings at t_n+1, gas to t_n+1, ledger
+
+Joint sides: side s = 2 j + (0 minus, 1 plus) of joint j; its sector, the edge of that sector at the
+joint (1 for the minus side, 0 for the plus side) and sign (-1, +1). For a material point X0 (body
+frame) of side s with elastic displacement u (structural frame, u = S Φ_e Q_k), its world position
+is x = p_k + R_k (X0 + R0_k u) and its contribution to the opening along the world-fixed joint
+normal n_j is sign (p_k . n_j + X0 . R_kᵀ n_j + u . R0_kᵀ R_kᵀ n_j): only the normal component is
+computed where only it is used. Forces at the points (±F n_j) give the modal forces
+Φ_eᵀ (Sᵀ F ⊗ R0ᵀ Rᵀ n_j), the resultant Σ F n_j and the moment about the c.g.
+(R_k (Σ F X0 + R0_k Σ_nodes (Sᵀ F)_node U_node)) × n_j (the deformed lever, by linearity of S).
+
+Bellows rules (`BELLOWS_LATCHED`, the default since issue 13, and `BELLOWS_V1`, the earlier rule
+kept for the regression record):
+
+* latched: a cell's bellows pushes with (p_C - p_amb) w l while engaged; it disengages for good the
+  first time its opening reaches stroke + vent_ramp. For every step in which it pushes, the gas sees
+  the real opening (from delta_n to delta_n+1); once disengaged its volume stays where it let go (the
+  vent area is then fully open). The rail work F_n (delta_n+1 - delta_n) is booked in step n.
+* v1: engaged while delta_n < stroke + vent_ramp (re-engages if the opening falls back); the gas
+  sees the opening clipped there, extrapolated over the step with the previous step's rate; the
+  rail work F_n (delta_n - delta_n-1) is booked one step late.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from . import status as S
+from .gas import gas_step
+from .modal import modal_step
+from .rivets import rivet_step
+from .rotation import poses
+from .spline import spline_adjoint, spline_forward
+
+BELLOWS_LATCHED = 0
+BELLOWS_V1 = 1
+
+# ledger (push) entries
+L_BELLOWS_WORK, L_DAMPING, L_GRAVITY_WORK = range(3)
+
+
+@njit(cache=True, fastmath=False)
+def nodal_displacements(Phi, nn, Q, Y):
+    """Y[k, e, :3 nn_e] = Φ_e Q_k: joint-node displacements (structural frame) of every sector/edge."""
+    n_sec = Q.shape[0]
+    m = Q.shape[1]
+    for e in range(Phi.shape[0]):
+        for r in range(3 * nn[e]):
+            row = Phi[e, r]
+            a0 = 0.0
+            a1 = 0.0
+            a2 = 0.0
+            for i in range(m):
+                x = row[i]
+                a0 += x * Q[0, i]
+                a1 += x * Q[1, i]
+                a2 += x * Q[2, i]
+            Y[0, e, r] = a0
+            if n_sec > 1:
+                Y[1, e, r] = a1
+                Y[2, e, r] = a2
+
+
+@njit(cache=True)
+def kinematics(q, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0,
+               bands, B, B_start, q_index, q_weight, p, R, Y, nbs, delta):
+    """Poses, joint-node displacements and openings delta (3 joints, queries) at configuration (q, Q).
+
+    nbs (6, 3): each side's joint normal in its sector's structural frame (R0ᵀ Rᵀ n), kept for the loads.
+    """
+    poses(q, p, R)
+    elastic = Q.shape[1] > 0
+    if elastic:
+        nodal_displacements(Phi, nn, Q, Y)
+    nq = X0.shape[1]
+    delta[:, :] = 0.0
+    un = np.zeros(nq)
+    yn = np.zeros(Y.shape[2] // 3 + 1)
+    for s in range(6):
+        j = s // 2
+        k = side_sector[s]
+        e = side_edge[s]
+        n = normals[j]
+        nb = np.empty(3)
+        for a in range(3):
+            nb[a] = R[k, 0, a] * n[0] + R[k, 1, a] * n[1] + R[k, 2, a] * n[2]
+        for a in range(3):
+            nbs[s, a] = R0[k, 0, a] * nb[0] + R0[k, 1, a] * nb[1] + R0[k, 2, a] * nb[2]
+        pn = p[k, 0] * n[0] + p[k, 1] * n[1] + p[k, 2] * n[2]
+        if elastic:
+            for i in range(nn[e]):
+                yn[i] = nbs[s, 0] * Y[k, e, 3 * i] + nbs[s, 1] * Y[k, e, 3 * i + 1] + nbs[s, 2] * Y[k, e, 3 * i + 2]
+            spline_forward(bands[e], B[e], B_start[e], q_index[e], q_weight[e], nn[e], yn, un)
+        sg = side_sign[s]
+        for qi in range(nq):
+            x = pn + X0[s, qi, 0] * nb[0] + X0[s, qi, 1] * nb[1] + X0[s, qi, 2] * nb[2]
+            if elastic:
+                x += un[qi]
+            delta[j, qi] += sg * x
+
+
+@njit(cache=True)
+def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gcells, gU, gopening,
+                     width_len, p_amb, k_contact, min_opening,
+                     rv_d, rv_F, rv_W, rv_k, rv_d1, rv_F1, rv_df, rv_open, rv_plastic, rv_max, rv_failed,
+                     rv_work, rv_scale, rivets_on, failure_time,
+                     R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0,
+                     bands, B, B_start, q_index, q_weight, p, R, Y, nbs,
+                     f_bellows, f_rivet, F, M, f_local, m_local, f_modal, impulse, angular_impulse, ledger, info):
+    """Joint forces at t_n from the openings and pressures, and their loads on the sectors.
+
+    Bellows (p_C - p_amb) w l on engaged cells (DESIGN 2.5), rail contact -k min(delta, 0), rivets
+    (core.rivets, failure times set to t); F, M (world, about each c.g.), f_local / m_local (the
+    same in each sector's frame, for pin.aba), f_modal (3, m). Returns a status.
+    """
+    n_j = delta.shape[0]
+    nq = delta.shape[1]
+    n_r = nq - n_cells
+    g1 = gpar[2] - 1.0
+    # rails pushed together beyond the bellows' free depth: the contact stiffness is too low
+    for j in range(n_j):
+        for i in range(n_cells):
+            if delta[j, i] < min_opening:
+                info[0], info[1], info[2] = t, j * n_cells + i, delta[j, i]
+                return S.RAIL_INTERPENETRATION
+    fpt = np.empty((n_j, nq))
+    for j in range(n_j):
+        for i in range(n_cells):
+            c = j * n_cells + i
+            if rule == BELLOWS_V1:
+                engaged[j, i] = delta[j, i] < gpar[13] + gpar[14]
+            fb = 0.0
+            if engaged[j, i]:
+                p_c = g1 * gU[3 * c + 2] / (gcells[2, c] + gcells[3, c] * gopening[c])   # paper Eq 24
+                fb = (p_c - p_amb) * width_len                                           # DESIGN 2.5
+            if rule == BELLOWS_V1:
+                ledger[L_BELLOWS_WORK] += fb * (delta[j, i] - delta_prev[j, i])
+            f_bellows[j, i] = fb
+            fpt[j, i] = fb - k_contact * min(delta[j, i], 0.0)
+    if rivets_on and n_r > 0:
+        d_r = np.empty(n_r)
+        force = np.empty(n_r)
+        newly = np.empty(n_r, dtype=np.bool_)
+        for j in range(n_j):
+            o = j * n_r
+            for i in range(n_r):
+                d_r[i] = delta[j, n_cells + i]
+            st = rivet_step(rv_d, rv_F, rv_W, rv_k, rv_d1, rv_F1, rv_df, rv_open[o:o + n_r], rv_plastic[o:o + n_r],
+                            rv_max[o:o + n_r], rv_failed[o:o + n_r], rv_work[o:o + n_r], d_r, rv_scale[o:o + n_r],
+                            force, newly, info)
+            if st != S.OK:
+                info[0] = t
+                info[1] += o
+                return st
+            for i in range(n_r):
+                f_rivet[j, i] = force[i]
+                fpt[j, n_cells + i] = -force[i]
+                if newly[i]:
+                    failure_time[j, i] = t
+    else:
+        for j in range(n_j):
+            for i in range(n_r):
+                f_rivet[j, i] = 0.0
+                fpt[j, n_cells + i] = 0.0
+    F[:, :] = 0.0
+    M[:, :] = 0.0
+    f_modal[:, :] = 0.0
+    elastic = f_modal.shape[1] > 0
+    fs = np.empty(nq)
+    g = np.zeros(Y.shape[2] // 3 + 1)
+    fvec = np.zeros(Y.shape[2])
+    for s in range(6):
+        j = s // 2
+        k = side_sector[s]
+        e = side_edge[s]
+        n = normals[j]
+        sg = side_sign[s]
+        total = 0.0
+        lx, ly, lz = 0.0, 0.0, 0.0
+        for qi in range(nq):
+            f = sg * fpt[j, qi]
+            fs[qi] = f
+            total += f
+            lx += f * X0[s, qi, 0]
+            ly += f * X0[s, qi, 1]
+            lz += f * X0[s, qi, 2]
+        if not math.isfinite(total):
+            info[0], info[1], info[2] = t, s, total
+            return S.NONFINITE_FORCE
+        if elastic:
+            spline_adjoint(bands[e], B[e], B_start[e], q_index[e], q_weight[e], nn[e], fs, g)
+            ux, uy, uz = 0.0, 0.0, 0.0
+            for i in range(nn[e]):
+                ux += g[i] * Y[k, e, 3 * i]
+                uy += g[i] * Y[k, e, 3 * i + 1]
+                uz += g[i] * Y[k, e, 3 * i + 2]
+                fvec[3 * i] = g[i] * nbs[s, 0]
+                fvec[3 * i + 1] = g[i] * nbs[s, 1]
+                fvec[3 * i + 2] = g[i] * nbs[s, 2]
+            # deformed lever arm: Σ F u = R0 Σ_nodes (Sᵀ F) U (linearity of S)
+            lx += R0[k, 0, 0] * ux + R0[k, 0, 1] * uy + R0[k, 0, 2] * uz
+            ly += R0[k, 1, 0] * ux + R0[k, 1, 1] * uy + R0[k, 1, 2] * uz
+            lz += R0[k, 2, 0] * ux + R0[k, 2, 1] * uy + R0[k, 2, 2] * uz
+            # modal forces Φ_eᵀ f_nodes
+            fm = f_modal[k]
+            for r in range(3 * nn[e]):
+                fr = fvec[r]
+                if fr != 0.0:
+                    row = Phi[e, r]
+                    for i in range(fm.size):
+                        fm[i] += row[i] * fr
+        wx = R[k, 0, 0] * lx + R[k, 0, 1] * ly + R[k, 0, 2] * lz
+        wy = R[k, 1, 0] * lx + R[k, 1, 1] * ly + R[k, 1, 2] * lz
+        wz = R[k, 2, 0] * lx + R[k, 2, 1] * ly + R[k, 2, 2] * lz
+        F[k, 0] += total * n[0]
+        F[k, 1] += total * n[1]
+        F[k, 2] += total * n[2]
+        M[k, 0] += wy * n[2] - wz * n[1]
+        M[k, 1] += wz * n[0] - wx * n[2]
+        M[k, 2] += wx * n[1] - wy * n[0]
+    for k in range(F.shape[0]):
+        for a in range(3):
+            f_local[k, a] = R[k, 0, a] * F[k, 0] + R[k, 1, a] * F[k, 1] + R[k, 2, a] * F[k, 2]
+            m_local[k, a] = R[k, 0, a] * M[k, 0] + R[k, 1, a] * M[k, 1] + R[k, 2, a] * M[k, 2]
+            impulse[k, a] += F[k, a] * dt
+            angular_impulse[k, a] += M[k, a] * dt
+    return S.OK
+
+
+@njit(cache=True)
+def rigid_increment(R, v, a, dt, v_w, w, dq):
+    """Semi-implicit Euler on the free-flyers with the c.g. velocity updated in world axes.
+
+    a = aba(q, v, fext); the classical c.g. acceleration is R (a_lin + ω × v_lin) (= F/m + g
+    exactly), so v_w <- R v_lin + dt R (a_lin + ω × v_lin) makes internal forces conserve linear
+    momentum to round-off; ω <- ω + dt a_ang; dq = [Rᵀ v_w, ω] dt for pin.integrate.
+    """
+    for k in range(R.shape[0]):
+        o = 6 * k
+        vx, vy, vz = v[o], v[o + 1], v[o + 2]
+        ox, oy, oz = v[o + 3], v[o + 4], v[o + 5]
+        cx = a[o] + (oy * vz - oz * vy)
+        cy = a[o + 1] + (oz * vx - ox * vz)
+        cz = a[o + 2] + (ox * vy - oy * vx)
+        for i in range(3):
+            v_w[k, i] = R[k, i, 0] * (vx + dt * cx) + R[k, i, 1] * (vy + dt * cy) + R[k, i, 2] * (vz + dt * cz)
+        w[k, 0] = ox + dt * a[o + 3]
+        w[k, 1] = oy + dt * a[o + 4]
+        w[k, 2] = oz + dt * a[o + 5]
+        for i in range(3):
+            dq[o + i] = (R[k, 0, i] * v_w[k, 0] + R[k, 1, i] * v_w[k, 1] + R[k, 2, i] * v_w[k, 2]) * dt
+            dq[o + 3 + i] = w[k, i] * dt
+
+
+@njit(cache=True)
+def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, twozw,
+            Qf, Vf, f_modal, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0,
+            bands, B, B_start, q_index, q_weight, p, R, Y, nbs, delta, delta_prev, engaged, f_bellows,
+            engage_limit, min_gas_opening, d_gas, d_gas_prev,
+            gpar, gipar, gcells, link_ab, link_cda, gm, gU, gopening, gignited, gledger, wk, lw,
+            ledger, info):
+    """Everything after the rigid step: v_n+1, the modes, the openings at t_n+1, the gas from t_n to
+    t_n+1 and the ledger (bellows work, modal damping, gravity work). Returns a status."""
+    n_sec = R.shape[0]
+    p_old = p.copy()
+    # modes: exact recurrence, zero-order hold of f_n; damping dissipation by the trapezoid rule
+    nm = Qf.size
+    if nm > 0:
+        V0 = Vf.copy()
+        fm = f_modal.ravel()
+        modal_step(coef, Qf, Vf, fm, fm, Qf, Vf)
+        loss = 0.0
+        for i in range(nm):
+            if not (math.isfinite(Qf[i]) and math.isfinite(Vf[i])):
+                info[0], info[1], info[2] = t + dt, i, Qf[i]
+                return S.NONFINITE_MODAL
+            loss += twozw[i] * 0.25 * (V0[i] + Vf[i]) ** 2
+        ledger[L_DAMPING] += dt * loss
+    m = Qf.size // n_sec
+    Q = Qf.reshape(n_sec, m)
+    for j in range(delta.shape[0]):
+        for i in range(delta.shape[1]):
+            delta_prev[j, i] = delta[j, i]
+    kinematics(q1, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0,
+               bands, B, B_start, q_index, q_weight, p, R, Y, nbs, delta)
+    for k in range(n_sec):
+        for i in range(3):
+            v1[6 * k + i] = R[k, 0, i] * v_w[k, 0] + R[k, 1, i] * v_w[k, 1] + R[k, 2, i] * v_w[k, 2]
+            v1[6 * k + 3 + i] = w[k, i]
+        for i in range(3):
+            ledger[L_GRAVITY_WORK] += masses[k] * gravity[i] * (p[k, i] - p_old[k, i])
+    nj = delta.shape[0]
+    d0 = np.empty(nj * n_cells)
+    rate = np.empty(nj * n_cells)
+    for j in range(nj):
+        for i in range(n_cells):
+            c = j * n_cells + i
+            if rule == BELLOWS_LATCHED:
+                d_next = d_gas[j, i]
+                if engaged[j, i]:
+                    d_next = delta[j, i]
+                    ledger[L_BELLOWS_WORK] += f_bellows[j, i] * (delta[j, i] - delta_prev[j, i])
+                    if delta[j, i] >= engage_limit:
+                        engaged[j, i] = False
+                d0[c] = d_gas[j, i]
+                rate[c] = (d_next - d_gas[j, i]) / dt
+                d_gas_prev[j, i] = d_gas[j, i]
+                d_gas[j, i] = d_next
+            else:
+                # v1: the opening of t_n clipped at the engage limit, previous step's rate
+                dg = min(max(delta_prev[j, i], min_gas_opening), engage_limit)
+                d0[c] = dg
+                rate[c] = (dg - d_gas[j, i]) / dt if steps > 0 else 0.0
+                d_gas_prev[j, i] = d_gas[j, i]
+                d_gas[j, i] = dg
+    return gas_step(gpar, gipar, gcells, link_ab, link_cda, gm, gU, gopening, gignited, gledger, wk, lw,
+                    t, dt, d0, rate, info)
