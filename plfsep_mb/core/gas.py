@@ -24,7 +24,7 @@ ambient is node N = 3 J n):
   of the fixed links (the C-C and vent areas follow the opening)
 * `ledger` (9,): vented mass, vented energy, heat loss, p dV work, charge mass, charge internal
   energy, chemical energy, substeps taken, next ignition time
-* work arrays: `wk` (8, N + 1) and `lw` (2, L), owned by the state (scratch, not state).
+* work arrays: `wk` (9, N + 1) and `lw` (2, L), owned by the state (scratch, not state).
 """
 
 from __future__ import annotations
@@ -35,6 +35,10 @@ import numpy as np
 from numba import njit
 
 from . import status as S
+
+#: round-off-level freedoms that let the subcell and link loops vectorize (no finite-math assumption:
+#: the NaN checks stay valid)
+FAST = {"reassoc", "nsz", "contract"}
 
 TINY = 1e-300  # keeps U/(m cv) finite (= 0) in an empty subcell without a branch
 
@@ -48,10 +52,10 @@ V_A, V_B, V_C0, DVC, VENT_FULL, WALL_A, WALL_B, WALL_C0, DWALL_C, CHARGE_M, CHAR
 # ledger entries
 VENT_M, VENT_E, HEAT, WORK, CHG_M, CHG_U, CHG_CHEM, SUBSTEPS, NEXT_IGN = range(9)
 # wk rows
-WP, WT, WVINV, WDM, WDU, WM2, WU2, WWALL = range(8)
+WP, WT, WVINV, WDM, WDU, WM2, WU2, WWALL, WRSQ = range(9)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FAST)
 def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw):
     """Opening-dependent link areas, C volumes, wall areas and limiter coefficients at `delta`."""
     nc = delta.size
@@ -85,7 +89,7 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw):
         lim[l] = par[LIMITER] / (h * g * (wk[WVINV, link_ab[0, l]] + wk[WVINV, link_ab[1, l]]))
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FAST)
 def _g_max(link_ab, wk, lw, nsub):
     """max over subcells of sum over their links of Cd A / V (1/m): the fastest filling rate / c."""
     acc = np.zeros(nsub + 1)
@@ -99,46 +103,57 @@ def _g_max(link_ab, wk, lw, nsub):
     return g
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FAST)
 def _rates(par, link_ab, m, U, wk, lw, dm, dU):
     """dm/dt, dU/dt (N + 1 with the ambient last): paper Eqs 16-19 with DESIGN 2.3 energy."""
     N = m.size
     g = par[GAMMA]
-    p, T, Vinv = wk[WP], wk[WT], wk[WVINV]
+    p, T, Vinv, rsq = wk[WP], wk[WT], wk[WVINV], wk[WRSQ]
+    R = par[R_]
     for k in range(N):
         p[k] = U[k] * Vinv[k] * (g - 1.0)       # paper Eq 24 written with U = m cv T
         T[k] = U[k] / (m[k] * par[CV] + TINY)
+        rsq[k] = 1.0 / math.sqrt(R * T[k] + TINY)
     p[N] = par[P_AMB]
     T[N] = par[T_AMB]
+    rsq[N] = 1.0 / math.sqrt(R * T[N] + TINY)
     dm[:] = 0.0
     dU[:] = 0.0
     cda, lim = lw[0], lw[1]
     k_unch = 2.0 * g / (g - 1.0)
     inv_g = 1.0 / g
-    R = par[R_]
+    # psi^2 = k s (s - pr) >= k pr (s - pr), and s - pr = pr^(1/g) - pr is concave, so on [pr*, 1] it
+    # lies above its chord: psi >= sqrt(k_lb pr (1 - pr)). Where the limiter is below that, it binds
+    # and the power need not be evaluated (the result is the same number).
+    f_crit = par[PR_CRIT] ** inv_g - par[PR_CRIT]
+    k_lb = k_unch * f_crit / (1.0 - par[PR_CRIT])
     c_e = par[C_E]
     for l in range(cda.size):
         a = link_ab[0, l]
         b = link_ab[1, l]
         pa, pb = p[a], p[b]
         dp = pa - pb
-        if dp >= 0.0:
-            hi, lo, Tu = pa, pb, T[a]
-        else:
-            hi, lo, Tu = pb, pa, T[b]
         if cda[l] == 0.0 or dp == 0.0:
             continue
+        if dp >= 0.0:
+            hi, lo, Tu, rTu = pa, pb, T[a], rsq[a]
+        else:
+            hi, lo, Tu, rTu = pb, pa, T[b], rsq[b]
         pr = lo / (hi + TINY)                    # paper Eq 16
+        mlim = abs(dp) * lim[l] * (rTu * rTu)
         if pr < par[PR_CRIT]:
             psi = par[PSI_CRIT]                  # paper Eq 18, choked
+        elif mlim <= cda[l] * hi * math.sqrt(k_lb * pr * (1.0 - pr)) * rTu:
+            psi = -1.0                           # the limiter binds below even the lower bound of psi
         else:
             s = pr ** inv_g                      # paper Eq 17: pr^(2/g) - pr^((g+1)/g) = s (s - pr)
             psi = math.sqrt(max(k_unch * s * (s - pr), 0.0))
-        rTu = 1.0 / math.sqrt(R * Tu + TINY)
-        mdot = cda[l] * hi * psi * rTu
-        mlim = abs(dp) * lim[l] * (rTu * rTu)
-        if mlim < mdot:
+        if psi < 0.0:
             mdot = mlim
+        else:
+            mdot = cda[l] * hi * psi * rTu
+            if mlim < mdot:
+                mdot = mlim
         if dp < 0.0:
             mdot = -mdot                         # signed, positive a -> b
         e = (mdot * Tu) * c_e
@@ -146,6 +161,15 @@ def _rates(par, link_ab, m, U, wk, lw, dm, dU):
         dm[b] += mdot
         dU[a] -= e
         dU[b] += e
+
+
+@njit(cache=True)
+def _exp_neg(x):
+    """exp(-x) for x >= 0; below 1e-3 the Taylor series to x^5 (error < x^6/720 < 1.4e-21, i.e.
+    round-off), which is most subcells in a step, and far cheaper than the library call."""
+    if x < 1e-3:
+        return 1.0 - x * (1.0 - x * (0.5 - x * (1.0 / 6.0 - x * (1.0 / 24.0 - x * (1.0 / 120.0)))))
+    return math.exp(-x)
 
 
 @njit(cache=True)
@@ -195,7 +219,7 @@ def _isentropic_C(par, cells, U, delta_old, delta_new, ledger, t, info):
     return S.OK
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FAST)
 def gas_step(par, ipar, cells, link_ab, link_cda, m, U, opening, ignited, ledger, wk, lw,
              t, dt, delta0, rate, info):
     """Advance the gas (m, U, opening, ignited, ledger: in place) from t to t + dt (s).
@@ -237,17 +261,17 @@ def gas_step(par, ipar, cells, link_ab, link_cda, m, U, opening, ignited, ledger
     k = 1
     if par[CFL] > 0.0:
         T_max = 0.0
+        bad = False
         for q in range(N):
             T_max = max(T_max, U[q] / (m[q] * par[CV] + TINY))
-        if not (T_max < math.inf):
+            if not (m[q] >= 0.0 and U[q] >= 0.0):
+                bad = True
+        if bad or not (T_max < math.inf):
             st = _check(m, U, t, info)
             if st != S.OK:
                 return st
             info[0], info[1], info[2] = t, -1, T_max
             return S.GAS_NONFINITE_TEMPERATURE
-        st = _check(m, U, t, info)
-        if st != S.OK:
-            return st
         T_max = max(T_max, par[T_AMB])
         sigma = math.sqrt(par[GAMMA] * par[R_] * T_max) * _g_max(link_ab, wk, lw, N)
         k = max(1, int(math.ceil(dt * sigma / par[CFL] - 1e-9)))
@@ -280,23 +304,29 @@ def gas_step(par, ipar, cells, link_ab, link_cda, m, U, opening, ignited, ledger
             for q in range(N + 1):
                 dm[q] = 0.5 * (dm[q] + dm1[q])
                 dU[q] = 0.5 * (dU[q] + dU1[q])
-        for q in range(N):
-            m[q] += h * dm[q]
-            U[q] += h * dU[q]
         ledger[VENT_M] += h * dm[N]
         ledger[VENT_E] += h * dU[N]
-        if par[H_WALL] > 0.0:
-            lost = 0.0
-            for q in range(N):
-                mcv = m[q] * par[CV]
+        # update, wall heat loss Q = h_w A (T - T_w) (exact relaxation at fixed mass: stable for any
+        # h_w) and the state check, fused into one pass over the subcells
+        lost = 0.0
+        bad = False
+        hw = par[H_WALL] * h
+        for q in range(N):
+            mq = m[q] + h * dm[q]
+            uq = U[q] + h * dU[q]
+            if hw > 0.0:
+                mcv = mq * par[CV]
                 U_eq = mcv * par[T_WALL]
-                U_new = U_eq + (U[q] - U_eq) * math.exp(-(par[H_WALL] * h) * wk[WWALL, q] / (mcv + TINY))
-                lost += U[q] - U_new
-                U[q] = U_new
-            ledger[HEAT] += lost
-        st = _check(m, U, t + tau1, info)
-        if st != S.OK:
-            return st
+                u_new = U_eq + (uq - U_eq) * _exp_neg(hw * wk[WWALL, q] / (mcv + TINY))
+                lost += uq - u_new
+                uq = u_new
+            m[q] = mq
+            U[q] = uq
+            if not (mq >= 0.0 and uq >= 0.0 and mq < math.inf and uq < math.inf):
+                bad = True
+        ledger[HEAT] += lost
+        if bad:
+            return _check(m, U, t + tau1, info)
     for c in range(nc):
         opening[c] = delta0[c] + rate[c] * dt
     ledger[SUBSTEPS] += k
@@ -311,5 +341,5 @@ def bellows_pressure(par, cells, U, opening, out):
 
 
 def new_work_arrays(n_subcells: int, n_links: int) -> tuple[np.ndarray, np.ndarray]:
-    """Scratch arrays (wk (8, N + 1), lw (2, L)) for `gas_step`."""
-    return np.zeros((8, n_subcells + 1)), np.zeros((2, n_links))
+    """Scratch arrays (wk (9, N + 1), lw (2, L)) for `gas_step`."""
+    return np.zeros((9, n_subcells + 1)), np.zeros((2, n_links))

@@ -52,26 +52,13 @@ BELLOWS_V1 = 1
 L_BELLOWS_WORK, L_DAMPING, L_GRAVITY_WORK = range(3)
 
 
-@njit(cache=True, fastmath=False)
-def nodal_displacements(Phi, nn, Q, Y):
-    """Y[k, e, :3 nn_e] = Φ_e Q_k: joint-node displacements (structural frame) of every sector/edge."""
-    n_sec = Q.shape[0]
-    m = Q.shape[1]
+@njit(cache=True)
+def nodal_displacements(Phi, Q, Y):
+    """Y[e] = Φ_e [Q_1 Q_2 Q_3]: joint-node displacements (structural frame, (3 n_nodes, 3 sectors))
+    of every edge; one BLAS product per edge, so Φ is read once for the three sectors."""
+    QT = np.ascontiguousarray(Q.T)
     for e in range(Phi.shape[0]):
-        for r in range(3 * nn[e]):
-            row = Phi[e, r]
-            a0 = 0.0
-            a1 = 0.0
-            a2 = 0.0
-            for i in range(m):
-                x = row[i]
-                a0 += x * Q[0, i]
-                a1 += x * Q[1, i]
-                a2 += x * Q[2, i]
-            Y[0, e, r] = a0
-            if n_sec > 1:
-                Y[1, e, r] = a1
-                Y[2, e, r] = a2
+        Y[e] = np.dot(Phi[e], QT)
 
 
 @njit(cache=True)
@@ -84,11 +71,11 @@ def kinematics(q, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0
     poses(q, p, R)
     elastic = Q.shape[1] > 0
     if elastic:
-        nodal_displacements(Phi, nn, Q, Y)
+        nodal_displacements(Phi, Q, Y)
     nq = X0.shape[1]
     delta[:, :] = 0.0
     un = np.zeros(nq)
-    yn = np.zeros(Y.shape[2] // 3 + 1)
+    yn = np.zeros(Y.shape[1] // 3 + 1)
     for s in range(6):
         j = s // 2
         k = side_sector[s]
@@ -102,7 +89,7 @@ def kinematics(q, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0
         pn = p[k, 0] * n[0] + p[k, 1] * n[1] + p[k, 2] * n[2]
         if elastic:
             for i in range(nn[e]):
-                yn[i] = nbs[s, 0] * Y[k, e, 3 * i] + nbs[s, 1] * Y[k, e, 3 * i + 1] + nbs[s, 2] * Y[k, e, 3 * i + 2]
+                yn[i] = nbs[s, 0] * Y[e, 3 * i, k] + nbs[s, 1] * Y[e, 3 * i + 1, k] + nbs[s, 2] * Y[e, 3 * i + 2, k]
             spline_forward(bands[e], B[e], B_start[e], q_index[e], q_weight[e], nn[e], yn, un)
         sg = side_sign[s]
         for qi in range(nq):
@@ -180,8 +167,8 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
     f_modal[:, :] = 0.0
     elastic = f_modal.shape[1] > 0
     fs = np.empty(nq)
-    g = np.zeros(Y.shape[2] // 3 + 1)
-    fvec = np.zeros(Y.shape[2])
+    g = np.zeros(Y.shape[1] // 3 + 1)
+    G = np.zeros((Y.shape[0], F.shape[0], Y.shape[1]))   # nodal force vectors per edge and sector
     for s in range(6):
         j = s // 2
         k = side_sector[s]
@@ -204,24 +191,16 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
             spline_adjoint(bands[e], B[e], B_start[e], q_index[e], q_weight[e], nn[e], fs, g)
             ux, uy, uz = 0.0, 0.0, 0.0
             for i in range(nn[e]):
-                ux += g[i] * Y[k, e, 3 * i]
-                uy += g[i] * Y[k, e, 3 * i + 1]
-                uz += g[i] * Y[k, e, 3 * i + 2]
-                fvec[3 * i] = g[i] * nbs[s, 0]
-                fvec[3 * i + 1] = g[i] * nbs[s, 1]
-                fvec[3 * i + 2] = g[i] * nbs[s, 2]
+                ux += g[i] * Y[e, 3 * i, k]
+                uy += g[i] * Y[e, 3 * i + 1, k]
+                uz += g[i] * Y[e, 3 * i + 2, k]
+                G[e, k, 3 * i] += g[i] * nbs[s, 0]
+                G[e, k, 3 * i + 1] += g[i] * nbs[s, 1]
+                G[e, k, 3 * i + 2] += g[i] * nbs[s, 2]
             # deformed lever arm: Σ F u = R0 Σ_nodes (Sᵀ F) U (linearity of S)
             lx += R0[k, 0, 0] * ux + R0[k, 0, 1] * uy + R0[k, 0, 2] * uz
             ly += R0[k, 1, 0] * ux + R0[k, 1, 1] * uy + R0[k, 1, 2] * uz
             lz += R0[k, 2, 0] * ux + R0[k, 2, 1] * uy + R0[k, 2, 2] * uz
-            # modal forces Φ_eᵀ f_nodes
-            fm = f_modal[k]
-            for r in range(3 * nn[e]):
-                fr = fvec[r]
-                if fr != 0.0:
-                    row = Phi[e, r]
-                    for i in range(fm.size):
-                        fm[i] += row[i] * fr
         wx = R[k, 0, 0] * lx + R[k, 0, 1] * ly + R[k, 0, 2] * lz
         wy = R[k, 1, 0] * lx + R[k, 1, 1] * ly + R[k, 1, 2] * lz
         wz = R[k, 2, 0] * lx + R[k, 2, 1] * ly + R[k, 2, 2] * lz
@@ -231,6 +210,10 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
         M[k, 0] += wy * n[2] - wz * n[1]
         M[k, 1] += wz * n[0] - wx * n[2]
         M[k, 2] += wx * n[1] - wy * n[0]
+    if elastic:
+        # modal forces Φ_eᵀ f_nodes, one BLAS product per edge for the three sectors
+        for e in range(G.shape[0]):
+            f_modal += np.dot(G[e], Phi[e])
     for k in range(F.shape[0]):
         for a in range(3):
             f_local[k, a] = R[k, 0, a] * F[k, 0] + R[k, 1, a] * F[k, 1] + R[k, 2, a] * F[k, 2]

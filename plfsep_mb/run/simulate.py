@@ -235,7 +235,7 @@ class PushState:
     rivet_failure_time: np.ndarray   # (3, n_rivets) s, NaN while intact
     p: np.ndarray                    # (3, 3) c.g. positions at t
     R: np.ndarray                    # (3, 3, 3) orientations at t
-    Y: np.ndarray                    # (3, 2, 3 n_nodes) joint-node displacements, structural frame
+    Y: np.ndarray                    # (2 edges, 3 n_nodes, 3 sectors) joint-node displacements, structural frame
     nbs: np.ndarray                  # (6, 3) joint normals in the structural frames
     ledger: np.ndarray = field(default_factory=lambda: np.zeros(3))  # bellows work, damping, gravity work (J)
     impulse: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  # N s, Σ F_joint dt per sector
@@ -288,7 +288,7 @@ def initial_push_state(cm: CoupledModel) -> PushState:
         rivets=RivetState.zeros(3 * n_r), delta=np.zeros((3, n + n_r)), delta_prev=np.zeros((3, n + n_r)),
         engaged=np.ones((3, n), dtype=bool), d_gas=zeros_c.copy(), d_gas_prev=zeros_c.copy(),
         rivet_failure_time=np.full((3, n_r), np.nan), p=np.zeros((3, 3)), R=np.zeros((3, 3, 3)),
-        Y=np.zeros((3, 2, cm.Phi.shape[1])), nbs=np.zeros((6, 3)),
+        Y=np.zeros((2, cm.Phi.shape[1], 3)), nbs=np.zeros((6, 3)),
         f_bellows=np.zeros((3, n)), f_rivet=np.zeros((3, n_r)))
     _kinematics(cm, st)
     st.delta_prev[:] = st.delta
