@@ -11,7 +11,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from plfsep_mb.physics.joint.kinematics import JOINT_ANGLES, JOINT_SIDES, e_theta, side_forces
+from plfsep_mb.physics.topology import JOINT_ANGLES, JOINT_SIDES, joint_normal
 from plfsep_mb.physics.multibody.model import (
     VehicleMotion,
     build_sector_model,
@@ -190,7 +190,8 @@ def test_internal_joint_forces_conserve_linear_momentum():
         M = np.zeros((3, 3))
         for j, th in enumerate(JOINT_ANGLES):
             minus, plus = JOINT_SIDES[j]
-            f_m, f_p = side_forces(f_sep[j], e_theta(th))
+            f_p = f_sep[j][:, None] * joint_normal(th)[None, :]
+            f_m = -f_p
             for k, f in ((minus, f_m), (plus, f_p)):
                 Fk, Mk = point_forces_to_wrench(pts[j], f, p[k])
                 F[k] += Fk

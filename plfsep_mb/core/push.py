@@ -162,6 +162,17 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
             for i in range(n_r):
                 f_rivet[j, i] = 0.0
                 fpt[j, n_cells + i] = 0.0
+    return loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0, bands, B, B_start,
+                 q_index, q_weight, R, Y, nbs, F, M, f_local, m_local, f_modal, impulse, angular_impulse, info)
+
+
+@njit(cache=True)
+def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0, bands, B, B_start,
+          q_index, q_weight, R, Y, nbs, F, M, f_local, m_local, f_modal, impulse, angular_impulse, info):
+    """Loads of the net separating point forces fpt (3 joints, queries; N, positive apart), acting as
+    +fpt n_j on the plus side and -fpt n_j on the minus side: F, M (world, about each c.g.),
+    f_local / m_local (sector frames), f_modal = Φᵀ Sᵀ f (3, m); impulses accumulated over dt."""
+    nq = fpt.shape[1]
     F[:, :] = 0.0
     M[:, :] = 0.0
     f_modal[:, :] = 0.0
@@ -223,6 +234,8 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
     return S.OK
 
 
+
+
 @njit(cache=True)
 def rigid_increment(R, v, a, dt, v_w, w, dq):
     """Semi-implicit Euler on the free-flyers with the c.g. velocity updated in world axes.
@@ -246,6 +259,35 @@ def rigid_increment(R, v, a, dt, v_w, w, dq):
         for i in range(3):
             dq[o + i] = (R[k, 0, i] * v_w[k, 0] + R[k, 1, i] * v_w[k, 1] + R[k, 2, i] * v_w[k, 2]) * dt
             dq[o + 3 + i] = w[k, i] * dt
+
+
+@njit(cache=True)
+def bellows_gas_opening(rule, steps, dt, n_cells, delta, delta_prev, engaged, f_bellows, engage_limit,
+                        min_gas_opening, d_gas, d_gas_prev, d0, rate, ledger):
+    """The opening path the gas sees over step n (d0 at t_n, rate), the bellows latch and the rail work
+    of the bellows, by the bellows rule (module docstring). delta: openings at t_n+1, delta_prev at t_n."""
+    for j in range(delta.shape[0]):
+        for i in range(n_cells):
+            c = j * n_cells + i
+            if rule == BELLOWS_LATCHED:
+                d_next = d_gas[j, i]
+                if engaged[j, i]:
+                    # it pushed over this step: the gas follows the rails, the work is booked now
+                    d_next = delta[j, i]
+                    ledger[L_BELLOWS_WORK] += f_bellows[j, i] * (delta[j, i] - delta_prev[j, i])
+                    if delta[j, i] >= engage_limit:
+                        engaged[j, i] = False
+                d0[c] = d_gas[j, i]
+                rate[c] = (d_next - d_gas[j, i]) / dt
+                d_gas_prev[j, i] = d_gas[j, i]
+                d_gas[j, i] = d_next
+            else:
+                # v1: the opening of t_n clipped at the engage limit, previous step's rate
+                dg = min(max(delta_prev[j, i], min_gas_opening), engage_limit)
+                d0[c] = dg
+                rate[c] = (dg - d_gas[j, i]) / dt if steps > 0 else 0.0
+                d_gas_prev[j, i] = d_gas[j, i]
+                d_gas[j, i] = dg
 
 
 @njit(cache=True)
@@ -288,26 +330,7 @@ def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, 
     nj = delta.shape[0]
     d0 = np.empty(nj * n_cells)
     rate = np.empty(nj * n_cells)
-    for j in range(nj):
-        for i in range(n_cells):
-            c = j * n_cells + i
-            if rule == BELLOWS_LATCHED:
-                d_next = d_gas[j, i]
-                if engaged[j, i]:
-                    d_next = delta[j, i]
-                    ledger[L_BELLOWS_WORK] += f_bellows[j, i] * (delta[j, i] - delta_prev[j, i])
-                    if delta[j, i] >= engage_limit:
-                        engaged[j, i] = False
-                d0[c] = d_gas[j, i]
-                rate[c] = (d_next - d_gas[j, i]) / dt
-                d_gas_prev[j, i] = d_gas[j, i]
-                d_gas[j, i] = d_next
-            else:
-                # v1: the opening of t_n clipped at the engage limit, previous step's rate
-                dg = min(max(delta_prev[j, i], min_gas_opening), engage_limit)
-                d0[c] = dg
-                rate[c] = (dg - d_gas[j, i]) / dt if steps > 0 else 0.0
-                d_gas_prev[j, i] = d_gas[j, i]
-                d_gas[j, i] = dg
+    bellows_gas_opening(rule, steps, dt, n_cells, delta, delta_prev, engaged, f_bellows, engage_limit,
+                        min_gas_opening, d_gas, d_gas_prev, d0, rate, ledger)
     return gas_step(gpar, gipar, gcells, link_ab, link_cda, gm, gU, gopening, gignited, gledger, wk, lw,
                     t, dt, d0, rate, info)

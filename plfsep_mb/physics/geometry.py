@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from plfsep_mb.physics import topology
 from plfsep_mb.physics.topology import (JOINT_ANGLES, JOINT_SECTORS, JOINTS, SECTOR_JOINTS,  # noqa: F401
                                          SECTOR_SPANS, SECTORS)
 
@@ -185,15 +186,13 @@ def meridian_grid(profile: Profile, n: int) -> np.ndarray:
 
 
 def cell_centers(profile: Profile, cells: int) -> np.ndarray:
-    """Centres (m) of `cells` equal gas cells along a joint."""
-    return (np.arange(cells) + 0.5) * (profile.length / cells)
+    """Centres (m) of `cells` equal gas cells along a joint (`topology.cell_centers`)."""
+    return topology.cell_centers(profile.length, cells)
 
 
 def rivet_positions(profile: Profile, pitch: float) -> np.ndarray:
-    """Rivet arc lengths (m) at `pitch`, centred on the joint."""
-    n = max(1, int(math.floor(profile.length / pitch)))
-    start = 0.5 * (profile.length - (n - 1) * pitch)
-    return start + pitch * np.arange(n)
+    """Rivet arc lengths (m) at `pitch`, centred on the joint (`topology.rivet_stations`)."""
+    return topology.rivet_stations(profile.length, pitch)
 
 
 def station_labels(heights: list[float] | np.ndarray) -> list[str]:

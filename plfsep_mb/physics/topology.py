@@ -42,3 +42,23 @@ def side_table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def sector_joint_indices(k: int) -> tuple[int, int]:
     """The two joints bounding sector k (its start and its end joint)."""
     return k, (k + 1) % 3
+
+
+def cell_centers(joint_length: float, cells: int) -> np.ndarray:
+    """Arc lengths s (m) of the centres of `cells` equal gas cells along a joint of length (m)."""
+    return (np.arange(cells) + 0.5) * (joint_length / cells)
+
+
+def rivet_stations(joint_length: float, pitch: float) -> np.ndarray:
+    """Arc lengths s (m) of the rivets along a joint of length ``joint_length`` (m).
+
+    ``n = floor(L / pitch)`` rivets at exactly ``pitch`` spacing, centred on the joint so the end
+    margins are equal (``joint.rivets.pitch`` of the case).
+    """
+    if joint_length <= 0.0 or pitch <= 0.0:
+        raise ValueError(f"rivet_stations: need positive length and pitch, got {joint_length}, {pitch}")
+    n = int(np.floor(joint_length / pitch + 1e-9))
+    if n == 0:
+        return np.empty(0)
+    margin = 0.5 * (joint_length - (n - 1) * pitch)
+    return margin + pitch * np.arange(n)

@@ -15,7 +15,7 @@ import numpy as np
 import xarray as xr
 
 from plfsep_mb.outputs import results
-from plfsep_mb.physics.geometry import JOINTS, SECTORS
+from plfsep_mb.physics.topology import JOINTS, SECTORS, sector_joint_indices
 from plfsep_mb.run.simulate import (ENERGY_TERMS, CoupledModel, PushState, Recorder, build_coupled, energies,
                                 run_free_flight, run_push)
 
@@ -34,7 +34,7 @@ def sector_summary(rates: np.ndarray, st: PushState) -> list[dict]:
     out = []
     for k, name in enumerate(SECTORS):
         # a sector is released when the rivets of both its joints have all failed
-        joints = [j for j, sides in enumerate(((2, 0), (0, 1), (1, 2))) if k in sides]
+        joints = list(sector_joint_indices(k))
         times = st.rivet_failure_time[joints]
         release = float(np.nanmax(times)) if np.all(np.isfinite(times)) else None
         out.append({

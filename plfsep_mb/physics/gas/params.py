@@ -10,12 +10,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from plfsep_mb.physics.topology import cell_centers
+
 from .charge import ChargeGas, charge_gas
 from .network import GasNetwork, build_network, ignition_times
 
 __all__ = ["GasSetup", "charge_from_case", "network_from_case", "stations_from_case", "JOINTS"]
 
-JOINTS = ("J1", "J2", "J3")
+from plfsep_mb.physics.topology import JOINTS  # noqa: E402,F401
 
 
 @dataclass(frozen=True)
@@ -64,7 +66,7 @@ def network_from_case(case, profile=None, *, mixing_rule=None, method="euler", c
     gas = charge_from_case(case)
     names = list(JOINTS)
     index = {name: k for k, name in enumerate(names)}
-    s_center = (np.arange(n)[None, :] + 0.5) * np.full((3, 1), ell)
+    s_center = np.tile(cell_centers(length, n), (3, 1))
     dets = [(index[d.joint], d.position, float(d.delay), bool(d.enabled)) for d in case.detonators]
     t_ign = ignition_times(s_center, np.full(3, length), dets, j.charge.detonation_velocity)
     hole = lambda d, pitch: math.pi / 4.0 * d ** 2 / pitch  # smeared hole area per length (m^2/m)

@@ -8,9 +8,9 @@ Units: SI throughout (m, N, J). The CSV files in ``assets/rivets`` are in mm and
 converts them once.
 
 Sign convention: ``delta`` is the shear displacement of the rivet, taken as the rail opening
-(``joint.kinematics.rail_opening``: positive when the rails move apart). The returned force is the
+(``core.push.kinematics``: positive when the rails move apart). The returned force is the
 rivet's resistance, positive when it pulls the rails together; the net separating force at a rivet is
-therefore ``-F`` (see ``joint.kinematics.side_forces``).
+therefore ``-F`` (see ``core.push.forces_and_loads``).
 
 Constitutive choice (documented; the test data give only the monotonic curve):
 
@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from plfsep_mb.core import rivets as core_rivets
+from plfsep_mb.physics.topology import rivet_stations  # noqa: F401  (re-exported)
 
 
 @dataclass(frozen=True)
@@ -140,21 +141,6 @@ def backbone_work(curve: RivetCurve, delta) -> np.ndarray:
     c = curve
     return np.vectorize(lambda x: core_rivets.backbone_work(c.displacement, c.force, c.cumulative_work,
                                                             float(x)))(delta)
-
-
-def rivet_stations(joint_length: float, pitch: float) -> np.ndarray:
-    """Arc-length positions s [m] of the rivets along a joint of length ``joint_length`` [m].
-
-    ``n = floor(L / pitch)`` rivets at exactly ``pitch`` spacing, centred on the joint so the end
-    margins are equal (``joint.rivets.pitch`` of the case).
-    """
-    if joint_length <= 0.0 or pitch <= 0.0:
-        raise ValueError(f"rivet_stations: need positive length and pitch, got {joint_length}, {pitch}")
-    n = int(np.floor(joint_length / pitch + 1e-9))
-    if n == 0:
-        return np.empty(0)
-    margin = 0.5 * (joint_length - (n - 1) * pitch)
-    return margin + pitch * np.arange(n)
 
 
 @dataclass

@@ -57,8 +57,9 @@ import numpy as np
 import pinocchio as pin
 
 from plfsep_mb.core import rotation as core_rotation
+from plfsep_mb.physics.topology import SECTORS
 
-SECTOR_NAMES = ("S1", "S2", "S3")
+SECTOR_NAMES = SECTORS
 
 
 def environment_gravity(kind: str, g: float) -> np.ndarray:

@@ -1,0 +1,191 @@
+"""The compiled push-phase core (core.spline, core.push): the banded joint spline against scipy's
+not-a-knot CubicSpline, exact transpose lumping (virtual work), rigid motion reproduced, joint
+kinematics against an independent dense evaluation, the bellows latch."""
+
+import math
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from scipy.interpolate import CubicSpline
+
+from plfsep_mb.core import push as core
+from plfsep_mb.core.spline import build_spline_map, spline_adjoint, spline_forward, spline_matrix_from_map
+from plfsep_mb.inputs.case import load_case
+from plfsep_mb.physics.topology import JOINT_ANGLES, joint_normal
+from plfsep_mb.run.simulate import build_coupled, initial_push_state
+
+
+def _nodes(n=23, seed=4):
+    rng = np.random.default_rng(seed)
+    return np.cumsum(rng.uniform(0.2, 0.9, n))
+
+
+def test_banded_spline_is_scipy_not_a_knot_spline():
+    # Reference: scipy.interpolate.CubicSpline(bc_type="not-a-knot") (de Boor 1978) inside the node
+    # range; linear continuation with the end value and slope outside it.
+    x = _nodes()
+    q = np.linspace(x[0] - 0.7, x[-1] + 0.9, 401)
+    S = spline_matrix_from_map(build_spline_map(x, q))
+    cs = CubicSpline(x, np.eye(x.size), axis=0, bc_type="not-a-knot")
+    inside = (q >= x[0]) & (q <= x[-1])
+    ref = cs(q[inside])
+    assert np.abs(S[inside] - ref).max() < 1e-14          # achieved 1.0e-15
+    lo = q < x[0]
+    ref_lo = cs(x[0]) + (q[lo] - x[0])[:, None] * cs(x[0], 1)
+    assert np.abs(S[lo] - ref_lo).max() < 1e-14          # achieved 8.9e-16
+
+
+def test_spline_reproduces_cubics_and_rigid_fields():
+    x = _nodes()
+    sm = build_spline_map(x, np.linspace(x[0], x[-1], 97))
+    out = np.empty(97)
+    for coeffs in ((1.0,), (0.3, -2.0), (1.0, 0.5, -0.25, 0.125)):
+        y = np.polyval(coeffs, x)
+        spline_forward(sm.bands, sm.B, sm.B_start, sm.q_index, sm.q_weight, x.size, y, out)
+        ref = np.polyval(coeffs, sm.s_query)
+        assert np.abs(out - ref).max() < 4e-15 * max(1.0, np.abs(ref).max())   # achieved 3.6e-16
+
+
+def test_lumping_is_the_exact_transpose():
+    # virtual work: f . (S y) = (Sᵀ f) . y for any nodal field y and point forces f
+    rng = np.random.default_rng(7)
+    x = _nodes()
+    q = rng.uniform(x[0] - 0.5, x[-1] + 0.5, 300)
+    sm = build_spline_map(x, q)
+    S = spline_matrix_from_map(sm)
+    f, y = rng.normal(size=q.size), rng.normal(size=x.size)
+    g = np.empty(x.size)
+    spline_adjoint(sm.bands, sm.B, sm.B_start, sm.q_index, sm.q_weight, x.size, f, g)
+    assert np.abs(g - S.T @ f).max() < 6e-15 * np.abs(g).max()                 # achieved 5.8e-16
+    u = np.empty(q.size)
+    spline_forward(sm.bands, sm.B, sm.B_start, sm.q_index, sm.q_weight, x.size, y, u)
+    assert f @ u == pytest.approx(g @ y, rel=1e-13)
+
+
+@pytest.fixture(scope="module")
+def model():
+    return build_coupled(load_case("titan4-flight"))
+
+
+def _kin(cm, q, Q):
+    st = initial_push_state(cm)
+    st.q, st.Q = q, Q.ravel()
+    core.kinematics(st.q, st.Q.reshape(3, -1), cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge,
+                    cm.side_sign, cm.normals, cm.side_X0, *cm.spline, st.p, st.R, st.Y, st.nbs, st.delta)
+    return st
+
+
+def _moved(cm, q0, Rg, tg):
+    """q of the three sectors after the same rigid motion x -> Rg x + tg of the whole fairing."""
+    q = q0.copy()
+    for k in range(3):
+        q[7 * k: 7 * k + 3] = Rg @ q0[7 * k: 7 * k + 3] + tg
+        q[7 * k + 3: 7 * k + 7] = pin.Quaternion(Rg).coeffs()
+    return q
+
+
+def test_common_rigid_motion_opens_nothing(model):
+    cm = model
+    q0 = initial_push_state(cm).q
+    Rg = pin.exp3(np.array([0.3, -0.2, 0.5]))
+    st = _kin(cm, _moved(cm, q0, Rg, np.array([0.4, -1.0, 2.0])), np.zeros((3, cm.Phi.shape[2])))
+    assert np.abs(st.delta).max() < 2e-14     # m; achieved 1.8e-15
+
+
+def test_outward_translation_opens_every_joint_at_sqrt3(model):
+    # every sector moved outward by u along its spine: each joint opens by 2 u sin 60° = sqrt(3) u
+    cm = model
+    q = initial_push_state(cm).q.copy()
+    u = 0.01
+    for k in range(3):
+        spine = JOINT_ANGLES[k] + math.pi / 3
+        q[7 * k: 7 * k + 3] += u * np.array([math.cos(spine), math.sin(spine), 0.0])
+    st = _kin(cm, q, np.zeros((3, cm.Phi.shape[2])))
+    np.testing.assert_allclose(st.delta, math.sqrt(3) * u, rtol=3e-13)       # achieved 3.2e-14
+
+
+def test_kinematics_against_dense_world_positions(model):
+    # independent evaluation: x = p + R (X0 + R0 S Φ Q) with scipy's spline, opening (x+ - x-) . n
+    cm = model
+    rng = np.random.default_rng(2)
+    q = initial_push_state(cm).q.copy()
+    for k in range(3):
+        q[7 * k: 7 * k + 3] += rng.normal(scale=0.01, size=3)
+        q[7 * k + 3: 7 * k + 7] = pin.Quaternion(pin.exp3(rng.normal(scale=0.01, size=3))).coeffs()
+    m = cm.Phi.shape[2]
+    Q = rng.normal(scale=1e-3, size=(3, m))
+    st = _kin(cm, q, Q)
+    s_q = np.concatenate([cm.cell_s, cm.rivet_s])
+    ref = np.zeros_like(st.delta)
+    for s in range(6):
+        j, k, e = s // 2, cm.side_sector[s], cm.side_edge[s]
+        nn = cm.n_nodes[e]
+        s_nodes = np.asarray(cm.modal.joint_s[e])
+        S = CubicSpline(s_nodes, np.eye(nn), axis=0, bc_type="not-a-knot")(np.clip(s_q, s_nodes[0], s_nodes[-1]))
+        U = (cm.Phi[e, : 3 * nn] @ Q[k]).reshape(nn, 3)
+        inside = (s_q >= s_nodes[0]) & (s_q <= s_nodes[-1])
+        R = pin.Quaternion(q[7 * k + 3: 7 * k + 7]).toRotationMatrix()
+        x = q[7 * k: 7 * k + 3] + (cm.side_X0[s] + (S @ U) @ cm.R0[k].T) @ R.T
+        ref[j, inside] += cm.side_sign[s] * (x[inside] @ joint_normal(JOINT_ANGLES[j]))
+        ref[j, ~inside] = st.delta[j, ~inside]       # the extrapolated ends: covered by the spline tests
+    assert np.abs(st.delta - ref).max() < 1.5e-14      # m; achieved 1.2e-15
+
+
+def test_loads_do_the_virtual_work_of_the_point_forces(model):
+    # P = Σ f_q dδ_q/dt = Σ_k F_k . v_k + M_k . ω_k + f_modal_k . dQ_k/dt for any virtual motion
+    cm = model
+    rng = np.random.default_rng(5)
+    m = cm.Phi.shape[2]
+    q0 = initial_push_state(cm).q.copy()
+    for k in range(3):
+        q0[7 * k + 3: 7 * k + 7] = pin.Quaternion(pin.exp3(rng.normal(scale=0.02, size=3))).coeffs()
+    Q0 = rng.normal(scale=1e-3, size=(3, m))
+    st = _kin(cm, q0, Q0)
+    fpt = rng.normal(scale=1e3, size=st.delta.shape)
+    F, M, fl, ml, fm = (np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, m)))
+    info = np.zeros(3)
+    core.loads(0.0, 0.0, fpt, cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign, cm.normals,
+               cm.side_X0, *cm.spline, st.R, st.Y, st.nbs, F, M, fl, ml, fm, np.zeros((3, 3)), np.zeros((3, 3)), info)
+    v, w, dQ = rng.normal(size=(3, 3)), rng.normal(size=(3, 3)), rng.normal(size=(3, m))
+    h = 1e-6
+
+    def delta_at(eps):
+        q = q0.copy()
+        for k in range(3):
+            q[7 * k: 7 * k + 3] += eps * v[k]
+            R = pin.Quaternion(q0[7 * k + 3: 7 * k + 7]).toRotationMatrix()
+            q[7 * k + 3: 7 * k + 7] = pin.Quaternion(pin.exp3(eps * w[k]) @ R).coeffs()
+        return _kin(cm, q, Q0 + eps * dQ).delta
+
+    rate = (delta_at(h) - delta_at(-h)) / (2 * h)
+    power_points = float(np.sum(fpt * rate))
+    power_loads = float(np.sum(F * v) + np.sum(M * w) + np.sum(fm * dQ))
+    assert power_loads == pytest.approx(power_points, rel=7e-10)     # achieved 7.5e-11 (central difference)
+    # action = reaction: the internal forces carry no net force
+    assert np.abs(F.sum(axis=0)).max() < 1e-9 * np.abs(F).max()
+
+
+def test_latched_bellows_does_not_re_engage():
+    # a cell that reached stroke + vent ramp stays disengaged when its opening falls back; the gas
+    # volume stays where it let go; the rail work is the force times this step's opening change
+    limit, dt = 0.01, 1e-6
+    delta_prev = np.array([[0.0095, 0.002]])
+    delta = np.array([[0.0101, 0.0021]])
+    engaged = np.ones((1, 2), dtype=bool)
+    f_b = np.array([[100.0, 50.0]])
+    d_gas, d_gas_prev = delta_prev.copy(), np.zeros((1, 2))
+    d0, rate, ledger = np.zeros(2), np.zeros(2), np.zeros(3)
+    core.bellows_gas_opening(core.BELLOWS_LATCHED, 1, dt, 2, delta, delta_prev, engaged, f_b, limit, -0.01,
+                             d_gas, d_gas_prev, d0, rate, ledger)
+    assert engaged.tolist() == [[False, True]]
+    np.testing.assert_allclose(d0 + rate * dt, delta[0], rtol=1e-12)   # the gas followed the rails
+    assert ledger[core.L_BELLOWS_WORK] == pytest.approx(100.0 * 0.0006 + 50.0 * 0.0001)
+    # the rails close again: the disengaged cell's gas volume is frozen, it books no work
+    delta_prev, delta = delta.copy(), np.array([[0.009, 0.0022]])
+    ledger[:] = 0.0
+    core.bellows_gas_opening(core.BELLOWS_LATCHED, 2, dt, 2, delta, delta_prev, engaged, f_b, limit, -0.01,
+                             d_gas, d_gas_prev, d0, rate, ledger)
+    assert engaged.tolist() == [[False, True]]
+    assert rate[0] == 0.0 and d_gas[0, 0] == pytest.approx(0.0101)
+    assert ledger[core.L_BELLOWS_WORK] == pytest.approx(50.0 * 0.0001)
