@@ -121,7 +121,7 @@ def inertia_relief_errors(fe, cutoff_hz=250.0, col=None):
     Phi_r, Phi_n, lam_n, Psi, w2 = (red[k] for k in ("Phi_r", "Phi_n", "lam_n", "Psi", "w2"))
     col = len(fe.joint_nodes[0]) // 2 if col is None else col
     f = joint_load_vectors(K.shape[0], fe.joint_nodes, fe.joint_dirs)[:, [col]]
-    _, U = attachment_modes(K, M, Phi_r, Phi_n, lam_n, f, clamp_node=3)
+    _, U = attachment_modes(K, M, Phi_r, Phi_n, lam_n, f, clamp=np.arange(18, 24))
     jn = np.concatenate(fe.joint_nodes)
     jd = (DOF * jn[:, None] + np.arange(3)[None, :]).ravel()
     f, u_full = f[:, 0], U[jd, 0]
@@ -159,7 +159,7 @@ def test_stored_joint_flexibility_is_the_full_fe_solution(fe, mm):
     red = reduced_modes(fe, 250.0)
     F = joint_load_vectors(fe.K.shape[0], fe.joint_nodes, fe.joint_dirs)
     _, U = attachment_modes(fe.K, fe.M, red["Phi_r"], red["Phi_n"], red["lam_n"], F,
-                            clamp_node=3)
+                            clamp=np.arange(18, 24))
     G = F.T @ U
     scale = np.abs(G).max()
     assert np.abs(mm.joint_flexibility - G).max() < 1e-8 * scale

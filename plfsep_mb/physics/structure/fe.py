@@ -194,6 +194,9 @@ class FEModel:
     edge 1 at theta_end), ordered by arc length; joint_s: their arc lengths (m);
     joint_dirs: two (n_j, 3) unit vectors, the separation-force direction at each joint node
     (in-surface, normal to the joint line, pointing into the sector).
+    dofs: ``None`` for the full map (DOF ``6 i + k``), or (N, 2) int rows ``(node, component
+    0..5)`` of each row of K and M, for imported models that keep only some DOFs (condensed
+    rotations, a-set models); nodes without DOFs (surface-only vertices) move rigidly.
     """
     K: sp.csr_matrix
     M: sp.csr_matrix
@@ -204,6 +207,7 @@ class FEModel:
     joint_dirs: tuple
     assembly_s: float = 0.0
     info: dict = field(default_factory=dict)
+    dofs: np.ndarray | None = None
 
 
 def sector_mesh(s, r, z, theta_start, theta_end, n_circ):

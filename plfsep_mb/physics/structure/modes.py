@@ -31,10 +31,24 @@ import scipy.sparse.linalg as spla
 DOF = 6
 
 
+class RigidModeError(ValueError):
+    """The model does not have exactly six rigid-body modes (bad input, not a code fault)."""
+
+
 # --------------------------------------------------------------------------- rigid body
-def rigid_body_modes(coords, origin=(0.0, 0.0, 0.0)):
-    """Geometric rigid-body modes (6 n, 6): unit translations x, y, z, then unit rotations
-    about x, y, z through ``origin`` (u = t + w x (x - origin); rotation DOFs = w)."""
+def dof_rows(n_nodes, dofs=None):
+    """Row of each DOF in the full ``6 i + k`` layout: ``arange(6 n)`` for ``dofs=None``, else
+    ``6 node + component`` of the (N, 2) DOF table (see fe.FEModel)."""
+    if dofs is None:
+        return np.arange(DOF * n_nodes)
+    dofs = np.asarray(dofs, int)
+    return DOF * dofs[:, 0] + dofs[:, 1]
+
+
+def rigid_body_modes(coords, origin=(0.0, 0.0, 0.0), dofs=None):
+    """Geometric rigid-body modes (N, 6): unit translations x, y, z, then unit rotations
+    about x, y, z through ``origin`` (u = t + w x (x - origin); rotation DOFs = w); N = 6 n,
+    or the rows of the DOF table ``dofs`` (see fe.FEModel)."""
     coords = np.asarray(coords, float)
     n = len(coords)
     d = coords - np.asarray(origin, float)
@@ -45,17 +59,17 @@ def rigid_body_modes(coords, origin=(0.0, 0.0, 0.0)):
         e[k] = 1.0
         R[:, 0:3, 3 + k] = np.cross(e, d)
         R[:, 3 + k, 3 + k] = 1.0
-    return R.reshape(n * DOF, 6)
+    return R.reshape(n * DOF, 6)[dof_rows(n, dofs)]
 
 
-def rigid_mass_properties(M, coords):
+def rigid_mass_properties(M, coords, dofs=None):
     """Mass (kg), c.g. (m) and inertia tensor about the c.g. (kg m^2), in the axes of
     ``coords``, from the rigid-body mass matrix ``Phi_r^T M Phi_r`` (Phi_r about the origin).
 
     Translation-rotation block = -m [c]x gives the c.g.; the rotation block is the inertia
     about the origin, shifted to the c.g. by the parallel-axis theorem.
     """
-    Phi = rigid_body_modes(coords)
+    Phi = rigid_body_modes(coords, dofs=dofs)
     Mrr = Phi.T @ (M @ Phi)
     m = Mrr[0, 0]
     S = Mrr[0:3, 3:6]
@@ -122,19 +136,30 @@ def normal_modes(K, M, cutoff_hz, n_rigid=6, max_modes=3000):
 
 
 # --------------------------------------------------------------------------- attachment
-def attachment_modes(K, M, Phi_r, Phi_n, lam_n, F, clamp_node=0):
+def clamp_dofs(Phi_r, n_nodes, dofs=None):
+    """Six DOFs forming a statically determinate support (their rigid-mode rows independent):
+    the six of the middle node in the full map; otherwise the six best-conditioned rows of
+    ``Phi_r`` (QR with column pivoting), e.g. a 3-2-1 support of a translations-only model."""
+    if dofs is None:
+        c = int(n_nodes // 2)
+        return np.arange(DOF * c, DOF * c + DOF)
+    _, _, piv = sla.qr(np.asarray(Phi_r).T, mode="economic", pivoting=True)
+    return np.sort(piv[:6])
+
+
+def attachment_modes(K, M, Phi_r, Phi_n, lam_n, F, clamp):
     """Inertia-relief residual-flexibility attachment modes (paper Eq 9), one per column of F.
 
     Phi_r: (6n, 6) M-orthonormal rigid modes; Phi_n, lam_n: retained elastic modes.
-    f_e = F - M Phi_r Phi_r^T F is self-equilibrated; K u = f_e is solved with one node
-    clamped (any 6-DOF statically determinate support: the reactions vanish), then made
+    f_e = F - M Phi_r Phi_r^T F is self-equilibrated; K u = f_e is solved with the six DOFs
+    ``clamp`` held (any statically determinate support: the reactions vanish), then made
     M-orthogonal to the rigid modes; the normal-mode static part Phi_n Lambda^-1 Phi_n^T F is
     removed. Returns (psi_a (6n, na), u_ir (6n, na) the full inertia-relief deflections).
     """
     N = K.shape[0]
     Fe = F - M @ (Phi_r @ (Phi_r.T @ F))
     free = np.ones(N, bool)
-    free[DOF * clamp_node:DOF * clamp_node + DOF] = False
+    free[np.asarray(clamp, int)] = False
     lu = factor_symmetric(K[free][:, free])
     U = np.zeros((N, F.shape[1]))
     U[free] = lu.solve(np.asarray(Fe[free]))
@@ -143,14 +168,20 @@ def attachment_modes(K, M, Phi_r, Phi_n, lam_n, F, clamp_node=0):
     return psi, U
 
 
-def joint_load_vectors(n_dof, joint_nodes, joint_dirs):
-    """Unit nodal forces (6n, sum n_j) in the separation directions at the joint nodes."""
+def joint_load_vectors(n_dof, joint_nodes, joint_dirs, dofs=None):
+    """Unit nodal forces (N, sum n_j) in the separation directions at the joint nodes (N = 6 n,
+    or the rows of the DOF table ``dofs``; joint nodes must have their three translations)."""
     nodes = np.concatenate(joint_nodes)
     dirs = np.concatenate(joint_dirs)
     F = np.zeros((n_dof, len(nodes)))
     cols = np.arange(len(nodes))
+    if dofs is None:
+        row = {}
+    else:
+        row = {(int(a), int(b)): i for i, (a, b) in enumerate(np.asarray(dofs, int))}
     for k in range(3):
-        F[DOF * nodes + k, cols] = dirs[:, k]
+        r = DOF * nodes + k if dofs is None else np.array([row[(int(j), k)] for j in nodes], int)
+        F[r, cols] = dirs[:, k]
     return F
 
 
@@ -286,30 +317,37 @@ def reduced_modes(fe, cutoff_hz, with_attachment=True):
     Raises if there are not exactly six rigid modes.
     """
     t0 = time.perf_counter()
-    K, M, X = fe.K, fe.M, np.asarray(fe.coords, float)
+    K, M, X, dofs = fe.K, fe.M, np.asarray(fe.coords, float), fe.dofs
     N = K.shape[0]
     lam, vec, n_below = normal_modes(K, M, cutoff_hz)
     t_eig = time.perf_counter() - t0
-    mass, cg, inertia = rigid_mass_properties(M, X)
-    Phi_r = rigid_body_modes(X, cg)
+    mass, cg, inertia = rigid_mass_properties(M, X, dofs)
+    Phi_r = rigid_body_modes(X, cg, dofs)
     Mrr = Phi_r.T @ (M @ Phi_r)
     Phi_r = Phi_r @ np.linalg.inv(np.linalg.cholesky(Mrr)).T   # M-orthonormal
     lam_r, lam_e = lam[:6], lam[6:]
     if len(lam_e) == 0 or np.sqrt(np.abs(lam_r).max()) > 1e-3 * np.sqrt(lam_e[0]):
-        raise RuntimeError(f"expected exactly 6 rigid modes below 1e-3 omega_1; eigenvalues "
-                           f"{lam[:8]}")
+        f = np.sqrt(np.abs(lam)) / (2 * np.pi)
+        # zero-energy modes: those below the largest frequency gap among the lowest ones
+        low = f[:12]
+        n_zero = int(np.argmax(low[1:] / np.maximum(low[:-1], 1e-12 * low.max()))) + 1
+        raise RigidModeError(
+            f"expected exactly 6 rigid-body (zero-energy) modes below 1e-3 f_1; found {n_zero} "
+            f"(largest zero-energy mode {f[n_zero - 1]:.3g} Hz, first elastic "
+            f"{f[n_zero] if n_zero < len(f) else float('nan'):.3g} Hz)")
     # the solver's 6 lowest vectors must span the geometric rigid space
     resid = vec[:, :6] - Phi_r @ (Phi_r.T @ (M @ vec[:, :6]))
     rig_err = float(np.sqrt(np.einsum("ij,ij->j", resid, M @ resid)).max())
     if rig_err > 1e-3:
-        raise RuntimeError(f"lowest six modes are not rigid-body modes (residual {rig_err})")
+        raise RigidModeError(f"the lowest six modes are not the rigid-body modes of the node "
+                             f"coordinates (M-norm residual {rig_err:.3g}; expected < 1e-3)")
     Phi_n = vec[:, 6:]
     Phi_n = Phi_n - Phi_r @ (Phi_r.T @ (M @ Phi_n))
     t1 = time.perf_counter()
     if with_attachment:
-        F = joint_load_vectors(N, fe.joint_nodes, fe.joint_dirs)
+        F = joint_load_vectors(N, fe.joint_nodes, fe.joint_dirs, dofs)
         psi_a, U = attachment_modes(K, M, Phi_r, Phi_n, lam_e, F,
-                                    clamp_node=int(len(X) // 2))
+                                    clamp=clamp_dofs(Phi_r, len(X), dofs))
         w2, Psi = reduce_model(K, M, Phi_n, lam_e, psi_a)
         na = psi_a.shape[1]
         # joint flexibility of the full FE and of the normal modes alone (structure.flexibility)
@@ -327,7 +365,8 @@ def reduced_modes(fe, cutoff_hz, with_attachment=True):
             "joint_flexibility": 0.5 * (G_full + G_full.T),
             "joint_flexibility_normal": 0.5 * (G_normal + G_normal.T),
             "info": {"eig_s": t_eig, "attachment_s": t_att, "sturm_below_cutoff": n_below,
-                     "rigid_subspace_residual": rig_err}}
+                     "rigid_subspace_residual": rig_err,
+                     "rigid_to_first_elastic": float(np.sqrt(np.abs(lam_r).max() / lam_e[0]))}}
 
 
 def modal_model(fe, cutoff_hz, damping_ratio, theta_span=(0.0, 2 * np.pi / 3),
@@ -342,7 +381,10 @@ def modal_model(fe, cutoff_hz, damping_ratio, theta_span=(0.0, 2 * np.pi / 3),
     w2, Psi, cg, lam_r, lam_e = red["w2"], red["Psi"], red["cg"], red["lam_r"], red["lam_n"]
     R = body_rotation_for_span(*theta_span)
     n = len(X)
-    Psi3 = Psi.reshape(n, DOF, -1)[:, 0:3, :]
+    # translations of every node (zero elastic motion at nodes without DOFs: they move rigidly)
+    full = np.zeros((n * DOF, Psi.shape[1]))
+    full[dof_rows(n, fe.dofs)] = Psi
+    Psi3 = full.reshape(n, DOF, -1)[:, 0:3, :]
     vshape = np.einsum("ji,njm->nim", R, Psi3)             # vehicle -> body components
     rig = np.zeros((n, 3, 6))
     Xb = (X - cg) @ R
