@@ -22,7 +22,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
 from plfsep_mb.inputs.paths import asset_dir
-from plfsep_mb.inputs.units import SI_UNITS, UnitError, to_si
+from plfsep_mb.inputs.units import SI_UNITS, UnitError, to_si, unit_system
 
 
 class CaseError(Exception):
@@ -254,10 +254,58 @@ class Gas(_Section):
     wall_temperature: Temperature
 
 
-class Structure(_Section):
-    """Sector FE model: shells for the isogrid skin, beams for rails and frames."""
+class NastranFrame(_Section):
+    """How a NASTRAN model's basic system sits in the vehicle: the model axis along the vehicle
+    axis (base -> nose), the model axial coordinate of the fairing base, the vehicle angle of
+    the model's theta = 0 (about that axis), and which sector the model is."""
 
-    model: str = "builtin"
+    axis: Literal["x", "y", "z", "-x", "-y", "-z"] = "z"
+    station_datum: _quantity("length") = 0.0
+    clocking: _quantity("angle") = 0.0
+    sector: Literal["S1", "S2", "S3"] = "S1"
+
+
+class NastranModel(_Section):
+    """A NASTRAN sector model (README "Using a NASTRAN model"; physics/structure/nastran.py).
+    Paths are relative to the case file."""
+
+    matrices: str
+    bulk: str
+    stiffness: str = ""
+    mass: str = ""
+    dofs: str | None = None
+    mesh: str | None = None
+    units: str = "SI"
+    wtmass: Annotated[float, Field(gt=0)] | Literal["bulk"] = 1.0
+    joint_grids_0: list[int] | None = None
+    joint_grids_1: list[int] | None = None
+    joint_tolerance: Length = 1e-3
+    rigid_tolerance: float = Field(default=0.02, gt=0.0, lt=0.5)
+    frame: NastranFrame = NastranFrame()
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        try:
+            unit_system(self.units)
+        except UnitError as exc:
+            raise ValueError(f"expected {exc}") from None
+        if (self.joint_grids_0 is None) != (self.joint_grids_1 is None):
+            raise ValueError("give both joint_grids_0 and joint_grids_1, or neither (geometric rule)")
+        for key in ("matrices", "bulk", "dofs", "mesh"):
+            v = getattr(self, key)
+            if v is not None and not Path(v).is_file():
+                raise ValueError(f"expected an existing file for {key}; no file {v}")
+        return self
+
+
+_MODEL_PATH_KEYS = ("matrices", "bulk", "dofs", "mesh")
+
+
+class Structure(_Section):
+    """Sector FE model: shells for the isogrid skin, beams for rails and frames (built-in), an
+    external NPZ/Matrix Market model (a path), or a NASTRAN model (a table)."""
+
+    model: str | NastranModel = "builtin"
     elements_circumferential: int = Field(ge=4, le=400)
     elements_meridional: int = Field(ge=8, le=1000)
     youngs_modulus: Pressure
@@ -496,6 +544,11 @@ def load_case(spec: str | Path, overrides: tuple[str, ...] | list[str] = ()) -> 
         parts, value = parse_override(text)
         _apply_override(raw, parts, value, str(path))
     raw.setdefault("name", path.stem)
+    model = raw.get("structure", {}).get("model") if isinstance(raw.get("structure"), dict) else None
+    if isinstance(model, dict):  # NASTRAN model files are relative to the case file
+        for key in _MODEL_PATH_KEYS:
+            if isinstance(model.get(key), str) and not Path(model[key]).is_absolute():
+                model[key] = str(path.parent / model[key])
     try:
         return Case.model_validate(raw)
     except ValidationError as err:

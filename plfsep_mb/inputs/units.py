@@ -82,3 +82,25 @@ def to_si(value: object, dimension: str) -> float:
             f"{value!r} has dimension {q.dimensionality}"
         )
     return float(q.to_base_units().magnitude)
+
+
+def unit_system(text: str) -> tuple[float, float, float]:
+    """SI values (m, N, s) of a model's unit system "length, force, time", e.g. "in, lbf, s",
+    "mm, N, s"; "SI" is "m, N, s". Raises UnitError naming the part that is wrong."""
+    parts = ["m", "N", "s"] if text.strip().upper() == "SI" else [p.strip() for p in text.split(",")]
+    if len(parts) != 3:
+        raise UnitError(f'a unit system "length, force, time", e.g. "in, lbf, s" or "SI"; '
+                        f"given {text!r}")
+    ureg = registry()
+    out = []
+    for part, dim, name in zip(parts, ("[length]", "[length]*[mass]/[time]**2", "[time]"),
+                               ("length", "force", "time")):
+        try:
+            q = ureg.Quantity(1.0, part)
+        except Exception:
+            raise UnitError(f"a {name} unit in {text!r}; could not parse {part!r}") from None
+        if q.dimensionality != ureg.get_dimensionality(dim):
+            raise UnitError(f"a {name} unit as part {len(out) + 1} of {text!r}; {part!r} is "
+                            f"{q.dimensionality}")
+        out.append(float(q.to_base_units().magnitude))
+    return out[0], out[1], out[2]

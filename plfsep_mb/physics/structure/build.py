@@ -17,8 +17,10 @@ as non-structural mass on the top row (see fe.sector_mesh).
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
+import warnings
 import time
 from pathlib import Path
 
@@ -28,7 +30,12 @@ from plfsep_mb.physics.geometry import SECTOR_SPANS, frame_heights, profile_from
 from . import cache as _cache
 from .external import load_external
 from .fe import SectorFEParams, build_sector_fe
-from .modes import modal_model
+from .modes import RigidModeError, modal_model
+from .nastran import NastranError, NastranSpec, load_nastran
+
+#: mass and c.g. of an imported model against the case geometry: warn beyond these
+MASS_WARN_FRACTION = 0.05          # of the geometry's sector mass
+CG_WARN_FRACTION = 0.02            # of the fairing length
 
 
 def meridian_stations(profile, n_elements, required_s):
@@ -86,13 +93,37 @@ def fe_params_from_case(case, sector="S1") -> SectorFEParams:
         base_frame_line_mass=getattr(f, "base_frame_line_mass", None))
 
 
+def nastran_spec_from_case(case) -> NastranSpec:
+    """Plain :class:`~plfsep_mb.physics.structure.nastran.NastranSpec` of the case's NASTRAN
+    model (``structure.model`` table): units converted to SI factors here, once."""
+    from plfsep_mb.inputs.units import unit_system
+    nm = case.structure.model
+    L, F, T = unit_system(nm.units)
+    fr = nm.frame
+    opt = lambda v: None if v is None else Path(v)  # noqa: E731
+    return NastranSpec(
+        matrices=Path(nm.matrices), bulk=Path(nm.bulk), stiffness=nm.stiffness, mass=nm.mass,
+        mesh=opt(nm.mesh), dofs=opt(nm.dofs), length_m=L, force_n=F, time_s=T,
+        wtmass=None if nm.wtmass == "bulk" else float(nm.wtmass),
+        joint_grids=None if nm.joint_grids_0 is None else (tuple(nm.joint_grids_0),
+                                                           tuple(nm.joint_grids_1)),
+        joint_tolerance_m=nm.joint_tolerance, axis=fr.axis, station_datum_m=fr.station_datum,
+        clocking_rad=fr.clocking, span=tuple(float(t) for t in SECTOR_SPANS[fr.sector]))
+
+
 def _inputs(case):
     st = case.structure
     common = {"cutoff_hz": st.cutoff, "damping_ratio": st.damping_ratio}
+    if not isinstance(st.model, str):
+        spec = nastran_spec_from_case(case)
+        files = [p for p in (spec.matrices, spec.bulk, spec.mesh, spec.dofs) if p is not None]
+        digest = hashlib.sha256(b"".join(p.read_bytes() for p in files)).hexdigest()
+        fields = {k: (str(v) if isinstance(v, Path) else v)
+                  for k, v in dataclasses.asdict(spec).items()}
+        return {"nastran": digest, "spec": fields, "rigid_tolerance": st.model.rigid_tolerance,
+                **common}, spec
     if st.model == "builtin":
         p = fe_params_from_case(case)
-        import dataclasses
-
         import pyfe3d
         return {"builtin": dataclasses.asdict(p), "pyfe3d": pyfe3d.__version__, **common}, p
     path = Path(st.model)
@@ -115,6 +146,21 @@ def _load_external(case, path):
                         f"expected the format of plfsep_mb/structure/external.py; {exc}") from None
 
 
+def geometry_check(case, mm):
+    """Mass and c.g. of the model against the case geometry (geometry.sector_mass_properties):
+    a dict of the relative differences; warns beyond MASS_WARN_FRACTION / CG_WARN_FRACTION."""
+    from plfsep_mb.physics.geometry import sector_mass_properties
+    ref = sector_mass_properties(case, "S1")
+    dm = float(mm.mass / ref.mass - 1.0)
+    dcg = float(np.linalg.norm(np.asarray(mm.cg_vehicle) - ref.cg) / case.fairing.length)
+    if abs(dm) > MASS_WARN_FRACTION or dcg > CG_WARN_FRACTION:
+        warnings.warn(f"{mm.info.get('source', 'structure.model')}: sector mass {mm.mass:.1f} kg "
+                      f"and c.g. differ from the case geometry ({ref.mass:.1f} kg) by {dm:+.1%} "
+                      f"and {dcg:.1%} of the fairing length (warning beyond "
+                      f"{MASS_WARN_FRACTION:.0%} / {CG_WARN_FRACTION:.0%})", stacklevel=2)
+    return {"mass_rel_diff": dm, "cg_offset_per_length": dcg}
+
+
 def modal_model_from_case(case, use_cache=True, cache_dir=None):
     """ModalModel of a sector of ``case`` (built-in FE or external model), through the cache.
 
@@ -131,14 +177,33 @@ def modal_model_and_hit(case, use_cache=True, cache_dir=None):
 
     def build():
         t0 = time.perf_counter()
-        fe = build_sector_fe(src) if isinstance(src, SectorFEParams) else _load_external(case, src)
-        mm = modal_model(fe, st.cutoff, st.damping_ratio, theta_span=SECTOR_SPANS["S1"])
-        mm.info["build_s"] = time.perf_counter() - t0
-        return mm
+        if isinstance(src, SectorFEParams):
+            return _timed(modal_model(build_sector_fe(src), st.cutoff, st.damping_ratio,
+                                      theta_span=SECTOR_SPANS["S1"]), t0)
+        from plfsep_mb.inputs.case import CaseError
+        where = f"{getattr(case, 'name', 'case')}: structure.model"
+        try:
+            fe = load_nastran(src) if isinstance(src, NastranSpec) else _load_external(case, src)
+            rr = st.model.rigid_tolerance if isinstance(src, NastranSpec) else 1e-3
+            mm = modal_model(fe, st.cutoff, st.damping_ratio, theta_span=SECTOR_SPANS["S1"],
+                             rigid_ratio=rr)
+        except NastranError as exc:       # bad NASTRAN input: exit 2 with the file named
+            raise CaseError(f"{where}: {exc}") from None
+        except RigidModeError as exc:
+            src_file = src.matrices if isinstance(src, NastranSpec) else src
+            raise CaseError(f"{where}: {src_file}: {exc}") from None
+        if isinstance(src, NastranSpec):
+            mm.info["geometry_check"] = geometry_check(case, mm)
+        return _timed(mm, t0)
 
     if not use_cache:
         return build(), False
     return _cache.cached(inputs, build, cache_dir)
+
+
+def _timed(mm, t0):
+    mm.info["build_s"] = time.perf_counter() - t0
+    return mm
 
 
 def sector_placement(mm, sector):

@@ -46,6 +46,31 @@ def _matrix(d, name):
                          shape=(n, n)).tocsr()
 
 
+def joint_lines(coords, joint_nodes, joint_s=(None, None), joint_dirs=(None, None)):
+    """Joint arrays of the two edges from node indices (ordered base -> tip): arc lengths (m,
+    default: cumulative distance along the nodes) and unit separation directions (default:
+    +e_theta at edge 0, -e_theta at edge 1: in-surface, normal to the joint, into the sector).
+    Returns (joint_nodes, joint_s, joint_dirs), each a tuple of two arrays."""
+    out_n, out_s, out_d = [], [], []
+    for e in (0, 1):
+        jn = np.asarray(joint_nodes[e], int)
+        pts = coords[jn]
+        if joint_s[e] is not None:
+            s = np.asarray(joint_s[e], float)
+        else:
+            s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]
+        if joint_dirs[e] is not None:
+            dirs = np.asarray(joint_dirs[e], float)
+        else:
+            th = np.arctan2(pts[:, 1], pts[:, 0])
+            sign = 1.0 if e == 0 else -1.0
+            dirs = sign * np.column_stack([-np.sin(th), np.cos(th), np.zeros_like(th)])
+        out_n.append(jn)
+        out_s.append(s)
+        out_d.append(dirs / np.linalg.norm(dirs, axis=1)[:, None])
+    return tuple(out_n), tuple(out_s), tuple(out_d)
+
+
 def load_external(path) -> FEModel:
     """Read an external model (``.npz`` file or directory with ``K.mtx``, ``M.mtx``,
     ``model.npz``) and return an :class:`~plfsep_mb.physics.structure.fe.FEModel` in the 6-DOF map."""
@@ -68,27 +93,12 @@ def load_external(path) -> FEModel:
     P = sp.coo_matrix((np.ones(n * DOF), (np.arange(n * DOF), dof_map.ravel())),
                       shape=(n * DOF, n * DOF)).tocsr()
     Kf, Mf = P @ K @ P.T, P @ M @ P.T
-    joint_nodes, joint_s, joint_dirs = [], [], []
-    for e in (0, 1):
-        jn = np.asarray(d[f"joint_nodes_{e}"], int)
-        pts = coords[jn]
-        if f"joint_s_{e}" in d:
-            s = np.asarray(d[f"joint_s_{e}"], float)
-        else:
-            s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]
-        if f"joint_dirs_{e}" in d:
-            dirs = np.asarray(d[f"joint_dirs_{e}"], float)
-        else:
-            th = np.arctan2(pts[:, 1], pts[:, 0])
-            sign = 1.0 if e == 0 else -1.0
-            dirs = sign * np.column_stack([-np.sin(th), np.cos(th), np.zeros_like(th)])
-        joint_nodes.append(jn)
-        joint_s.append(s)
-        joint_dirs.append(dirs / np.linalg.norm(dirs, axis=1)[:, None])
+    joint_nodes, joint_s, joint_dirs = joint_lines(
+        coords, [np.asarray(d[f"joint_nodes_{e}"], int) for e in (0, 1)],
+        [d.get(f"joint_s_{e}") for e in (0, 1)], [d.get(f"joint_dirs_{e}") for e in (0, 1)])
     quads = np.asarray(d.get("quads", np.zeros((0, 4), int)), int)
     return FEModel(K=sp.csr_matrix(Kf), M=sp.csr_matrix(Mf), coords=coords, quads=quads,
-                   joint_nodes=tuple(joint_nodes), joint_s=tuple(joint_s),
-                   joint_dirs=tuple(joint_dirs),
+                   joint_nodes=joint_nodes, joint_s=joint_s, joint_dirs=joint_dirs,
                    info={"n_nodes": n, "n_dof": int(Kf.shape[0]), "source": str(path)})
 
 

@@ -218,6 +218,9 @@ class ModalModel:
         joint_flexibility_normal: the same from the retained normal modes alone,
         F^T Phi_n Lambda_n^-1 Phi_n^T F. Empty without attachment modes. They let
         :mod:`plfsep_mb.physics.structure.flexibility` show what the attachment modes add.
+      reduced_stiffness, reduced_mass (m, m): Eq 11-12 matrices in T = [phi_n phi_a] (attachment
+        columns scaled to unit modal mass); reduced_eigenvectors Phi (m, m): Psi = T Phi, so the
+        basis T at the vertices is vertex_shapes @ Phi^T M_r (Phi^T M_r Phi = I).
     """
     omega: np.ndarray
     zeta: np.ndarray
@@ -243,6 +246,9 @@ class ModalModel:
     joint_flexibility: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     joint_flexibility_normal: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     info: dict = field(default_factory=dict)
+    reduced_stiffness: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    reduced_mass: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    reduced_eigenvectors: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
     def __post_init__(self):
         # immutable model: freeze every array so per-run code cannot alter shared data
@@ -289,7 +295,8 @@ def reduce_model(K, M, Phi_n, lam_n, psi_a):
     """Eqs 11-13: reduced matrices in T = [phi_n phi_a] and their eigen solution.
 
     Attachment modes are first scaled to unit modal mass (conditioning only). Returns
-    (Omega^2, Psi = T Phi (6n, m) mass-normalised).
+    (Omega^2, Psi = T Phi (6n, m) mass-normalised, (K_r, M_r, Phi) the Eq 11-12 matrices
+    in T with the mass-scaled attachment columns and the sign-fixed eigenvectors).
     """
     mm = np.sqrt(np.einsum("ij,ij->j", psi_a, M @ psi_a))
     T = np.hstack([Phi_n, psi_a / mm])
@@ -298,15 +305,17 @@ def reduce_model(K, M, Phi_n, lam_n, psi_a):
     Kr = 0.5 * (Kr + Kr.T)
     Mr = 0.5 * (Mr + Mr.T)
     w2, Phi = sla.eigh(Kr, Mr)
-    return w2, _sign_convention(T @ Phi)
+    Psi, sign = _sign_convention(T @ Phi, with_signs=True)
+    return w2, Psi, (Kr, Mr, Phi * sign)
 
 
-def _sign_convention(Psi):
+def _sign_convention(Psi, with_signs=False):
     """Make the largest-magnitude entry of each mode positive (reproducible mode signs)."""
-    return Psi * np.sign(Psi[np.argmax(np.abs(Psi), axis=0), np.arange(Psi.shape[1])])
+    sign = np.sign(Psi[np.argmax(np.abs(Psi), axis=0), np.arange(Psi.shape[1])])
+    return (Psi * sign, sign) if with_signs else Psi * sign
 
 
-def reduced_modes(fe, cutoff_hz, with_attachment=True):
+def reduced_modes(fe, cutoff_hz, with_attachment=True, rigid_ratio=1e-3):
     """Steps 1-4 of the module on an ``fe.FEModel`` (vehicle axes, full DOF vectors).
 
     Returns a dict: ``w2`` (Omega^2, rad^2/s^2), ``Psi`` (6n, m) final mass-normalised modes
@@ -314,7 +323,9 @@ def reduced_modes(fe, cutoff_hz, with_attachment=True):
     ``lam_n`` (retained elastic normal modes), ``lam_r`` (6 numerical rigid eigenvalues),
     ``mass``, ``cg``, ``inertia`` (vehicle axes), ``n_attachment``, ``joint_flexibility`` and
     ``joint_flexibility_normal`` (see :class:`ModalModel`), timings.
-    Raises if there are not exactly six rigid modes.
+    Raises RigidModeError unless exactly six modes lie below ``rigid_ratio`` times the first
+    elastic frequency (1e-3 for models assembled here; an imported model's matrices carry
+    the round-off of their file, e.g. 10 digits in DMIG, which lifts the rigid modes).
     """
     t0 = time.perf_counter()
     K, M, X, dofs = fe.K, fe.M, np.asarray(fe.coords, float), fe.dofs
@@ -322,25 +333,37 @@ def reduced_modes(fe, cutoff_hz, with_attachment=True):
     lam, vec, n_below = normal_modes(K, M, cutoff_hz)
     t_eig = time.perf_counter() - t0
     mass, cg, inertia = rigid_mass_properties(M, X, dofs)
-    Phi_r = rigid_body_modes(X, cg, dofs)
-    Mrr = Phi_r.T @ (M @ Phi_r)
-    Phi_r = Phi_r @ np.linalg.inv(np.linalg.cholesky(Mrr)).T   # M-orthonormal
     lam_r, lam_e = lam[:6], lam[6:]
-    if len(lam_e) == 0 or np.sqrt(np.abs(lam_r).max()) > 1e-3 * np.sqrt(lam_e[0]):
+    if len(lam_e) == 0 or np.sqrt(np.abs(lam_r).max()) > rigid_ratio * np.sqrt(lam_e[0]):
         f = np.sqrt(np.abs(lam)) / (2 * np.pi)
         # zero-energy modes: those below the largest frequency gap among the lowest ones
         low = f[:12]
         n_zero = int(np.argmax(low[1:] / np.maximum(low[:-1], 1e-12 * low.max()))) + 1
         raise RigidModeError(
-            f"expected exactly 6 rigid-body (zero-energy) modes below 1e-3 f_1; found {n_zero} "
+            f"expected exactly 6 rigid-body (zero-energy) modes below {rigid_ratio:g} f_1; "
+            f"found {n_zero} "
             f"(largest zero-energy mode {f[n_zero - 1]:.3g} Hz, first elastic "
             f"{f[n_zero] if n_zero < len(f) else float('nan'):.3g} Hz)")
+    def m_orthonormal(P):
+        Mrr = P.T @ (M @ P)
+        return P @ np.linalg.inv(np.linalg.cholesky(0.5 * (Mrr + Mrr.T))).T
+
+    Phi_g = m_orthonormal(rigid_body_modes(X, cg, dofs))
     # the solver's 6 lowest vectors must span the geometric rigid space
-    resid = vec[:, :6] - Phi_r @ (Phi_r.T @ (M @ vec[:, :6]))
+    resid = vec[:, :6] - Phi_g @ (Phi_g.T @ (M @ vec[:, :6]))
     rig_err = float(np.sqrt(np.einsum("ij,ij->j", resid, M @ resid)).max())
     if rig_err > 1e-3:
         raise RigidModeError(f"the lowest six modes are not the rigid-body modes of the node "
                              f"coordinates (M-norm residual {rig_err:.3g}; expected < 1e-3)")
+    # two inverse-iteration steps put the geometric modes into the null space of the K at
+    # hand: coordinates written with 10 digits (NASTRAN large field) leave a component
+    # along the stiff modes that would leak into the attachment modes (~3e-7 in Omega);
+    # each step divides it by (lam_k - sigma)/(-sigma) >= 3
+    lu = factor_symmetric(K + 0.5 * lam_e[0] * M)
+    Phi_r = Phi_g
+    for _ in range(2):
+        Phi_r = lu.solve(np.asarray(M @ Phi_r))
+    Phi_r = m_orthonormal(Phi_r)
     Phi_n = vec[:, 6:]
     Phi_n = Phi_n - Phi_r @ (Phi_r.T @ (M @ Phi_n))
     t1 = time.perf_counter()
@@ -348,7 +371,7 @@ def reduced_modes(fe, cutoff_hz, with_attachment=True):
         F = joint_load_vectors(N, fe.joint_nodes, fe.joint_dirs, dofs)
         psi_a, U = attachment_modes(K, M, Phi_r, Phi_n, lam_e, F,
                                     clamp=clamp_dofs(Phi_r, len(X), dofs))
-        w2, Psi = reduce_model(K, M, Phi_n, lam_e, psi_a)
+        w2, Psi, reduced = reduce_model(K, M, Phi_n, lam_e, psi_a)
         na = psi_a.shape[1]
         # joint flexibility of the full FE and of the normal modes alone (structure.flexibility)
         G_full = F.T @ U
@@ -356,12 +379,14 @@ def reduced_modes(fe, cutoff_hz, with_attachment=True):
         G_normal = (FPhi / lam_e) @ FPhi.T
     else:
         w2, Psi, na = lam_e.copy(), _sign_convention(Phi_n), 0
+        reduced = (np.diag(w2), np.eye(len(w2)), np.eye(len(w2)))
         G_full = G_normal = np.zeros((0, 0))
     t_att = time.perf_counter() - t1
     if np.any(w2 <= 0):
         raise RuntimeError(f"non-positive reduced eigenvalue {w2.min()}")
     return {"w2": w2, "Psi": Psi, "Phi_r": Phi_r, "Phi_n": Phi_n, "lam_n": lam_e,
             "lam_r": lam_r, "mass": mass, "cg": cg, "inertia": inertia, "n_attachment": na,
+            "reduced": reduced,
             "joint_flexibility": 0.5 * (G_full + G_full.T),
             "joint_flexibility_normal": 0.5 * (G_normal + G_normal.T),
             "info": {"eig_s": t_eig, "attachment_s": t_att, "sturm_below_cutoff": n_below,
@@ -370,14 +395,15 @@ def reduced_modes(fe, cutoff_hz, with_attachment=True):
 
 
 def modal_model(fe, cutoff_hz, damping_ratio, theta_span=(0.0, 2 * np.pi / 3),
-                with_attachment=True):
+                with_attachment=True, rigid_ratio=1e-3):
     """Build the :class:`ModalModel` of an assembled sector (an ``fe.FEModel``).
 
     ``theta_span`` (rad) defines the body axes (sector mid-arc). ``damping_ratio``: scalar
-    zeta for every final mode (Eq 13). Raises if there are not exactly six rigid modes.
+    zeta for every final mode (Eq 13). Raises if there are not exactly six rigid modes
+    (``rigid_ratio``: see :func:`reduced_modes`).
     """
     X = np.asarray(fe.coords, float)
-    red = reduced_modes(fe, cutoff_hz, with_attachment)
+    red = reduced_modes(fe, cutoff_hz, with_attachment, rigid_ratio)
     w2, Psi, cg, lam_r, lam_e = red["w2"], red["Psi"], red["cg"], red["lam_r"], red["lam_n"]
     R = body_rotation_for_span(*theta_span)
     n = len(X)
@@ -411,4 +437,6 @@ def modal_model(fe, cutoff_hz, damping_ratio, theta_span=(0.0, 2 * np.pi / 3),
         n_normal=len(lam_e), n_attachment=red["n_attachment"], cutoff_hz=float(cutoff_hz),
         ref_theta=tuple(float(t) for t in theta_span),
         joint_flexibility=red["joint_flexibility"],
-        joint_flexibility_normal=red["joint_flexibility_normal"], info=info)
+        joint_flexibility_normal=red["joint_flexibility_normal"], info=info,
+        reduced_stiffness=red["reduced"][0], reduced_mass=red["reduced"][1],
+        reduced_eigenvectors=red["reduced"][2])
