@@ -116,12 +116,20 @@ def cmd_geometry(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("geometry"), s
 
 
 @app.command("modes")
-def cmd_modes(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("modes"), set_: SetOpt = None) -> None:
+def cmd_modes(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("modes"), set_: SetOpt = None,
+              export: Annotated[Optional[Path], typer.Option(
+                  "--export", help="also write the reduced model as OUTPUT4 + NPZ here")] = None) -> None:
     """Sector modal model (normal + attachment modes): modes.json and mode-shape PNGs."""
     from plfsep_mb.physics.structure.report import run_modes
 
     c = resolve(case, set_)
-    d = run_modes(c, out)
+    d = run_modes(c, out, export_dir=export)
+    imp = d.get("import")
+    if imp:
+        console.print(f"imported {imp['source']} ({', '.join(imp['matrices'])}, WTMASS {imp['wtmass']:g}): "
+                      f"{imp['condensed_massless_dofs']} massless DOFs condensed, {imp['dropped_null_dofs']} "
+                      f"null DOFs dropped; largest rigid / first elastic frequency "
+                      f"{d['rigid_to_first_elastic_frequency_ratio']:.1e}", highlight=False)
     el = d["elastic_frequencies_hz"]
     console.print(f"{c.name}: {d['n_dof']} DOF, {len(el)} normal modes below {d['cutoff_hz']:.0f} Hz + "
                   f"{d['attachment_modes']} attachment modes; mass {d['mass_kg']:.1f} kg; "
@@ -144,6 +152,8 @@ def cmd_modes(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("modes"), set_: S
         else:
             console.print(f"  joint riveted: {ac['riveted']}", highlight=False)
     console.print(f"wrote {Path(out) / 'modes.json'} and {len(d['pngs'])} PNGs", highlight=False)
+    for f in d.get("exported", []):
+        console.print(f"wrote {f}", highlight=False)
 
 
 @app.command("run")

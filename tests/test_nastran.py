@@ -131,3 +131,88 @@ def test_ten_digit_dmig_punch_limits_agreement(tmp_path, case, fe, ref):
     e_f = rel(mm.omega, ref.omega)
     print(f"\n10-digit DMIG: normal modes {e_n:.1e}, final modes {e_f:.1e}")
     assert e_n < 3e-5 and e_f < 8e-3
+
+
+def _joints_toml(fe):
+    return "joint_grids_0 = {}\njoint_grids_1 = {}\n".format(
+        *(list(map(int, GID0 + j)) for j in fe.joint_nodes))
+
+
+def test_inch_pound_wtmass_cd_system_and_massless_rotations(tmp_path, monkeypatch, case, fe, ref):
+    # Issue 16: (a) the model in in, lbf, s with the mass in weight units and PARAM,WTMASS ->
+    # same frequencies to 1e-9 (measured 1.4e-10, the GRID* coordinates' 10 digits; K, M
+    # scale exactly); (b) displacement components in a cylindrical CD system (CORD2C) -> same
+    # frequencies (measured 3.3e-10); (c) lumped translational mass with massless rotations,
+    # condensed statically, against ARPACK on the uncondensed g-set (measured 4.7e-10).
+    from plfsep_mb.physics.structure.nastran import NastranSpec, load_nastran, unit_scales
+    import scipy.sparse.linalg as spla
+    monkeypatch.setenv("PLFSEP_CACHE", str(tmp_path / "cache"))
+    n = len(fe.coords)
+    comp = np.tile(np.arange(6), n)
+    f, d = unit_scales(comp, IN, LBF)
+    K_ip = sp.diags(1 / f) @ fe.K @ sp.diags(d)
+    M_ip = sp.diags(1 / f) @ fe.M @ sp.diags(d) / WTMASS
+    write_bulk(tmp_path / "ip.bdf", fe.coords / IN, fe.quads, params=f"PARAM,WTMASS,{WTMASS!r}\n")
+    op4.write(str(tmp_path / "ip.op4"), {"KAA": K_ip, "MAA": M_ip}, binary=False, sparse="bigmat")
+    c = sector_case(tmp_path, 'matrices = "ip.op4"\nbulk = "ip.bdf"\nunits = "in, lbf, s"\n'
+                    'wtmass = "bulk"\n' + _joints_toml(fe), "ip")
+    mm, _ = modal_model_and_hit(c)
+    e_ip = rel(mm.omega, ref.omega)
+    assert abs(mm.mass / ref.mass - 1) < 1e-12 and mm.info["wtmass"] == WTMASS
+    # (b) cylindrical CD: u_cd = A^T u_basic per node, A = (e_r, e_theta, e_z) at the node
+    th = np.arctan2(fe.coords[:, 1], fe.coords[:, 0])
+    blocks = []
+    for t in th:
+        A = np.array([[np.cos(t), -np.sin(t), 0], [np.sin(t), np.cos(t), 0], [0, 0, 1.0]])
+        blocks += [A, A]
+    A = sp.block_diag(blocks, format="csr")
+    cord = "CORD2C,7,0,0.,0.,0.,0.,0.,1.,\n,1.,0.,0.\n"
+    write_bulk(tmp_path / "cd.bdf", fe.coords, fe.quads, cd=7, cords=cord)
+    op4.write(str(tmp_path / "cd.op4"), {"KAA": A.T @ fe.K @ A, "MAA": A.T @ fe.M @ A})
+    c = sector_case(tmp_path, 'matrices = "cd.op4"\nbulk = "cd.bdf"\n' + _joints_toml(fe), "cd")
+    mm_cd, _ = modal_model_and_hit(c)
+    e_cd = rel(mm_cd.omega, ref.omega)
+    # (c) lumped mass: translational row sums of the consistent M, rotations massless
+    Md = np.asarray(fe.M.sum(axis=1)).ravel().reshape(n, 6)
+    Md[:, 3:] = 0.0
+    assert Md[:, :3].min() > 0
+    ML = sp.diags(Md.ravel(), format="csr")
+    op4.write(str(tmp_path / "lm.op4"), {"KGG": fe.K, "MGG": ML})
+    write_bulk(tmp_path / "plain.bdf", fe.coords, fe.quads)
+    g = load_nastran(NastranSpec(matrices=tmp_path / "lm.op4", bulk=tmp_path / "plain.bdf",
+                                 joint_grids=tuple(tuple(GID0 + j) for j in fe.joint_nodes)))
+    n_joint = sum(len(j) for j in fe.joint_nodes)
+    assert g.info["condensed_massless_dofs"] == 3 * n
+    assert g.K.shape[0] == 3 * n and g.dofs is not None
+    mm_l = modal_model(g, case.structure.cutoff, 0.02)
+    lam = spla.eigsh(fe.K, k=26, M=ML, sigma=-1.0, which="LM", tol=1e-13)[0]
+    f_ref = np.sqrt(np.sort(lam)[6:]) / (2 * np.pi)
+    e_l = rel(mm_l.normal_frequencies_hz[:20], f_ref[:20])
+    print(f"\ninch-pound + WTMASS {e_ip:.1e}; cylindrical CD {e_cd:.1e}; massless rotations "
+          f"condensed ({3 * n} DOFs, {n_joint} joint nodes) {e_l:.1e}")
+    assert e_ip < 1e-9 and e_cd < 1e-9 and e_l < 5e-9
+
+
+def test_nastran_written_op4_reads_correctly():
+    # pyyeti's wheel ships OUTPUT4 files written by NX Nastran 9 (tests/nas2cam_csuper): the
+    # Craig-Bampton KXX of the inboard model holds the fixed-interface eigenvalues on its q-set
+    # diagonal (modal mass 1), which Nastran also printed in inboard.out (7 digits).
+    from plfsep_mb.physics.structure.nastran import NastranSpec, check_square_symmetric, read_matrices
+    d = Path(pyyeti.__file__).parent / "tests" / "nas2cam_csuper"
+    if not (d / "inboard.op4").is_file():
+        pytest.skip("this pyyeti wheel has no Nastran-written test data")
+    K, M, labels, names = read_matrices(NastranSpec(matrices=d / "inboard.op4", bulk=d / "inboard.blk",
+                                                    stiffness="KXX", mass="MXX"))
+    assert K.shape == M.shape == (32, 32) and labels is None and names == ("KXX", "MXX")
+    check_square_symmetric(K, d, "KXX")
+    check_square_symmetric(M, d, "MXX")
+    lam = K.diagonal()[24:]
+    text = (d / "inboard.out").read_text(errors="replace")
+    tables = []
+    for block in text.split("R E A L   E I G E N V A L U E S")[1:3]:
+        rows = [ln.split() for ln in block.splitlines()[1:12]]
+        tables.append([float(r[2]) for r in rows if len(r) == 7 and r[0].isdigit()])
+    printed = tables[0][:3] + tables[1][:1]       # fixed-interface modes, then the next table
+    print("\nNastran printed eigenvalues", printed, "\nKXX q-set diagonal", lam[:4])
+    assert np.allclose(lam[:4], printed, rtol=1e-6)      # printed with 7 digits
+    assert np.allclose(M.diagonal()[24:], 1.0, rtol=1e-6)

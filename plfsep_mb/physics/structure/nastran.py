@@ -189,7 +189,7 @@ def read_grids(files):
     xyz = a[:, 0, :]
     T = np.empty((len(ids), 3, 3))
     for i in range(len(ids)):
-        ctype, origin, Tc = int(a[i, 1, 1]), a[i, 2], a[i, 3:6].T   # columns: CD axes in basic
+        ctype, origin, Tc = int(a[i, 1, 1]), a[i, 2], a[i, 3:6]   # basic = Tc @ local
         if ctype == 1 or int(a[i, 1, 0]) == 0:
             T[i] = Tc
         elif ctype == 2:
@@ -437,3 +437,51 @@ def load_nastran(spec: NastranSpec) -> FEModel:
                          "dropped_null_dofs": int(null.sum()),
                          "condensed_massless_dofs": int(massless.sum()),
                          "grid_ids": node_ids.tolist()})
+
+
+# --------------------------------------------------------------------------- export
+def reduced_model_arrays(mm) -> dict:
+    """The reduced model of a ModalModel as named arrays (SI, body frame; OUTPUT4 names):
+    KRED, MRED (Eq 11-12 matrices in T = [phi_n phi_a]), PHIRED (Eq 12 eigenvectors),
+    OMEGA2, FREQHZ, ZETA (m x 1, Eq 13), TVERT (3 n x m: the basis T's translations at the
+    vertices, rows x, y, z of each vertex), PSIVERT (3 n x m final modes), PSIJNT (3 nj x m
+    final modes at the joint nodes, edge 0 then edge 1), JNTMAP (nj x 4: edge, vertex index,
+    GRID ID (or vertex index), arc length m), VERTS (n x 3 m), NORMHZ (normal-mode Hz)."""
+    m = mm.n_modes
+    Phi, Mr = np.asarray(mm.reduced_eigenvectors), np.asarray(mm.reduced_mass)
+    vs = np.asarray(mm.vertex_shapes).reshape(-1, m)
+    gid = mm.info.get("grid_ids")
+    jmap = []
+    for e in (0, 1):
+        for j, s in zip(mm.joint_nodes[e], mm.joint_s[e]):
+            jmap.append([e, j, gid[j] if gid else j, s])
+    return {"KRED": np.asarray(mm.reduced_stiffness), "MRED": Mr, "PHIRED": Phi,
+            "OMEGA2": (np.asarray(mm.omega) ** 2)[:, None],
+            "FREQHZ": np.asarray(mm.final_frequencies_hz)[:, None],
+            "ZETA": np.asarray(mm.zeta)[:, None],
+            "TVERT": vs @ (Phi.T @ Mr) if Phi.size else np.zeros((len(vs), 0)),
+            "PSIVERT": vs,
+            "PSIJNT": np.concatenate([np.asarray(a).reshape(-1, m) for a in mm.joint_shapes]),
+            "JNTMAP": np.array(jmap, float).reshape(-1, 4),
+            "VERTS": np.asarray(mm.vertices, float),
+            "NORMHZ": np.asarray(mm.normal_frequencies_hz)[:, None]}
+
+
+def write_reduced(mm, out_dir):
+    """Write the reduced model (:func:`reduced_model_arrays`) as ``reduced.op4`` (binary
+    OUTPUT4, pyyeti / NASTRAN INPUTT4-readable) and ``reduced.npz``; returns both paths."""
+    _, op4 = _pyyeti()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    arrays = reduced_model_arrays(mm)
+    paths = []
+    for name in ("reduced.op4", "reduced.npz"):
+        tmp = out / (name + ".tmp")            # atomic: temporary name, then rename
+        if name.endswith(".op4"):
+            op4.write(str(tmp), arrays, binary=True)
+        else:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, **arrays)
+        tmp.replace(out / name)
+        paths.append(out / name)
+    return paths

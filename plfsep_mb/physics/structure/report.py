@@ -34,6 +34,10 @@ def summary(mm: ModalModel, build_s: float, cache_hit: bool) -> dict:
         "n_dof": int(info.get("n_dof", 6 * len(mm.vertices))),
         "n_quads": int(info.get("n_quads", len(mm.faces))),
         "build_s": float(info.get("build_s", build_s)),
+        "rigid_to_first_elastic_frequency_ratio": info.get("rigid_to_first_elastic"),
+        "import": {k: info[k] for k in ("source", "matrices", "wtmass", "dropped_null_dofs",
+                                         "condensed_massless_dofs", "geometry_check")
+                   if k in info} or None,
         "load_s": float(build_s),
         "cache_hit": bool(cache_hit),
     }
@@ -97,8 +101,9 @@ def plot_mode(mm: ModalModel, k: int, path, title: str = ""):
     plt.close(fig)
 
 
-def run_modes(case, out_dir, n_plots: int = 6) -> dict:
-    """Build (or load) the sector's modal model, write ``modes.json`` and ``mode_<k>.png``."""
+def run_modes(case, out_dir, n_plots: int = 6, export_dir=None) -> dict:
+    """Build (or load) the sector's modal model, write ``modes.json`` and ``mode_<k>.png``;
+    with ``export_dir``, also the reduced model as OUTPUT4 and NPZ (nastran.write_reduced)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -113,4 +118,7 @@ def run_modes(case, out_dir, n_plots: int = 6) -> dict:
         plot_mode(mm, k, p)
         pngs.append(str(p))
     data["pngs"] = pngs
+    if export_dir is not None:
+        from .nastran import write_reduced
+        data["exported"] = [str(p) for p in write_reduced(mm, export_dir)]
     return data
