@@ -216,3 +216,88 @@ def test_nastran_written_op4_reads_correctly():
     print("\nNastran printed eigenvalues", printed, "\nKXX q-set diagonal", lam[:4])
     assert np.allclose(lam[:4], printed, rtol=1e-6)      # printed with 7 digits
     assert np.allclose(M.diagonal()[24:], 1.0, rtol=1e-6)
+
+
+def _exit_code(monkeypatch, capsys, argv):
+    import sys
+    from plfsep_mb.cli import main
+    monkeypatch.setattr(sys, "argv", ["plfsep", *argv])
+    with pytest.raises(SystemExit) as ex:
+        main()
+    return ex.value.code, capsys.readouterr().err
+
+
+def test_bad_files_exit_2_with_one_line(tmp_path, monkeypatch, capsys, fe):
+    # Issue 16: a truncated record, a non-symmetric K, a missing GRID, a seventh zero-energy
+    # mode -> `plfsep modes` exits 2 with one line naming the file and what is wrong.
+    monkeypatch.setenv("PLFSEP_CACHE", str(tmp_path / "cache"))
+    write_bulk(tmp_path / "sector.bdf", fe.coords, fe.quads)
+    write_bulk(tmp_path / "short.bdf", fe.coords[:-1], fe.quads, faces=False)
+    op4.write(str(tmp_path / "good.op4"), {"KAA": fe.K, "MAA": fe.M}, binary=True, sparse="bigmat")
+    raw = (tmp_path / "good.op4").read_bytes()
+    (tmp_path / "trunc.op4").write_bytes(raw[: len(raw) // 2])
+    Kn = fe.K.tolil()
+    Kn[0, 1] += 1e-3 * abs(fe.K).max()
+    op4.write(str(tmp_path / "nonsym.op4"), {"KAA": Kn.tocsr(), "MAA": fe.M})
+    # a free drilling rotation (stiffness row and column removed, mass kept): 7 zero modes
+    k = 6 * int(fe.joint_nodes[0][3]) + 5
+    Km = fe.K.tolil()
+    Km[k, :] = 0.0
+    Km[:, k] = 0.0
+    op4.write(str(tmp_path / "mech.op4"), {"KAA": Km.tocsr(), "MAA": fe.M})
+    n = len(fe.coords)
+    (tmp_path / "dofs.txt").write_text("".join(f"{GID0 + i} {c}\n" for i in range(n)
+                                               for c in range(1, 7)))
+    cases = {"trunc": ("trunc.op4", "sector.bdf", "unreadable OUTPUT4"),
+             "nonsym": ("nonsym.op4", "sector.bdf", "matrix KAA: expected symmetric"),
+             "nogrid": ("good.op4", "short.bdf", f"no GRID card for GRID {GID0 + len(fe.coords) - 1}"),
+             "mech": ("mech.op4", "sector.bdf", "rigid-body modes")}
+    for name, (mat, blk, what) in cases.items():
+        extra = 'dofs = "dofs.txt"\n' if name == "nogrid" else ""
+        sector_case(tmp_path, f'matrices = "{mat}"\nbulk = "{blk}"\n' + extra, name)
+        code, err = _exit_code(monkeypatch, capsys, ["modes", str(tmp_path / f"{name}.toml"),
+                                                     "--out", str(tmp_path / "out")])
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert code == 2 and len(lines) == 1, (name, err)
+        assert what in lines[0] and (mat in lines[0] or blk in lines[0]), (name, lines[0])
+        print(f"\n{name}: {lines[0]}")
+    # the good model: `plfsep modes --export` writes the reduced model, which pyyeti reads
+    sector_case(tmp_path, 'matrices = "good.op4"\nbulk = "sector.bdf"\n', "good")
+    from typer.testing import CliRunner
+    from plfsep_mb.cli import app
+    r = CliRunner().invoke(app, ["modes", str(tmp_path / "good.toml"), "--out", str(tmp_path / "o"),
+                                 "--export", str(tmp_path / "x")])
+    assert r.exit_code == 0, r.output
+    assert "imported" in r.output and "massless DOFs condensed" in r.output
+    d = op4.read(str(tmp_path / "x" / "reduced.op4"))
+    z = np.load(tmp_path / "x" / "reduced.npz")
+    w2 = d["omega2"].ravel()
+    # Eq 12 again from the exported matrices: K_r Phi = M_r Phi Omega^2 (measured 1e-15)
+    import scipy.linalg as sla
+    lam = sla.eigh(d["kred"], d["mred"], eigvals_only=True)
+    assert np.allclose(lam, w2, rtol=1e-9) and np.array_equal(z["OMEGA2"].ravel(), w2)
+    assert np.allclose(d["tvert"] @ d["phired"], d["psivert"], atol=1e-9 * np.abs(d["psivert"]).max())
+    assert d["jntmap"].shape == (sum(len(j) for j in fe.joint_nodes), 4)
+
+
+@pytest.mark.slow
+def test_op4_import_gives_the_same_titan4_push_phase(tmp_path, monkeypatch, fe):
+    # Issue 16: the built-in (coarse) sector through OUTPUT4 + bulk data gives the same
+    # titan4-flight push-phase result (sector rates) to 1e-6 (measured: see the print).
+    from plfsep_mb.run.simulate import build_coupled, run_push, sector_rates
+    monkeypatch.setenv("PLFSEP_CACHE", str(tmp_path / "cache"))
+    write_bulk(tmp_path / "sector.bdf", fe.coords, fe.quads)
+    op4.write(str(tmp_path / "s.op4"), {"KAA": fe.K, "MAA": fe.M}, binary=True, sparse="bigmat")
+    c_nas = sector_case(tmp_path, 'matrices = "s.op4"\nbulk = "sector.bdf"\n' + _joints_toml(fe))
+    c_ref = load_case("titan4-flight", overrides=COARSE)
+    out = []
+    for c in (c_ref, c_nas):
+        mm, _ = modal_model_and_hit(c)
+        cm = build_coupled(c, modal=mm)
+        st, _, info = run_push(cm)
+        r = sector_rates(cm, st.q, st.v, st.t)
+        out.append(np.r_[st.t, r["velocity"].ravel(), r["omega"].ravel()])
+    err = np.abs(out[1] - out[0]).max() / np.abs(out[0]).max()
+    print(f"\npush phase to t = {out[0][0] * 1e3:.3f} ms: sector velocities and rates agree to "
+          f"{err:.1e} of the largest")
+    assert err < 1e-6

@@ -334,11 +334,12 @@ def reduced_modes(fe, cutoff_hz, with_attachment=True, rigid_ratio=1e-3):
     t_eig = time.perf_counter() - t0
     mass, cg, inertia = rigid_mass_properties(M, X, dofs)
     lam_r, lam_e = lam[:6], lam[6:]
-    if len(lam_e) == 0 or np.sqrt(np.abs(lam_r).max()) > rigid_ratio * np.sqrt(lam_e[0]):
-        f = np.sqrt(np.abs(lam)) / (2 * np.pi)
-        # zero-energy modes: those below the largest frequency gap among the lowest ones
-        low = f[:12]
-        n_zero = int(np.argmax(low[1:] / np.maximum(low[:-1], 1e-12 * low.max()))) + 1
+    f = np.sqrt(np.abs(lam)) / (2 * np.pi)
+    # zero-energy modes: those below the largest frequency gap among the lowest ones
+    low = f[:12]
+    n_zero = int(np.argmax(low[1:] / np.maximum(low[:-1], 1e-12 * low.max()))) + 1
+    if n_zero != 6 or len(lam_e) == 0 or \
+            np.sqrt(np.abs(lam_r).max()) > rigid_ratio * np.sqrt(lam_e[0]):
         raise RigidModeError(
             f"expected exactly 6 rigid-body (zero-energy) modes below {rigid_ratio:g} f_1; "
             f"found {n_zero} "
@@ -353,8 +354,10 @@ def reduced_modes(fe, cutoff_hz, with_attachment=True, rigid_ratio=1e-3):
     resid = vec[:, :6] - Phi_g @ (Phi_g.T @ (M @ vec[:, :6]))
     rig_err = float(np.sqrt(np.einsum("ij,ij->j", resid, M @ resid)).max())
     if rig_err > 1e-3:
-        raise RigidModeError(f"the lowest six modes are not the rigid-body modes of the node "
-                             f"coordinates (M-norm residual {rig_err:.3g}; expected < 1e-3)")
+        raise RigidModeError(f"expected the lowest six modes to be the rigid-body modes of the "
+                             f"node coordinates; given an M-norm residual {rig_err:.3g} (> 1e-3: "
+                             f"a mechanism, i.e. more than six zero-energy modes, or coordinates "
+                             f"that do not match K)")
     # two inverse-iteration steps put the geometric modes into the null space of the K at
     # hand: coordinates written with 10 digits (NASTRAN large field) leave a component
     # along the stiff modes that would leak into the attachment modes (~3e-7 in Omega);
