@@ -268,7 +268,8 @@ def test_bad_files_exit_2_with_one_line(tmp_path, monkeypatch, capsys, fe):
     r = CliRunner().invoke(app, ["modes", str(tmp_path / "good.toml"), "--out", str(tmp_path / "o"),
                                  "--export", str(tmp_path / "x")])
     assert r.exit_code == 0, r.output
-    assert "imported" in r.output and "massless DOFs condensed" in r.output
+    said = " ".join(r.output.split())                       # rich wraps at 120 columns
+    assert "imported" in said and "massless DOFs condensed" in said
     d = op4.read(str(tmp_path / "x" / "reduced.op4"))
     z = np.load(tmp_path / "x" / "reduced.npz")
     w2 = d["omega2"].ravel()
