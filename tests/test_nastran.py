@@ -1,0 +1,304 @@
+"""NASTRAN model import (plfsep_mb.physics.structure.nastran, issue 16): the built-in FE sector
+written as OUTPUT4 / DMIG + GRID/CQUAD4 bulk data and read back, unit systems with WTMASS,
+CD systems, massless DOFs, a Nastran-written OUTPUT4 file, bad files, the reduced-model export."""
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+pyyeti = pytest.importorskip("pyyeti", reason="the [nastran] extra (pyyeti) is not installed")
+from pyyeti.nastran import bulk, op4  # noqa: E402
+
+from plfsep_mb.inputs.case import CaseError, load_case  # noqa: E402
+from plfsep_mb.physics.structure.build import (fe_params_from_case,  # noqa: E402
+                                               modal_model_and_hit)
+from plfsep_mb.physics.structure.fe import build_sector_fe  # noqa: E402
+from plfsep_mb.physics.structure.modes import modal_model  # noqa: E402
+
+COARSE = ("structure.elements_circumferential=8", "structure.elements_meridional=20")
+IN, LBF = 0.0254, 4.4482216152605          # SI value of the inch and the pound-force
+WTMASS = 1.0 / 386.08858                   # lbf s^2/in per lb (weight units -> mass)
+GID0 = 101                                 # GRID IDs: 101, 102, ... (not the node indices)
+
+
+@pytest.fixture(scope="module")
+def case():
+    return load_case("titan4-flight", overrides=COARSE)
+
+
+@pytest.fixture(scope="module")
+def fe(case):
+    return build_sector_fe(fe_params_from_case(case))
+
+
+@pytest.fixture(scope="module")
+def ref(case, fe):
+    return modal_model(fe, case.structure.cutoff, case.structure.damping_ratio)
+
+
+def write_bulk(path, xyz, quads, cd=None, cords="", params="", faces=True):
+    """GRID* (large field, 10 digits) and CQUAD4 cards of a node set (IDs GID0 + i)."""
+    ids = GID0 + np.arange(len(xyz))
+    with open(path, "w") as fh:
+        fh.write("BEGIN BULK\n" + params + cords)
+        bulk.wtgrids(fh, ids, xyz=xyz, cd=0 if cd is None else cd, form="{:16.9e}")
+        if faces:
+            for e, q in enumerate(quads):
+                fh.write("CQUAD4,{},1,{},{},{},{}\n".format(e + 1, *(GID0 + np.asarray(q))))
+        fh.write("ENDDATA\n")
+
+
+def write_dmig(path, mats, labels):
+    """Symmetric (form 6) DMIG cards, upper triangle, free field at full precision: pyyeti's
+    ``wtdmig`` punches 10 significant digits as NASTRAN does (see the test below)."""
+    with open(path, "w") as fh:
+        for name, A in mats.items():
+            A = sp.csc_matrix(sp.triu(A))
+            fh.write(f"DMIG,{name},0,6,2,0,,,{A.shape[0]}\n")
+            for j in range(A.shape[1]):
+                lo, hi = A.indptr[j], A.indptr[j + 1]
+                if lo == hi:
+                    continue
+                fields = [name, *map(str, labels[j]), ""]
+                for i, v in zip(A.indices[lo:hi], A.data[lo:hi]):
+                    fields += [*map(str, labels[i]), repr(float(v)), ""]
+                fields = fields[:-1]
+                fh.write("DMIG," + ",".join(fields[:8]) + "\n")
+                for k in range(8, len(fields), 8):
+                    fh.write("," + ",".join(fields[k:k + 8]) + "\n")
+
+
+def sector_case(tmp_path, model_toml, name="sector"):
+    """A case extending the coarse titan4-flight with a [structure.model] NASTRAN table."""
+    text = ('extends = "titan4-flight"\n[structure]\nelements_circumferential = 8\n'
+            'elements_meridional = 20\n[structure.model]\n' + model_toml)
+    p = tmp_path / f"{name}.toml"
+    p.write_text(text)
+    return load_case(p)
+
+
+def rel(a, b):
+    return float(np.max(np.abs(np.asarray(a) / np.asarray(b) - 1.0)))
+
+
+def test_op4_binary_ascii_and_dmig_round_trip_frequencies(tmp_path, monkeypatch, case, fe, ref):
+    # Issue 16 "round trip": the built-in sector as OUTPUT4 (binary, ASCII, sparse BIGMAT and
+    # dense) and as DMIG punch + GRID/CQUAD4 bulk -> the same final frequencies to 1e-8.
+    # Measured: 1.1e-10 for all three (the GRID* coordinates carry 10 digits).
+    monkeypatch.setenv("PLFSEP_CACHE", str(tmp_path / "cache"))
+    write_bulk(tmp_path / "sector.bdf", fe.coords, fe.quads)
+    op4.write(str(tmp_path / "bin.op4"), {"KAA": fe.K, "MAA": fe.M}, binary=True, sparse="bigmat")
+    op4.write(str(tmp_path / "asc.op4"), {"KGG": fe.K.toarray(), "MGG": fe.M.toarray()},
+              binary=False)
+    n = len(fe.coords)
+    labels = np.column_stack([np.repeat(GID0 + np.arange(n), 6), np.tile(np.arange(1, 7), n)])
+    write_dmig(tmp_path / "sector.pch", {"KAAX": fe.K, "MAAX": fe.M}, labels)
+    joints = "joint_grids_0 = {}\njoint_grids_1 = {}\n".format(
+        *(list(map(int, GID0 + j)) for j in fe.joint_nodes))
+    errs = {}
+    for name in ("bin.op4", "asc.op4", "sector.pch"):
+        c = sector_case(tmp_path, f'matrices = "{name}"\nbulk = "sector.bdf"\n' + joints)
+        mm, hit = modal_model_and_hit(c)
+        assert not hit and mm.n_modes == ref.n_modes
+        errs[name] = rel(mm.omega, ref.omega)
+        assert np.allclose(mm.vertices, ref.vertices, atol=1e-9)
+    # the geometric joint rule (nodes on the edge meridians) finds the same joint nodes
+    c = sector_case(tmp_path, 'matrices = "bin.op4"\nbulk = "sector.bdf"\n', "rule")
+    mm, _ = modal_model_and_hit(c)
+    assert all(np.array_equal(a, b) for a, b in zip(mm.joint_nodes, ref.joint_nodes))
+    print("\nround-trip max relative frequency error:", {k: f"{v:.1e}" for k, v in errs.items()})
+    assert max(errs.values()) < 1e-9
+
+
+def test_ten_digit_dmig_punch_limits_agreement(tmp_path, case, fe, ref):
+    # NASTRAN punches DMIG with 10 significant digits (pyyeti wtdmig likewise): K rounded at
+    # 2e-10 of max|K| lifts the rigid modes to ~0.016 Hz (1e-2 f_1, inside the 0.02 default
+    # rigid_tolerance) and moves the normal-mode frequencies by up to 2.6e-6 (measured) and
+    # the attachment-dominated final ones by up to 7.6e-4: the precision is the file's, so
+    # OUTPUT4 (16 digits or binary) is the recommended export (README).
+    import pandas as pd
+    from plfsep_mb.physics.structure.nastran import NastranSpec, load_nastran
+    n = len(fe.coords)
+    lab = pd.MultiIndex.from_arrays([np.repeat(GID0 + np.arange(n), 6), np.tile(np.arange(1, 7), n)])
+    bulk.wtdmig(str(tmp_path / "p10.pch"), {"KAAX": pd.DataFrame(fe.K.toarray(), lab, lab),
+                                            "MAAX": pd.DataFrame(fe.M.toarray(), lab, lab)})
+    write_bulk(tmp_path / "sector.bdf", fe.coords, fe.quads)
+    g = load_nastran(NastranSpec(matrices=tmp_path / "p10.pch", bulk=tmp_path / "sector.bdf"))
+    mm = modal_model(g, case.structure.cutoff, case.structure.damping_ratio, rigid_ratio=0.02)
+    e_n = rel(mm.normal_frequencies_hz, ref.normal_frequencies_hz)
+    e_f = rel(mm.omega, ref.omega)
+    print(f"\n10-digit DMIG: normal modes {e_n:.1e}, final modes {e_f:.1e}")
+    assert e_n < 3e-5 and e_f < 8e-3
+
+
+def _joints_toml(fe):
+    return "joint_grids_0 = {}\njoint_grids_1 = {}\n".format(
+        *(list(map(int, GID0 + j)) for j in fe.joint_nodes))
+
+
+def test_inch_pound_wtmass_cd_system_and_massless_rotations(tmp_path, monkeypatch, case, fe, ref):
+    # Issue 16: (a) the model in in, lbf, s with the mass in weight units and PARAM,WTMASS ->
+    # same frequencies to 1e-9 (measured 1.4e-10, the GRID* coordinates' 10 digits; K, M
+    # scale exactly); (b) displacement components in a cylindrical CD system (CORD2C) -> same
+    # frequencies (measured 3.3e-10); (c) lumped translational mass with massless rotations,
+    # condensed statically, against ARPACK on the uncondensed g-set (measured 4.7e-10).
+    from plfsep_mb.physics.structure.nastran import NastranSpec, load_nastran, unit_scales
+    import scipy.sparse.linalg as spla
+    monkeypatch.setenv("PLFSEP_CACHE", str(tmp_path / "cache"))
+    n = len(fe.coords)
+    comp = np.tile(np.arange(6), n)
+    f, d = unit_scales(comp, IN, LBF)
+    K_ip = sp.diags(1 / f) @ fe.K @ sp.diags(d)
+    M_ip = sp.diags(1 / f) @ fe.M @ sp.diags(d) / WTMASS
+    write_bulk(tmp_path / "ip.bdf", fe.coords / IN, fe.quads, params=f"PARAM,WTMASS,{WTMASS!r}\n")
+    op4.write(str(tmp_path / "ip.op4"), {"KAA": K_ip, "MAA": M_ip}, binary=False, sparse="bigmat")
+    c = sector_case(tmp_path, 'matrices = "ip.op4"\nbulk = "ip.bdf"\nunits = "in, lbf, s"\n'
+                    'wtmass = "bulk"\n' + _joints_toml(fe), "ip")
+    mm, _ = modal_model_and_hit(c)
+    e_ip = rel(mm.omega, ref.omega)
+    assert abs(mm.mass / ref.mass - 1) < 1e-12 and mm.info["wtmass"] == WTMASS
+    # (b) cylindrical CD: u_cd = A^T u_basic per node, A = (e_r, e_theta, e_z) at the node
+    th = np.arctan2(fe.coords[:, 1], fe.coords[:, 0])
+    blocks = []
+    for t in th:
+        A = np.array([[np.cos(t), -np.sin(t), 0], [np.sin(t), np.cos(t), 0], [0, 0, 1.0]])
+        blocks += [A, A]
+    A = sp.block_diag(blocks, format="csr")
+    cord = "CORD2C,7,0,0.,0.,0.,0.,0.,1.,\n,1.,0.,0.\n"
+    write_bulk(tmp_path / "cd.bdf", fe.coords, fe.quads, cd=7, cords=cord)
+    op4.write(str(tmp_path / "cd.op4"), {"KAA": A.T @ fe.K @ A, "MAA": A.T @ fe.M @ A})
+    c = sector_case(tmp_path, 'matrices = "cd.op4"\nbulk = "cd.bdf"\n' + _joints_toml(fe), "cd")
+    mm_cd, _ = modal_model_and_hit(c)
+    e_cd = rel(mm_cd.omega, ref.omega)
+    # (c) lumped mass: translational row sums of the consistent M, rotations massless
+    Md = np.asarray(fe.M.sum(axis=1)).ravel().reshape(n, 6)
+    Md[:, 3:] = 0.0
+    assert Md[:, :3].min() > 0
+    ML = sp.diags(Md.ravel(), format="csr")
+    op4.write(str(tmp_path / "lm.op4"), {"KGG": fe.K, "MGG": ML})
+    write_bulk(tmp_path / "plain.bdf", fe.coords, fe.quads)
+    g = load_nastran(NastranSpec(matrices=tmp_path / "lm.op4", bulk=tmp_path / "plain.bdf",
+                                 joint_grids=tuple(tuple(GID0 + j) for j in fe.joint_nodes)))
+    n_joint = sum(len(j) for j in fe.joint_nodes)
+    assert g.info["condensed_massless_dofs"] == 3 * n
+    assert g.K.shape[0] == 3 * n and g.dofs is not None
+    mm_l = modal_model(g, case.structure.cutoff, 0.02)
+    lam = spla.eigsh(fe.K, k=26, M=ML, sigma=-1.0, which="LM", tol=1e-13)[0]
+    f_ref = np.sqrt(np.sort(lam)[6:]) / (2 * np.pi)
+    e_l = rel(mm_l.normal_frequencies_hz[:20], f_ref[:20])
+    print(f"\ninch-pound + WTMASS {e_ip:.1e}; cylindrical CD {e_cd:.1e}; massless rotations "
+          f"condensed ({3 * n} DOFs, {n_joint} joint nodes) {e_l:.1e}")
+    assert e_ip < 1e-9 and e_cd < 1e-9 and e_l < 5e-9
+
+
+def test_nastran_written_op4_reads_correctly():
+    # pyyeti's wheel ships OUTPUT4 files written by NX Nastran 9 (tests/nas2cam_csuper): the
+    # Craig-Bampton KXX of the inboard model holds the fixed-interface eigenvalues on its q-set
+    # diagonal (modal mass 1), which Nastran also printed in inboard.out (7 digits).
+    from plfsep_mb.physics.structure.nastran import NastranSpec, check_square_symmetric, read_matrices
+    d = Path(pyyeti.__file__).parent / "tests" / "nas2cam_csuper"
+    if not (d / "inboard.op4").is_file():
+        pytest.skip("this pyyeti wheel has no Nastran-written test data")
+    K, M, labels, names = read_matrices(NastranSpec(matrices=d / "inboard.op4", bulk=d / "inboard.blk",
+                                                    stiffness="KXX", mass="MXX"))
+    assert K.shape == M.shape == (32, 32) and labels is None and names == ("KXX", "MXX")
+    check_square_symmetric(K, d, "KXX")
+    check_square_symmetric(M, d, "MXX")
+    lam = K.diagonal()[24:]
+    text = (d / "inboard.out").read_text(errors="replace")
+    tables = []
+    for block in text.split("R E A L   E I G E N V A L U E S")[1:3]:
+        rows = [ln.split() for ln in block.splitlines()[1:12]]
+        tables.append([float(r[2]) for r in rows if len(r) == 7 and r[0].isdigit()])
+    printed = tables[0][:3] + tables[1][:1]       # fixed-interface modes, then the next table
+    print("\nNastran printed eigenvalues", printed, "\nKXX q-set diagonal", lam[:4])
+    assert np.allclose(lam[:4], printed, rtol=1e-6)      # printed with 7 digits
+    assert np.allclose(M.diagonal()[24:], 1.0, rtol=1e-6)
+
+
+def _exit_code(monkeypatch, capsys, argv):
+    import sys
+    from plfsep_mb.cli import main
+    monkeypatch.setattr(sys, "argv", ["plfsep", *argv])
+    with pytest.raises(SystemExit) as ex:
+        main()
+    return ex.value.code, capsys.readouterr().err
+
+
+def test_bad_files_exit_2_with_one_line(tmp_path, monkeypatch, capsys, fe):
+    # Issue 16: a truncated record, a non-symmetric K, a missing GRID, a seventh zero-energy
+    # mode -> `plfsep modes` exits 2 with one line naming the file and what is wrong.
+    monkeypatch.setenv("PLFSEP_CACHE", str(tmp_path / "cache"))
+    write_bulk(tmp_path / "sector.bdf", fe.coords, fe.quads)
+    write_bulk(tmp_path / "short.bdf", fe.coords[:-1], fe.quads, faces=False)
+    op4.write(str(tmp_path / "good.op4"), {"KAA": fe.K, "MAA": fe.M}, binary=True, sparse="bigmat")
+    raw = (tmp_path / "good.op4").read_bytes()
+    (tmp_path / "trunc.op4").write_bytes(raw[: len(raw) // 2])
+    Kn = fe.K.tolil()
+    Kn[0, 1] += 1e-3 * abs(fe.K).max()
+    op4.write(str(tmp_path / "nonsym.op4"), {"KAA": Kn.tocsr(), "MAA": fe.M})
+    # a free drilling rotation (stiffness row and column removed, mass kept): 7 zero modes
+    k = 6 * int(fe.joint_nodes[0][3]) + 5
+    Km = fe.K.tolil()
+    Km[k, :] = 0.0
+    Km[:, k] = 0.0
+    op4.write(str(tmp_path / "mech.op4"), {"KAA": Km.tocsr(), "MAA": fe.M})
+    n = len(fe.coords)
+    (tmp_path / "dofs.txt").write_text("".join(f"{GID0 + i} {c}\n" for i in range(n)
+                                               for c in range(1, 7)))
+    cases = {"trunc": ("trunc.op4", "sector.bdf", "unreadable OUTPUT4"),
+             "nonsym": ("nonsym.op4", "sector.bdf", "matrix KAA: expected symmetric"),
+             "nogrid": ("good.op4", "short.bdf", f"no GRID card for GRID {GID0 + len(fe.coords) - 1}"),
+             "mech": ("mech.op4", "sector.bdf", "rigid-body modes")}
+    for name, (mat, blk, what) in cases.items():
+        extra = 'dofs = "dofs.txt"\n' if name == "nogrid" else ""
+        sector_case(tmp_path, f'matrices = "{mat}"\nbulk = "{blk}"\n' + extra, name)
+        code, err = _exit_code(monkeypatch, capsys, ["modes", str(tmp_path / f"{name}.toml"),
+                                                     "--out", str(tmp_path / "out")])
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert code == 2 and len(lines) == 1, (name, err)
+        assert what in lines[0] and (mat in lines[0] or blk in lines[0]), (name, lines[0])
+        print(f"\n{name}: {lines[0]}")
+    # the good model: `plfsep modes --export` writes the reduced model, which pyyeti reads
+    sector_case(tmp_path, 'matrices = "good.op4"\nbulk = "sector.bdf"\n', "good")
+    from typer.testing import CliRunner
+    from plfsep_mb.cli import app
+    r = CliRunner().invoke(app, ["modes", str(tmp_path / "good.toml"), "--out", str(tmp_path / "o"),
+                                 "--export", str(tmp_path / "x")])
+    assert r.exit_code == 0, r.output
+    said = " ".join(r.output.split())                       # rich wraps at 120 columns
+    assert "imported" in said and "massless DOFs condensed" in said
+    d = op4.read(str(tmp_path / "x" / "reduced.op4"))
+    z = np.load(tmp_path / "x" / "reduced.npz")
+    w2 = d["omega2"].ravel()
+    # Eq 12 again from the exported matrices: K_r Phi = M_r Phi Omega^2 (measured 1e-15)
+    import scipy.linalg as sla
+    lam = sla.eigh(d["kred"], d["mred"], eigvals_only=True)
+    assert np.allclose(lam, w2, rtol=1e-9) and np.array_equal(z["OMEGA2"].ravel(), w2)
+    assert np.allclose(d["tvert"] @ d["phired"], d["psivert"], atol=1e-9 * np.abs(d["psivert"]).max())
+    assert d["jntmap"].shape == (sum(len(j) for j in fe.joint_nodes), 4)
+
+
+@pytest.mark.slow
+def test_op4_import_gives_the_same_titan4_push_phase(tmp_path, monkeypatch, fe):
+    # Issue 16: the built-in (coarse) sector through OUTPUT4 + bulk data gives the same
+    # titan4-flight push-phase result (sector rates) to 1e-6 (measured: see the print).
+    from plfsep_mb.run.simulate import build_coupled, run_push, sector_rates
+    monkeypatch.setenv("PLFSEP_CACHE", str(tmp_path / "cache"))
+    write_bulk(tmp_path / "sector.bdf", fe.coords, fe.quads)
+    op4.write(str(tmp_path / "s.op4"), {"KAA": fe.K, "MAA": fe.M}, binary=True, sparse="bigmat")
+    c_nas = sector_case(tmp_path, 'matrices = "s.op4"\nbulk = "sector.bdf"\n' + _joints_toml(fe))
+    c_ref = load_case("titan4-flight", overrides=COARSE)
+    out = []
+    for c in (c_ref, c_nas):
+        mm, _ = modal_model_and_hit(c)
+        cm = build_coupled(c, modal=mm)
+        st, _, info = run_push(cm)
+        r = sector_rates(cm, st.q, st.v, st.t)
+        out.append(np.r_[st.t, r["velocity"].ravel(), r["omega"].ravel()])
+    err = np.abs(out[1] - out[0]).max() / np.abs(out[0]).max()
+    print(f"\npush phase to t = {out[0][0] * 1e3:.3f} ms: sector velocities and rates agree to "
+          f"{err:.1e} of the largest")
+    assert err < 1e-6
