@@ -246,6 +246,61 @@ def cmd_show(run_dir: RunDirArg) -> None:
         raise UsageError(str(exc)) from None
 
 
+def _si_option(option: str, value: Optional[str], dimension: str) -> Optional[float]:
+    """An option given as a string with units ('5 kHz', '12 ms') → SI float (UsageError if not one)."""
+    from plfsep_mb.inputs.units import UnitError, to_si
+
+    if value is None:
+        return None
+    try:
+        return to_si(value, dimension)
+    except UnitError as exc:
+        raise UsageError(f"{option}: expected {exc}; given {value!r}") from None
+
+
+@app.command("compare")
+def cmd_compare(run_dir: RunDirArg,
+                test: Annotated[Path, typer.Argument(help="measured data: a TEST.toml (format: README, "
+                                                          "plfsep_mb/outputs/testdata.py)")],
+                out: OutOpt = Path("compare"),
+                lowpass: Annotated[Optional[str], typer.Option(
+                    "--lowpass", help="low-pass both traces first: cutoff with units, e.g. '5 kHz' "
+                                      "(zero-phase Butterworth, scipy.signal.sosfiltfilt)")] = None,
+                order: Annotated[int, typer.Option("--order", help="Butterworth order of --lowpass")] = 4,
+                window_start: Annotated[Optional[str], typer.Option(
+                    "--window-start", help="pulse window start, e.g. '0 ms' (default: detonation, t = 0)")] = None,
+                window_end: Annotated[Optional[str], typer.Option(
+                    "--window-end", help="pulse window end, e.g. '12 ms' (default: end of the push phase)")] = None,
+                ) -> None:
+    """Compare a saved run with measured data: compare.json, compare.md, overlay_pressure.png (paper Figs 5/6)."""
+    from plfsep_mb.outputs.compare import COMPARE_FILE, OVERLAY_FILE, TABLE_FILE, compare
+    from plfsep_mb.outputs.replay import RunDataError
+
+    cutoff = _si_option("--lowpass", lowpass, "frequency")
+    if cutoff is not None and cutoff <= 0:
+        raise UsageError(f"--lowpass: expected a cutoff > 0 Hz; given {lowpass!r}")
+    if not 1 <= order <= 10:
+        raise UsageError(f"--order: expected a Butterworth order from 1 to 10; given {order}")
+    window = (_si_option("--window-start", window_start, "time"), _si_option("--window-end", window_end, "time"))
+    if None not in window and window[1] <= window[0]:
+        raise UsageError(f"--window-end: expected a time after --window-start {window_start!r}; given {window_end!r}")
+    try:
+        c = compare(run_dir, test, out, cutoff_hz=cutoff, order=order, window=window)
+    except RunDataError as exc:
+        raise UsageError(str(exc)) from None
+    ts = c.get("trace_summary")
+    if ts:
+        console.print(f"{ts['traces']} pressure traces: median delay {ts['median_delay_s'] * 1e3:+.3f} ms, gain "
+                      f"{ts['median_gain']:.3f}, peak error {100 * ts['median_peak_error_rel']:+.1f} %, "
+                      f"min correlation {ts['min_correlation']:.3f} (measured - predicted)", highlight=False)
+    for r in c["rates"] + c["release_times"]:
+        console.print(f"{r['quantity']} {r['of']}: measured {r['measured']:.4g} ± {r['uncertainty']:.2g}, predicted "
+                      f"{r['predicted']:.4g}, z = {r['z']:+.2f}", highlight=False)
+    files = [COMPARE_FILE, TABLE_FILE] + ([OVERLAY_FILE] if ts else [])
+    for f in files:
+        console.print(f"wrote {Path(out) / f}", highlight=False)
+
+
 from plfsep_mb.studies.montecarlo import study_app  # noqa: E402  (issue 9: `plfsep study montecarlo ...`)
 
 app.add_typer(study_app, name="study")

@@ -37,6 +37,7 @@ DIMENSIONS: dict[str, tuple[str, str]] = {
     "gas_constant": ("[length]**2/[time]**2/[temperature]", "289 J/(kg*K)"),
     "heat_transfer": ("[mass]/[time]**3/[temperature]", "2000 W/(m^2*K)"),
     "angle": ("", "15 deg"),
+    "angular_rate": ("1/[time]", "19 deg/s"),
 }
 
 
@@ -46,6 +47,7 @@ SI_UNITS: dict[str, str] = {
     "areal_mass": "kg/m^2", "density": "kg/m^3", "time": "s", "frequency": "Hz", "velocity": "m/s",
     "acceleration": "m/s^2", "temperature": "K", "pressure": "Pa", "specific_energy": "J/kg",
     "gas_constant": "J/(kg K)", "heat_transfer": "W/(m^2 K)", "angle": "rad",
+    "angular_rate": "rad/s",
 }
 
 
@@ -76,6 +78,11 @@ def to_si(value: object, dimension: str) -> float:
         if not q.check(ureg.radian.dimensionality) or str(q.units) == "dimensionless":
             raise UnitError(f"an angle with units, e.g. {example!r}")
         return float(q.to(ureg.radian).magnitude)
+    if dimension == "angular_rate":  # like an angle, the angle unit must be named ("19 deg/s", not "19 1/s")
+        named = any(w in str(q.units) for w in ("radian", "degree", "revolution", "turn", "arc"))
+        if not named or q.dimensionality != ureg.get_dimensionality(pint_dim):
+            raise UnitError(f"an angular rate with an angle unit, e.g. {example!r}")
+        return float(q.to(ureg.radian / ureg.second).magnitude)
     if q.dimensionality != ureg.get_dimensionality(pint_dim):
         raise UnitError(
             f"a {dimension.replace('_', ' ')} ({pint_dim}), e.g. {example!r}; "
