@@ -301,6 +301,26 @@ def cmd_compare(run_dir: RunDirArg,
         console.print(f"wrote {Path(out) / f}", highlight=False)
 
 
+@app.command("report")
+def cmd_report(run_dir: RunDirArg,
+               out: Annotated[Path, typer.Option("--out", help="the HTML file to write")] = Path("report.html"),
+               compare_dir: Annotated[Optional[Path], typer.Option(
+                   "--compare", help="a `plfsep compare` output directory to include")] = None) -> None:
+    """One self-contained HTML report of a saved run: case, summary, energy, clearance, plots, comparison."""
+    import time
+
+    from plfsep_mb.outputs.replay import RunDataError
+    from plfsep_mb.outputs.run_report import build_report
+
+    t0 = time.perf_counter()
+    try:
+        path = build_report(run_dir, out, compare_dir)
+    except RunDataError as exc:
+        raise UsageError(str(exc)) from None
+    console.print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB, {time.perf_counter() - t0:.1f} s)",
+                  highlight=False)
+
+
 from plfsep_mb.studies.montecarlo import study_app  # noqa: E402  (issue 9: `plfsep study montecarlo ...`)
 
 app.add_typer(study_app, name="study")

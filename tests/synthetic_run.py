@@ -38,6 +38,8 @@ TITAN4 = {
     "joint": {"charge": {"strands": 3, "core_load": 10 * GRAIN / FOOT, "detonation_velocity": 7000.0,
                          "explosion_energy": 5.81e6},
               "rivets": {"pitch": 0.025}},
+    "detonators": [{"joint": j, "position": pos, "delay": 0.0, "enabled": True}
+                   for j in ("J1", "J2", "J3") for pos in ("base", "tip")],
     "structure": {"damping_ratio": 0.02},
     "environment": {"kind": "ground", "gravity": 9.80665, "vehicle_acceleration": 0.0, "ambient_pressure": 1100.0,
                     "ambient_temperature": 294.0},

@@ -29,6 +29,7 @@ import numpy as np
 
 from plfsep_mb.inputs.case import CaseError
 from plfsep_mb.outputs.replay import RunDataError, load_run, push_end_time
+from plfsep_mb.outputs.results import write_text_atomic
 from plfsep_mb.outputs.testdata import TestData, load_test
 from plfsep_mb.physics.geometry import profile_from_case, station_labels
 
@@ -242,8 +243,8 @@ def compare(run_dir, test, out_dir, *, cutoff_hz: float | None = None, order: in
             out["arrivals"].append(entry)
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    _write_atomic(out_dir / COMPARE_FILE, json.dumps(_finite(out), indent=2) + "\n")
-    _write_atomic(out_dir / TABLE_FILE, markdown(out))
+    write_text_atomic(out_dir / COMPARE_FILE, json.dumps(_finite(out), indent=2) + "\n")
+    write_text_atomic(out_dir / TABLE_FILE, markdown(out))
     return out
 
 
@@ -354,13 +355,6 @@ def overlay_figure(t, series, joints, case, test_name, synthetic, cutoff_hz, ord
 
 # ----------------------------------------------------------------------------------------------
 # Output files
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    """Write text to path through a temporary name and a rename (DESIGN 4: atomic outputs)."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
 
 
 def _finite(obj):

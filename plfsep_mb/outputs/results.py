@@ -96,6 +96,15 @@ def deferred_interrupt():
         raise KeyboardInterrupt
 
 
+def write_text_atomic(path: Path, text: str) -> Path:
+    """Write a text file through a temporary name and a rename (DESIGN 4: every output atomic)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+    return path
+
+
 def write_summary(summary: dict, out_dir: Path) -> Path:
     """Write summary.json (SI; names carry the unit) atomically."""
     out_dir = Path(out_dir)

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from plfsep_mb.outputs.compare import _write_atomic, arrival_time, detonation_arrival
+from plfsep_mb.outputs.compare import arrival_time, detonation_arrival
+from plfsep_mb.outputs.results import write_text_atomic
 from plfsep_mb.outputs.replay import load_run, push_end_time
 from plfsep_mb.physics.geometry import station_labels
 
@@ -66,7 +67,7 @@ def make_synthetic_test(run_dir, out_dir, *, name: str = "titan4-flight-syntheti
               f"# ringing {ringing:g} at {ringing_hz:g} Hz). Time on the test clock in ms; gauge pressure in psi.\n")
     body = "\n".join(",".join(f"{v:.9g}" for v in row) for row in zip(*columns))
     out_dir.mkdir(parents=True, exist_ok=True)
-    _write_atomic(csv_path, header + ",".join(names) + "\n" + body + "\n")
+    write_text_atomic(csv_path, header + ",".join(names) + "\n" + body + "\n")
 
     def q(x, unit, fmt=".6g"):
         return f'"{format(x, fmt)} {unit}"'
@@ -119,5 +120,5 @@ def make_synthetic_test(run_dir, out_dir, *, name: str = "titan4-flight-syntheti
             lines += ["[[arrivals]]", f'joint = "{joint}"', f'station = "{lab} in"',
                       f"time = {{ value = {q(t_det * 1e3, 'ms', '.5f')}, uncertainty = \"0.02 ms\" }}", ""]
     toml_path = out_dir / f"{name}.toml"
-    _write_atomic(toml_path, "\n".join(lines).rstrip() + "\n")
+    write_text_atomic(toml_path, "\n".join(lines).rstrip() + "\n")
     return toml_path
