@@ -2,7 +2,7 @@
 
 No network and no other file is needed to read it: the case with its provenance, the summary tables
 (the same tables `plfsep show` prints, outputs/report.py), the energy ledger, the clearance verdict,
-every plot of RUN/plots embedded as base64 PNG, the comparison with test data when a `plfsep compare`
+every plot of RUN/plots embedded as base64 PNG (made first if the run has none), the comparison with test data when a `plfsep compare`
 directory is given (its tables and overlay), and a link to the run's 3-D replay (replay.html, kept
 beside the run: it is ~10 MB of WebGL scene and stays its own page).
 """
