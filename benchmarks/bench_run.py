@@ -1,69 +1,184 @@
-"""Benchmark of a coupled run (not a test): wall time per phase, steps per second, and the per-step
-breakdown of the push phase (gas, joint kinematics, joint loads, rivets, modal, rigid).
+"""Benchmark of a coupled run (not a test): import time, cold (first compile) and warm runs in fresh
+processes, per phase and per step, and the code before the compiled core side by side.
 
-    python benchmarks/bench_run.py [CASE] [--set key=value ...]
+    python benchmarks/bench_run.py [CASE] [--old REF] [--repeat N]
+
+* import: `import plfsep_mb.run.runner` in a fresh process (s);
+* cold: a fresh process with an empty numba cache (NUMBA_CACHE_DIR) and the modal cache present:
+  compile + modal load + build + push phase; warm: the same again with the compile cache present;
+* per phase (warm, in process): modal model load, coupled-model build, push phase, free flight +
+  clearance (run_case without files);
+* per step (warm): forces_and_loads, rigid (pin.aba + rigid_increment + pin.integrate), advance
+  (modes, kinematics, gas, ledger) and the Python around them;
+* --old REF: the push phase of commit REF (a git worktree in a temporary folder, its own
+  benchmarks/bench_run.py), e.g. 33b94be, the last commit before the compiled core.
 """
 
 from __future__ import annotations
 
-import cProfile
-import pstats
+import argparse
+import json
+import os
+import re
+import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
+ROOT = Path(__file__).resolve().parent.parent
+
+_CHILD = r"""
+import json, sys, time
+t0 = time.perf_counter()
 from plfsep_mb.inputs.case import load_case
-from plfsep_mb.run.runner import run_case
 from plfsep_mb.run.simulate import build_coupled, run_push
 from plfsep_mb.physics.structure.build import modal_model_and_hit
+t1 = time.perf_counter()
+case = load_case(sys.argv[1])
+modal, hit = modal_model_and_hit(case)
+t2 = time.perf_counter()
+cm = build_coupled(case, modal=modal)
+t3 = time.perf_counter()
+st, _, info = run_push(cm)
+t4 = time.perf_counter()
+print(json.dumps({"import": t1 - t0, "modal": t2 - t1, "build": t3 - t2, "push": t4 - t3,
+                  "steps": info["steps"], "modal_cache_hit": hit}))
+"""
 
-PARTS = {
-    "gas network": "network.py:.*\\(step\\)",
-    "joint kinematics": "simulate.py:.*\\(joint_kinematics\\)",
-    "joint loads (Sᵀ, Φᵀ, wrench)": "simulate.py:.*\\(joint_loads\\)",
-    "rivets": "rivets.py:.*\\(rivet_step\\)",
-    "modal recurrence": "flexible.py:.*\\(modal_step\\)",
-    "rigid (aba + integrate)": "model.py:.*\\(rigid_step_momentum\\)",
-    "fext assembly": "model.py:.*\\(world_wrenches_to_fext\\)",
-}
+
+def fresh_process(case: str, env: dict) -> dict:
+    out = subprocess.run([sys.executable, "-c", _CHILD, case], capture_output=True, text=True, env=env,
+                         check=True, cwd=ROOT)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def import_time() -> float:
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "import plfsep_mb.run.runner"], check=True, cwd=ROOT)
+    return time.perf_counter() - t0
+
+
+def per_step(case_name: str, n_skip: int = 1500, n: int = 1000) -> dict:
+    """Warm per-step breakdown (µs) of the push loop, from a manual loop mirroring push_step."""
+    import pinocchio as pin
+
+    from plfsep_mb.core import push as core
+    from plfsep_mb.inputs.case import load_case
+    from plfsep_mb.physics.gas import network as gasnet
+    from plfsep_mb.physics.joint.rivets import curve_arrays
+    from plfsep_mb.run import simulate as S
+
+    cm = S.build_coupled(load_case(case_name))
+    st = S.initial_push_state(cm)
+    data = cm.pin_model.createData()
+    w = S._Work(cm)
+    for _ in range(n_skip):
+        S.push_step(cm, data, st, w)
+    acc = {"forces_and_loads": 0.0, "rigid (aba + increment + integrate)": 0.0, "advance": 0.0}
+    t_all = time.perf_counter()
+    for _ in range(n):
+        dt, gm, gs, r = cm.dt, cm.gas.model, st.gas, st.rivets
+        par, ipar, cells, link_ab, link_cda = gm.packed
+        t0 = time.perf_counter()
+        core.forces_and_loads(
+            st.t, dt, cm.bellows_rule, cm.n_cells, st.delta, st.delta_prev, st.engaged, par, cells,
+            gs.U.reshape(-1), gs.opening.reshape(-1), cm.bellows_width * cm.cell_length, cm.p_amb,
+            cm.contact_stiffness, cm.min_gas_opening, *curve_arrays(cm.rivet_curve), r.opening, r.plastic,
+            r.max_opening, r.failed, r.work, cm.rivet_scale, cm.rivets_enabled, st.rivet_failure_time,
+            cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign, cm.normals, cm.side_X0,
+            *cm.spline, st.p, st.R, st.Y, st.nbs, st.f_bellows, st.f_rivet, w.F, w.M, w.f_local, w.m_local,
+            w.f_modal, st.impulse, st.angular_impulse, st.ledger, w.info)
+        t1 = time.perf_counter()
+        for k, jid in enumerate(w.jids):
+            f = w.fext[jid]
+            f.linear = w.f_local[k]
+            f.angular = w.m_local[k]
+        a = pin.aba(cm.pin_model, data, st.q, st.v, w.tau, w.fext)
+        core.rigid_increment(st.R, st.v, a, dt, w.v_w, w.w, w.dq)
+        st.q = pin.integrate(cm.pin_model, st.q, w.dq)
+        t2 = time.perf_counter()
+        core.advance(
+            st.t, dt, cm.bellows_rule, st.steps, cm.n_cells, st.q, st.v, w.v_w, w.w, cm.masses, cm.gravity,
+            cm.coef_push, w.twozw, st.Q, st.V, w.f_modal, cm.R0, cm.Phi, cm.n_nodes, cm.side_sector,
+            cm.side_edge, cm.side_sign, cm.normals, cm.side_X0, *cm.spline, st.p, st.R, st.Y, st.nbs, st.delta,
+            st.delta_prev, st.engaged, st.f_bellows, cm.engage_limit, cm.min_gas_opening, st.d_gas,
+            st.d_gas_prev, par, ipar, cells, link_ab, link_cda, gs.m.reshape(-1), gs.U.reshape(-1),
+            gs.opening.reshape(-1), gs.ignited.reshape(-1), gs.ledger, *gasnet.work_arrays(gm, gs), st.ledger,
+            w.info)
+        t3 = time.perf_counter()
+        gs.t = st.t + dt
+        st.t += dt
+        st.steps += 1
+        acc["forces_and_loads"] += t1 - t0
+        acc["rigid (aba + increment + integrate)"] += t2 - t1
+        acc["advance"] += t3 - t2
+    total = time.perf_counter() - t_all
+    out = {k: v / n * 1e6 for k, v in acc.items()}
+    out["Python around the calls"] = total / n * 1e6 - sum(out.values())
+    out["total"] = total / n * 1e6
+    return out
+
+
+def old_push(ref: str, case: str) -> dict:
+    """Push phase and per-step breakdown of commit `ref`, from its own benchmarks/bench_run.py."""
+    with tempfile.TemporaryDirectory() as tmp:
+        wt = Path(tmp) / "old"
+        subprocess.run(["git", "worktree", "add", "--detach", "-q", str(wt), ref], check=True, cwd=ROOT)
+        try:
+            env = dict(os.environ, PYTHONPATH=str(wt))
+            out = subprocess.run([sys.executable, str(wt / "benchmarks" / "bench_run.py"), case],
+                                 capture_output=True, text=True, env=env, cwd=wt, check=True).stdout
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(wt)], check=True, cwd=ROOT)
+    push = re.search(r"push phase: ([\d.]+) s = \d+ steps/s \((\d+) us/step\)", out)
+    whole = re.search(r"whole run .*?: ([\d.]+) s", out)
+    parts = dict((m.group(1).strip(), float(m.group(2)))
+                 for m in re.finditer(r"^\s{2}(.+?)\s+([\d.]+) us/step", out, re.M))
+    return {"push": float(push.group(1)), "us_per_step": float(push.group(2)),
+            "whole": float(whole.group(1)) if whole else float("nan"), "parts": parts}
 
 
 def main(argv: list[str]) -> None:
-    name = argv[0] if argv and not argv[0].startswith("--") else "titan4-flight"
-    sets = [a.split("=", 1)[0] and a for a in argv[1:] if "=" in a]
-    case = load_case(name, sets)
-    t0 = time.perf_counter()
-    modal, hit = modal_model_and_hit(case)
-    t_modal = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    cm = build_coupled(case, modal=modal)
-    t_build = time.perf_counter() - t0
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("case", nargs="?", default="titan4-flight")
+    ap.add_argument("--old", default=None, help="git ref of the code to compare with (e.g. 33b94be)")
+    args = ap.parse_args(argv)
 
-    prof = cProfile.Profile()
-    t0 = time.perf_counter()
-    prof.enable()
-    st, _, info = run_push(cm)
-    prof.disable()
-    t_push_prof = time.perf_counter() - t0
-    stats = pstats.Stats(prof)
-    t0 = time.perf_counter()
-    st, _, info = run_push(cm)
-    t_push = time.perf_counter() - t0
+    imp = import_time()
+    with tempfile.TemporaryDirectory() as numba_cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=numba_cache)
+        fresh_process(args.case, dict(os.environ))          # the modal cache is present for both
+        cold = fresh_process(args.case, env)
+        warm = fresh_process(args.case, env)
 
+    from plfsep_mb.inputs.case import load_case
+    from plfsep_mb.run.runner import run_case
     t0 = time.perf_counter()
-    result = run_case(case, None)
-    t_total = time.perf_counter() - t0
+    result = run_case(load_case(args.case), None)
+    t_whole = time.perf_counter() - t0
+    solver = result.summary["solver"]
+    steps = per_step(args.case)
+    old = old_push(args.old, args.case) if args.old else None
 
-    print(f"case {case.name}: {info['steps']} push steps of {cm.dt * 1e6:.1f} us, "
-          f"push phase {st.t * 1e3:.2f} ms, {cm.rec_push.omega.size // 3} modes per sector")
-    print(f"modal model ({'cache hit' if hit else 'built'}): {t_modal:.2f} s; coupled model build: {t_build:.2f} s")
-    print(f"push phase: {t_push:.2f} s = {info['steps'] / t_push:.0f} steps/s ({t_push / info['steps'] * 1e6:.0f} us/step)")
-    print(f"whole run (run_case: push + free flight + clearance, no files): {t_total:.2f} s; "
-          f"free flight {result.summary['solver'].get('free_flight_wall_s', float('nan')):.2f} s")
-    print(f"per-step breakdown (profiled run, {t_push_prof:.2f} s with profiler overhead):")
-    import re
-    for label, pattern in PARTS.items():
-        cum = sum(v[3] for k, v in stats.stats.items() if re.search(pattern, f"{k[0]}:{k[1]}({k[2]})"))
-        print(f"  {label:32s} {cum / info['steps'] * 1e6:7.1f} us/step  ({100 * cum / t_push_prof:4.1f} %)")
+    print(f"case {args.case}: {warm['steps']} push steps")
+    print(f"import plfsep_mb.run.runner (fresh process): {imp:.2f} s")
+    print(f"cold (empty compile cache): import {cold['import']:.2f} s + modal {cold['modal']:.2f} s + build "
+          f"{cold['build']:.2f} s + push {cold['push']:.2f} s")
+    print(f"warm (compile cache present): import {warm['import']:.2f} s + modal {warm['modal']:.2f} s + build "
+          f"{warm['build']:.2f} s + push {warm['push']:.2f} s = {1e6 * warm['push'] / warm['steps']:.0f} us/step")
+    print(f"whole run in process (push + free flight + clearance, no files): {t_whole:.2f} s "
+          f"(free flight + clearance {solver.get('free_flight_wall_s', float('nan')):.2f} s)")
+    print("\n| per step (warm), us | new | old |")
+    print("|---|---|---|")
+    for k, v in steps.items():
+        print(f"| {k} | {v:.0f} | |")
+    if old:
+        for k, v in old["parts"].items():
+            print(f"| (old) {k} | | {v:.0f} |")
+        print(f"| push phase, s | {warm['push']:.2f} | {old['push']:.2f} |")
+        print(f"| per step, us | {1e6 * warm['push'] / warm['steps']:.0f} | {old['us_per_step']:.0f} |")
+        print(f"| whole run in process, s | {t_whole:.2f} | {old['whole']:.2f} |")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Record the push-phase regression fixture of every built-in case (not a test).
 
-    python benchmarks/record_push_regression.py OUT.json
+    python benchmarks/record_push_regression.py OUT.json [latched|v1]
 
 Per case: per-sector c.g. velocity and pitch rate at the end of the push phase, the release time of
 every joint (last rivet failure), the peak bellows pressure at every station, the number of steps,
@@ -21,9 +21,9 @@ from plfsep_mb.inputs.case import builtin_cases, load_case
 from plfsep_mb.run.simulate import Recorder, build_coupled, run_push, sector_rates
 
 
-def record(name: str) -> dict:
+def record(name: str, rule: str = "latched") -> dict:
     case = load_case(name)
-    cm = build_coupled(case)
+    cm = build_coupled(case, bellows_rule=rule)
     rec = Recorder()
     st, _, info = run_push(cm, rec)
     r = sector_rates(cm, st.q, st.v, st.t)
@@ -35,14 +35,14 @@ def record(name: str) -> dict:
             "steps": info["steps"], "dt_s": cm.dt, "push_end_s": st.t}
 
 
-def main(out: str) -> None:
+def main(out: str, rule: str = "latched") -> None:
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    data = {"commit": commit, "cases": {}}
+    data = {"commit": commit, "bellows_rule": rule, "cases": {}}
     for name in sorted(builtin_cases()):
-        data["cases"][name] = record(name)
+        data["cases"][name] = record(name, rule)
         print(name, data["cases"][name]["cg_velocity_m_s"], flush=True)
     Path(out).write_text(json.dumps(data, indent=1))
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(*sys.argv[1:3])
