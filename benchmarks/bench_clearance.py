@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 from plfsep_mb.inputs.case import load_case
-from plfsep_mb.clearance.certify import ClearanceModel, State, certify, distances, point_speed_bound, sector_meshes_from_case
+from plfsep_mb.clearance import ClearanceModel, State, certify, distances, point_speed_bound, sector_meshes_from_case
 from plfsep_mb.physics.geometry import SECTORS, sector_axes
 
 G0 = 9.80665
@@ -104,10 +104,40 @@ def main():
     print(f"certify {args.t_end:.1f} s: wall {res.wall_s:.2f} s, {res.evaluations} evaluations, "
           f"ended at {res.end_time:.3f} s ({res.end_reason})")
     for j, name in enumerate(zip(res.pair_sector, res.pair_body)):
-        print(f"  {name[0]}-{name[1]:8s} armed {res.armed_time[j]:.4f} s  min {res.pair_min[j]:.4f} m "
+        print(f"  {name[0]}-{name[1]:8s} opened {res.opened_time[j]:.4f} s  min {res.pair_min[j]:.4f} m "
               f"at {res.pair_min_time[j]:.4f} s  (certified ≥ {res.pair_lower_bound[j]:.4f})  "
               f"retired {res.retired_time[j]:.3f} s  recontact {bool(res.pair_recontact[j])}")
     print("summary:", res.summary(), "worst pair", k)
+
+
+
+def replay(paths):
+    """Time the check alone on states recorded by benchmarks/record_clearance_inputs.py."""
+    import pickle
+
+    from plfsep_mb.clearance.run_check import ClearanceCheck
+
+    for path in paths:
+        with open(path, "rb") as f:
+            blob = pickle.load(f)
+        check = object.__new__(ClearanceCheck)
+        check.__dict__.update(blob["check"])
+        t0 = time.perf_counter()
+        s, _ = check.finish(blob["groups"], blob["t_run"])
+        wall = time.perf_counter() - t0
+        r = check.result
+        print(f"{path}: check {wall:.2f} s ({s['evaluations']} evaluations), {s['verdict']}"
+              f"{' (' + s['verdict_reason'] + ')' if s['verdict_reason'] else ''}: min {s['min_m'] * 1e3:.1f} mm "
+              f"{s['sector']}-{s['body']} at {s['time_s']:.4f} s; end {r.end_time:.3f} s ({r.end_reason})")
+        for k, name in enumerate(check.model.pair_names):
+            print(f"  {name:11s} opened {r.opened_time[k]:.5f} s  watched {r.watch_time[k]:.4f} s  "
+                  f"min {r.pair_min[k] * 1e3:8.2f} mm at {r.pair_min_time[k]:.4f} s  recontact {bool(r.pair_recontact[k])}"
+                  f" at {r.pair_recontact_time[k]:.5f} s")
+
+
+if __name__ == "__main__" and len(__import__("sys").argv) > 2 and __import__("sys").argv[1] == "--replay":
+    replay(__import__("sys").argv[2:])
+    raise SystemExit
 
 
 if __name__ == "__main__":

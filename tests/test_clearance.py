@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from plfsep_mb.inputs.case import load_case
-from plfsep_mb.clearance.certify import (ClearanceModel, RevolutionBody, State, booster_body, certify, distances,
+from plfsep_mb.clearance import (ClearanceModel, RevolutionBody, State, booster_body, certify, distances,
                                  distances_detailed, elastic_bound, mesh_revolution_distance,
                                  modal_energy_envelope, payload_body, revolution_sd, sector_meshes_from_case)
 from plfsep_mb.physics.geometry import SECTOR_SPANS, SECTORS, envelope_from_case, profile_from_case, sector_axes, sector_mesh
@@ -331,7 +331,7 @@ def test_free_flight_check_ends_when_sectors_are_out_of_reach(case):
     # attached pairs (sector–sector at the joints, sector–booster at the base) only arm once clear
     for name in ("S1-S2", "S1-booster"):
         j = model.pair_names.index(name)
-        assert res.armed_time[j] > 0 and not res.pair_recontact[j]
+        assert res.opened_time[j] > 0 and not res.pair_recontact[j]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -417,7 +417,7 @@ def test_an_attached_pair_is_watched_from_a_decrease_of_more_than_d_tol(case, wi
     model, state_at = _lifting_off_the_booster(case, height)
     vmax = 0.5 + wiggle * 2.0 * math.pi / period
     res = certify(model, state_at, 0.0, 0.2 if wiggle < 0.001 else 0.12, 1.01 * vmax, dt=0.01, d_tol=1e-3)
-    assert not res.recontact and res.armed_time[0] > 0.0
+    assert not res.recontact and res.opened_time[0] > 0.0
     if wiggle < 0.001:
         assert np.isnan(res.watch_time[0]) and np.isnan(res.pair_min[0])
     else:
@@ -465,7 +465,7 @@ def test_banded_bound_is_a_tight_lower_bound_when_the_nose_vibrates(profile):
     # distance less the bands' largest displacements (a deformed band point lies within it).
     import coal
     from scipy.spatial.transform import Rotation
-    from plfsep_mb.clearance.certify import banded_bound
+    from plfsep_mb.clearance import banded_bound
     vs, fs, cgs = _two_sectors(profile, 12, 30)
     height = profile.height
     rng = np.random.default_rng(2)
@@ -497,7 +497,7 @@ def test_banded_bound_of_nested_sectors_is_the_min_over_all_band_pairs(profile, 
     # smallest hull bound is not the closest one). Rigid, the banded bound must equal the exact BVH
     # distance (min over all band pairs), and elastic='bound' must never exceed it.
     import coal
-    from plfsep_mb.clearance.certify import banded_bound
+    from plfsep_mb.clearance import banded_bound
     v, f = sector_mesh(profile, SECTOR_SPANS["S1"], 12, 30)
     w = v.copy()
     w[:, :2] *= scale_r

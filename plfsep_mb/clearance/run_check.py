@@ -1,19 +1,27 @@
-"""Clearance of a run: the certified recontact check (plfsep_mb.clearance.certify) fed with the simulated
-motion, from t = 0 through the push phase and the free flight (DESIGN 2.6).
+"""Run integration (tier 4 of the clearance check): the check as an observer of the run, in the style
+of scipy's integration events. The runner hands it the state after every integrator step (push phase:
+`on_push_step`, every 2 µs step; free flight: `on_free_flight_step`); it keeps its own record and
+certifies [0, t_end] in `finish` (plfsep_mb.clearance.certify, DESIGN 2.6).
 
-Collision meshes are the structural model's mesh (the one the mode shapes live on) closed at the
-tip by an apex vertex whose mode shapes are the mean of the top row's; vertices are written in
-each sector's multibody body frame (origin at its c.g., world axes at t = 0), and so are the mode
-shapes, so a vertex is at p + R (X + Φ Q).
+Collision meshes are the structural model's mesh (the one the mode shapes live on) closed at the tip
+by an apex vertex whose mode shapes are the mean of the top row's; vertices and mode shapes are in
+each sector's multibody body frame (origin at its c.g., world axes at t = 0): a vertex is at
+p + R (X + Φ Q).
 
-State between samples:
-* push phase — the recorded samples (every output interval), interpolated linearly in position,
-  quaternion (normalized) and modal coordinates; the speed bound is the largest sampled point
-  speed plus the largest acceleration times the sample spacing.
-* free flight — from the free-flight step at or before t, propagated exactly: ballistic c.g.
-  (gravity only), rotation R exp(ω τ) (torque-free over one step), damped free modal vibration.
-  The speed bound uses the energy envelope of the modes (free vibration cannot gain energy) and
-  the torque-free bound on |ω|.
+The motion between two consecutive integrator states a, b (h = t_b - t_a) — it passes through every
+state the integrator produced, so the recorded output samples are not needed:
+* rigid: c.g. linear, rotation along the geodesic R_a exp(τ/h log(R_aᵀ R_b));
+* elastic: modal coordinates linear in the push phase; in free flight the exact damped free
+  vibration from (Q_a, Q̇_a) (the integrator's recurrence is that solution, so it reaches Q_b).
+
+Speed bound over a step (m/s, per sector, relative to the vehicle) — the sup of that motion, no
+factor: a point p + R (x + u) moves at  ṗ - v_veh + ω × R (x + u) + R u̇, so
+  V ≤ max_ends |Δp/h - v_veh| + (θ/h)(r_max + u_max) + u̇_max,
+with θ the geodesic angle (v_veh is linear in t, so |Δp/h - v_veh| is convex and largest at an end)
+and, by Cauchy–Schwarz over the modes (C = max_x √(Σ_k |φ_k(x)|²), D = max_x √(Σ_k |φ_k(x)|²/Ω_k²)):
+push, linear Q:  u_max = C max(|Q_a|, |Q_b|),  u̇_max = C |Q_b - Q_a| / h;
+free flight:     u_max = D √(2E_a),  u̇_max = C √(2E_a),  E = ½ Σ (Q̇² + Ω² Q²) (free damped
+                 vibration does not gain energy).
 """
 
 from __future__ import annotations
@@ -24,22 +32,22 @@ import numpy as np
 import pinocchio as pin
 import xarray as xr
 
-from plfsep_mb.clearance.certify import ClearanceModel, State, certify, torque_free_omega_bound
-from plfsep_mb.physics.geometry import profile_from_case
-from plfsep_mb.run.runner import quads_to_triangles
-from plfsep_mb.run.simulate import CoupledModel, Recorder, rot_z
+from plfsep_mb.clearance.certification import State, certify
+from plfsep_mb.clearance.distances import ClearanceModel
+from plfsep_mb.physics.geometry import profile_from_case, quads_to_triangles
 
 
-def collision_meshes(cm: CoupledModel, case):
+def collision_meshes(cm, case):
     """Per sector: vertices (V+1, 3) and mode shapes (V+1, 3, m) in the multibody body frame, and the
     shared triangle faces (the FE mesh closed at the tip)."""
+    from plfsep_mb.run.simulate import rot_z
+
     mm = cm.modal
     X = np.asarray(mm.vertices, dtype=float)
     faces = quads_to_triangles(mm.faces)
     top = _top_row(mm)
     tip_world = np.array([0.0, 0.0, profile_from_case(case).height])
-    # apex in the reference sector's structural body frame
-    tip_struct = mm.body_rotation.T @ (tip_world - mm.cg_vehicle)
+    tip_struct = mm.body_rotation.T @ (tip_world - mm.cg_vehicle)   # apex, reference sector's structural frame
     Xa = np.vstack([X, tip_struct])
     ring = top[np.argsort(np.arctan2(X[top, 1], X[top, 0]))]
     apex = len(X)
@@ -59,182 +67,183 @@ def _top_row(mm) -> np.ndarray:
     return np.flatnonzero(z[:, 2] >= z[:, 2].max() - 1e-6)
 
 
-def _quat_to_R(qxyzw: np.ndarray) -> np.ndarray:
-    return pin.Quaternion(np.asarray(qxyzw, dtype=float)).normalized().toRotationMatrix()
+def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of quaternions (..., 4) stored (x, y, z, w)."""
+    ax, ay, az, aw = np.moveaxis(a, -1, 0)
+    bx, by, bz, bw = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz], axis=-1)
 
 
-def _exp_so3(w: np.ndarray) -> np.ndarray:
-    return pin.exp3(np.asarray(w, dtype=float))
+def geodesic_angle(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+    """Rotation angle (rad) of R_aᵀ R_b from unit quaternions (..., 4) (x, y, z, w): 2 atan2(|vec|, |w|)."""
+    conj = qa * np.array([-1.0, -1.0, -1.0, 1.0])
+    r = _qmul(conj, qb)
+    return 2.0 * np.arctan2(np.linalg.norm(r[..., :3], axis=-1), np.abs(r[..., 3]))
 
 
-class ClearanceTracker:
-    """Collects the free-flight states during the run and certifies the clearance at the end."""
+def _slerp(qa: np.ndarray, qb: np.ndarray, s: float) -> np.ndarray:
+    """Rotation matrix on the geodesic from qa to qb at fraction s (pinocchio's slerp)."""
+    return pin.Quaternion(qa).slerp(s, pin.Quaternion(qb)).toRotationMatrix()
 
-    def __init__(self, cm: CoupledModel, case, rec: Recorder, push_index: int, groups=()):
-        self.cm = cm
-        self.case = case
-        self.rec = rec
-        self.push_index = push_index
-        verts, faces, modes = collision_meshes(cm, case)
-        skip = [(a, b) for g in groups for a in g for b in g if a < b]
-        self.model = ClearanceModel.from_case(case, verts, [faces] * 3, modes=modes if cm.elastic else None,
-                                              skip_pairs=skip)
-        if cm.elastic:
-            sq = [np.einsum("vim,vim->vm", m, m) for m in modes]           # Σ_i φ_k,i(x)²
-            self.C = np.array([math.sqrt(float(x.sum(1).max())) for x in sq])
-            w2 = (cm.rec_push.omega.reshape(3, -1)) ** 2
-            self.D = np.array([math.sqrt(float((x / w2[k]).sum(1).max())) for k, x in enumerate(sq)])
+
+class ClearanceCheck:
+    """Observer of one run: collects every integrator state, certifies the clearance at the end."""
+
+    def __init__(self, cm, case):
+        self.cm, self.case = cm, case
+        self.verts, self.faces, self.modes = collision_meshes(cm, case)
+        self.r_max = np.array([np.linalg.norm(v, axis=1).max() for v in self.verts])
+        m = cm.rec_push.omega.size // 3 if cm.elastic else 0
         self.omega = cm.rec_push.omega.reshape(3, -1) if cm.elastic else np.zeros((3, 0))
         self.zeta = cm.rec_push.zeta.reshape(3, -1) if cm.elastic else np.zeros((3, 0))
-        self.ff_t: list[float] = []
-        self.ff_state: list[tuple] = []
+        sq = [np.einsum("vim,vim->vm", mo, mo) for mo in self.modes]             # Σ_i φ_k,i(x)²
+        self.C = np.array([math.sqrt(float(x.sum(1).max())) if m else 0.0 for x in sq])
+        self.D = np.array([math.sqrt(float((x / self.omega[k] ** 2).sum(1).max())) if m else 0.0
+                           for k, x in enumerate(sq)])
+        self.t: list[float] = []
+        self.q: list[np.ndarray] = []      # (21,) pinocchio configuration (3 free flyers)
+        self.Q: list[np.ndarray] = []      # (3, m) modal coordinates
+        self.n_push = 0                    # states of the push phase (including t = 0)
+        self.ff_v: list[np.ndarray] = []   # per free-flight state: (3, 3) c.g. velocity (world)
+        self.ff_V: list[np.ndarray] = []   # per free-flight state: (3, m) modal velocities
+        self.last_push_V = None
         self.g_rel = cm.gravity - np.array([0.0, 0.0, cm.vehicle.acceleration])
+        self.result = None
 
-    @classmethod
-    def for_run(cls, cm: CoupledModel, case, rec: Recorder, push_index: int, groups=()) -> "ClearanceTracker":
-        """`groups`: lists of sector indices that fly locked together (no clearance between them)."""
-        return cls(cm, case, rec, push_index, groups)
+    # -- observing the run
+    def on_push_step(self, t: float, q, Q, V=None) -> None:
+        """State after a push-phase integrator step (and the initial state at t = 0)."""
+        self.t.append(float(t))
+        self.q.append(np.array(q, dtype=float))
+        self.Q.append(np.array(Q, dtype=float).reshape(3, -1))
+        self.last_push_V = None if V is None else np.array(V, dtype=float).reshape(3, -1)
+        self.n_push = len(self.t)
 
-    # -- collecting
-    def on_sample(self, t: float, q, v, Q, V) -> None:
-        p = np.asarray(q).reshape(3, 7)[:, :3].copy()
-        quat = np.asarray(q).reshape(3, 7)[:, 3:].copy()
+    def on_free_flight_step(self, t: float, q, v, Q, V) -> None:
+        """State after a free-flight step (run_free_flight's on_sample)."""
+        if len(self.ff_v) == 0 and self.n_push:
+            # the push's last state starts the first free-flight segment
+            self.ff_v.append(self._world_velocity(self.q[-1], self._v_push_end))
+            self.ff_V.append(self.last_push_V if self.last_push_V is not None else np.zeros_like(self.Q[-1]))
+        self.t.append(float(t))
+        self.q.append(np.array(q, dtype=float))
+        self.Q.append(np.array(Q, dtype=float).reshape(3, -1))
+        self.ff_v.append(self._world_velocity(q, v))
+        self.ff_V.append(np.array(V, dtype=float).reshape(3, -1))
+
+    def push_finished(self, v_end) -> None:
+        """The push phase ended with generalized velocity v_end (and the free flight starts)."""
+        self._v_push_end = np.array(v_end, dtype=float)
+
+    @staticmethod
+    def _world_velocity(q, v) -> np.ndarray:
+        q = np.asarray(q).reshape(3, 7)
         vb = np.asarray(v).reshape(3, 6)
-        R = np.stack([_quat_to_R(x) for x in quat])
-        v_w = np.einsum("kij,kj->ki", R, vb[:, :3])
-        w_b = vb[:, 3:].copy()
-        self.ff_t.append(t)
-        self.ff_state.append((p, R, v_w, w_b, np.asarray(Q).reshape(3, -1).copy(), np.asarray(V).reshape(3, -1).copy()))
+        return np.stack([pin.Quaternion(q[k, 3:]).normalized().toRotationMatrix() @ vb[k, :3] for k in range(3)])
 
-    # -- state at any time
-    def _push_state(self, t: float) -> State:
-        rec = self.rec
-        ts = np.asarray(rec.t[: self.push_index + 1])
-        i = int(np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ts) - 2))
-        a = 0.0 if ts[i + 1] == ts[i] else (t - ts[i]) / (ts[i + 1] - ts[i])
-        a = min(max(a, 0.0), 1.0)
-        p = (1 - a) * rec.position[i] + a * rec.position[i + 1]
-        quat = (1 - a) * rec.quaternion[i] + a * rec.quaternion[i + 1]
-        R = np.stack([_quat_to_R(x) for x in quat])
-        Q = (1 - a) * rec.Q[i] + a * rec.Q[i + 1]
+    # -- the motion between states (module docstring)
+    def _arrays(self):
+        self.T = np.asarray(self.t)
+        qq = np.asarray(self.q).reshape(len(self.t), 3, 7)
+        self.P = qq[:, :, :3]
+        quat = qq[:, :, 3:] / np.linalg.norm(qq[:, :, 3:], axis=2, keepdims=True)
+        # the geodesic between q and -q is the same rotation: keep consecutive quaternions in one hemisphere
+        for n in range(1, len(quat)):
+            flip = np.einsum("ki,ki->k", quat[n], quat[n - 1]) < 0
+            quat[n, flip] *= -1
+        self.quat = quat
+        self.QQ = np.asarray(self.Q)
+        self.ff0 = max(self.n_push - 1, 0)   # index of the state that starts the free flight
+
+    def state_at(self, t: float) -> State:
+        T = self.T
+        n = int(np.clip(np.searchsorted(T, t, side="right") - 1, 0, len(T) - 2))
+        h = T[n + 1] - T[n]
+        s = 0.0 if h <= 0 else min(max((t - T[n]) / h, 0.0), 1.0)
+        p = (1 - s) * self.P[n] + s * self.P[n + 1]
+        R = np.stack([_slerp(self.quat[n, k], self.quat[n + 1, k], s) for k in range(3)])
+        free = n >= self.ff0 and len(self.ff_v) > 0
+        if free:
+            Qt = self._free_modes(self.QQ[n], self.ff_V[n - self.ff0], s * h)
+            v_rel = self.ff_v[n - self.ff0] + self.cm.gravity * s * h - self.cm.vehicle.velocity(t)
+        else:
+            Qt, v_rel = (1 - s) * self.QQ[n] + s * self.QQ[n + 1], None
         return State(sector_R=R, sector_p=p, vehicle_p=self.cm.vehicle.position(t),
-                     modal_amplitudes=Q if self.cm.elastic else None)
-
-    def _ff_index(self, t: float) -> int:
-        return int(np.clip(np.searchsorted(self.ff_t, t, side="right") - 1, 0, len(self.ff_t) - 1))
-
-    def _ff_state(self, t: float) -> State:
-        k = self._ff_index(t)
-        t0 = self.ff_t[k]
-        p, R, v_w, w_b, Q, V = self.ff_state[k]
-        tau = t - t0
-        pos = p + v_w * tau + 0.5 * self.cm.gravity * tau * tau      # ballistic (gravity only)
-        Rt = np.stack([R[i] @ _exp_so3(w_b[i] * tau) for i in range(3)])
-        Qt = self._free_modes(Q, V, tau) if self.cm.elastic else None
-        vel = v_w + self.cm.gravity * tau - self.cm.vehicle.velocity(t)
-        return State(sector_R=Rt, sector_p=pos, vehicle_p=self.cm.vehicle.position(t), modal_amplitudes=Qt,
-                     sector_v=vel)
+                     modal_amplitudes=Qt if self.cm.elastic else None, sector_v=v_rel)
 
     def _free_modes(self, Q, V, tau: float) -> np.ndarray:
         """Damped free vibration: Q(τ) = e^{-ζΩτ} [Q cos Ω_d τ + (V + ζΩ Q)/Ω_d sin Ω_d τ]."""
+        if not self.cm.elastic:
+            return Q
         w, z = self.omega, self.zeta
         wd = w * np.sqrt(1.0 - z * z)
         return np.exp(-z * w * tau) * (Q * np.cos(wd * tau) + (V + z * w * Q) / wd * np.sin(wd * tau))
 
-    def state_at(self, t: float) -> State:
-        if t <= self.rec.t[self.push_index] or not self.ff_t:
-            return self._push_state(t)
-        # after the push no force acts but gravity: propagating back from the first free-flight
-        # sample is as exact as forward
-        return self._ff_state(t)
-
-    # -- speed bounds (m/s, per sector, relative to the vehicle)
-    def _push_speed(self) -> np.ndarray:
-        """Per push sample interval (n-1, 3): the speed of the interpolated motion of any vertex,
-        |Δp|/h + θ(ΔR)/h (r_max + |u|max) + max_x |Φ(x) ΔQ|/h, exact for the linear interpolation
-        up to the small non-uniformity of the normalized quaternion interpolation (5 % margin)."""
-        rec = self.rec
-        n = self.push_index + 1
-        t = np.asarray(rec.t[:n])
-        h = np.maximum(np.diff(t), 1e-15)[:, None]
-        p = np.asarray(rec.position[:n])
-        quat = np.asarray(rec.quaternion[:n])
-        dot = np.abs(np.einsum("nki,nki->nk", quat[1:], quat[:-1]))
-        theta = 2.0 * np.arccos(np.clip(dot, -1.0, 1.0))
-        v_rigid = np.linalg.norm(np.diff(p, axis=0), axis=2) / h
-        vehicle = np.asarray(rec.vehicle[:n])
-        v_rigid += np.linalg.norm(np.diff(vehicle, axis=0), axis=1)[:, None] / h
-        lever = np.broadcast_to(self.model.r_max, v_rigid.shape).copy()
-        v_el = np.zeros_like(v_rigid)
-        if self.cm.elastic:
-            Q = np.asarray(rec.Q[:n])                                   # (n, 3, m)
-            for k in range(3):
-                modes = self.model.modes[k]
-                u = np.einsum("vim,nm->nvi", modes, Q[:, k])             # (n, V, 3)
-                umax = np.linalg.norm(u, axis=2).max(axis=1)
-                lever[:, k] += np.maximum(umax[1:], umax[:-1])
-                v_el[:, k] = np.linalg.norm(np.diff(u, axis=0), axis=2).max(axis=1) / h[:, 0]
-        return 1.05 * (v_rigid + theta / h * lever) + v_el
-
-    def _ff_speed(self, ta: float, tb: float) -> np.ndarray:
-        """|v_rel| + |g_rel| h + |ω|max (r_max + u_max) + u̇_max over [ta, tb] from the sample at or
-        before ta; elastic bounds by Cauchy–Schwarz on the (non-increasing) modal energy E:
-        |u| ≤ D √(2E), |u̇| ≤ C √(2E), D = max_x √(Σ |φ_k|²/Ω_k²), C = max_x √(Σ |φ_k|²)."""
-        k = self._ff_index(ta)
-        p, R, v_w, w_b, Q, V = self.ff_state[k]
-        h = max(tb - self.ff_t[k], 0.0)
-        rel = v_w - self.cm.vehicle.velocity(self.ff_t[k])
-        out = np.empty(3)
-        for i in range(3):
-            w_world = R[i] @ w_b[i]
-            I_world = R[i] @ self.cm.inertia_world[i] @ R[i].T
-            w_max = torque_free_omega_bound(I_world, w_world)
-            u_max = udot_max = 0.0
-            if self.cm.elastic:
-                e2 = math.sqrt(float(np.sum(V[i] ** 2 + (self.omega[i] * Q[i]) ** 2)))
-                u_max, udot_max = self.D[i] * e2, self.C[i] * e2
-            out[i] = (np.linalg.norm(rel[i]) + np.linalg.norm(self.g_rel) * h
-                      + w_max * (self.model.r_max[i] + u_max) + udot_max)
-        return out
+    def step_speeds(self) -> np.ndarray:
+        """Sup of the point speed relative to the vehicle over every step (N-1, 3), module docstring."""
+        T = self.T
+        h = np.maximum(np.diff(T), 1e-300)[:, None]
+        veh = self.cm.vehicle
+        vel = np.diff(self.P, axis=0) / h[:, :, None]
+        va, vb = veh.velocity(T[:-1])[:, None, :], veh.velocity(T[1:])[:, None, :]
+        v_rig = np.maximum(np.linalg.norm(vel - va, axis=2), np.linalg.norm(vel - vb, axis=2))
+        theta = geodesic_angle(self.quat[:-1], self.quat[1:])
+        nq = np.linalg.norm(self.QQ, axis=2)                                  # (N, 3)
+        u_max = self.C * np.maximum(nq[:-1], nq[1:])
+        udot = self.C * np.linalg.norm(np.diff(self.QQ, axis=0), axis=2) / h
+        if self.ff_v:
+            e2 = np.stack([np.sqrt((V ** 2 + (self.omega * Q) ** 2).sum(1))
+                           for Q, V in zip(self.QQ[self.ff0:-1], self.ff_V[:-1])])   # √(2E) at the segment start
+            u_max[self.ff0:] = self.D * e2
+            udot[self.ff0:] = self.C * e2
+        return v_rig + theta / h * (self.r_max + u_max) + udot
 
     def speed_bound(self, ta: float, tb: float) -> np.ndarray:
-        t_push = self.rec.t[self.push_index]
-        ts = self._push_t
-        out = np.zeros(3)
-        if ta < t_push:
-            i0 = int(np.clip(np.searchsorted(ts, ta, side="right") - 1, 0, len(ts) - 2))
-            i1 = int(np.clip(np.searchsorted(ts, min(tb, t_push), side="left"), i0 + 1, len(ts) - 1))
-            out = self._push_v[i0:i1].max(axis=0)
-        if tb > t_push and self.ff_t:
-            out = np.maximum(out, self._ff_speed(max(ta, t_push), tb))
-        return out
+        T = self.T
+        i0 = int(np.clip(np.searchsorted(T, ta, side="right") - 1, 0, len(T) - 2))
+        i1 = int(np.clip(np.searchsorted(T, tb, side="left"), i0 + 1, len(T) - 1))
+        return self._smax(i0, i1)
+
+    def _smax(self, i0: int, i1: int) -> np.ndarray:
+        # a sparse table of maxima: O(1) per query over the ~10⁴ steps
+        k = int(math.floor(math.log2(i1 - i0)))
+        return np.maximum(self._table[k][i0], self._table[k][i1 - (1 << k)])
 
     # -- the check
-    def finish(self) -> tuple[dict, xr.Dataset]:
-        """Certify [0, t_end]; returns the summary.json clearance block and the history dataset."""
-        self._push_v = self._push_speed()
-        self._push_t = np.asarray(self.rec.t[: self.push_index + 1])
-        t_end = self.ff_t[-1] if self.ff_t else self.rec.t[self.push_index]
+    def finish(self, groups=(), t_run=None) -> tuple[dict, xr.Dataset]:
+        """Certify [0, t_end]; `groups`: sector indices that fly locked together (no pair between them).
+        Returns the summary.json clearance block and the history dataset."""
+        self._arrays()
+        sp = self.step_speeds()
+        self._table = [sp]
+        while 2 * len(self._table[-1]) > 1 and (1 << len(self._table)) <= len(sp):
+            prev, w = self._table[-1], 1 << (len(self._table) - 1)
+            self._table.append(np.maximum(prev[:-w], prev[w:]))
+        skip = [(a, b) for g in groups for a in g for b in g if a < b]
+        self.model = ClearanceModel.from_case(self.case, self.verts, [self.faces] * 3,
+                                              modes=self.modes if self.cm.elastic else None, skip_pairs=skip)
+        t_end = float(self.T[-1])
         reach = 0.0
-        if self.cm.elastic and self.ff_state:
-            _, _, _, _, Q, V = self.ff_state[0]
-            reach = np.array([self.D[i] * math.sqrt(float(np.sum(V[i] ** 2 + (self.omega[i] * Q[i]) ** 2)))
-                              for i in range(3)])
-        # base sampling step; the certificate refines where the speed bound demands it
+        if self.cm.elastic and self.ff_v:
+            Q, V = self.QQ[self.ff0], self.ff_V[0]
+            reach = self.D * np.sqrt((V ** 2 + (self.omega * Q) ** 2).sum(1))
         res = certify(self.model, self.state_at, 0.0, t_end, self.speed_bound, dt=0.05, refine_budget=4000,
-                      relative_acceleration=self.g_rel, reach_margin=reach)
+                      relative_acceleration=self.g_rel if self.ff_v else None, reach_margin=reach)
         self.result = res
         summary = res.summary()
-        summary.update({"witness_sector_m": res.witness()[0].tolist(), "witness_body_m": res.witness()[1].tolist(),
+        w_s, w_b = res.witness()
+        summary.update({"witness_sector_m": w_s.tolist(), "witness_body_m": w_b.tolist(),
                         "check_end_s": float(res.end_time), "check_end_reason": res.end_reason,
                         "evaluations": int(res.evaluations), "check_wall_s": float(res.wall_s)})
         if res.recontact:
             summary["recontact_time_s"] = float(res.recontact_time)
-        return summary, self.dataset(res)
+        return summary, self.dataset(res, t_run)
 
-    def dataset(self, res) -> xr.Dataset:
-        """Certified samples (own time axis) and the same resampled on the run's time axis."""
-        t_run = np.asarray(self.rec.t)
+    def dataset(self, res, t_run=None) -> xr.Dataset:
+        """Certified samples (own time axis), the same resampled on the run's time axis `t_run`, and
+        the pair states (opened / watched / recontact times)."""
+        t_run = self.T if t_run is None else np.asarray(t_run)
         n = np.clip(np.searchsorted(res.times, t_run), 0, len(res.times) - 1)
         # sector-sector samples above the refine band may be loose lower bounds (hulls, bands):
         # "clearance" interpolates every certified sample, "clearance_accurate" only where both
@@ -267,6 +276,13 @@ class ClearanceTracker:
                 "pair_min_m": ("pair", res.pair_min, {"units": "m"}),
                 "pair_min_time_s": ("pair", res.pair_min_time, {"units": "s"}),
                 "pair_recontact": ("pair", res.pair_recontact.astype(np.int8)),
+                "pair_recontact_time_s": ("pair", res.pair_recontact_time, {"units": "s"}),
+                "pair_opened_time_s": ("pair", res.opened_time, {"units": "s", "note": "attached before: in "
+                                       "contact at t = 0 and not yet opened past the required clearance"}),
+                "pair_watch_time_s": ("pair", res.watch_time, {"units": "s", "note": "separating between "
+                                      "opened and watched; the min clearance is taken from here"}),
+                "pair_allowance_m": ("pair", res.allowance, {"units": "m", "note": "penetration allowed while "
+                                     "attached"}),
             },
             coords={"clearance_time": ("clearance_time", res.times, {"units": "s"}), "pair": pairs},
         )

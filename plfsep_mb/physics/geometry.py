@@ -401,3 +401,11 @@ def coal_convex(points: np.ndarray):
     for p in np.asarray(points, dtype=float):
         vec.append(p)
     return coal.Convex.convexHull(vec, False, "")
+
+
+def quads_to_triangles(faces: np.ndarray) -> np.ndarray:
+    """Split quads (nf, 4) into triangles (2 nf, 3); triangles pass through."""
+    faces = np.asarray(faces, dtype=int)
+    if faces.shape[1] == 3:
+        return faces
+    return np.concatenate([faces[:, [0, 1, 2]], faces[:, [0, 2, 3]]])

@@ -9,23 +9,16 @@ from __future__ import annotations
 
 import math
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 import xarray as xr
 
 from plfsep_mb.outputs import results
-from plfsep_mb.physics.geometry import JOINTS, SECTORS
+from plfsep_mb.physics.geometry import JOINTS, SECTORS, quads_to_triangles
 from plfsep_mb.run.simulate import (ENERGY_TERMS, CoupledModel, PushState, Recorder, build_coupled, energies,
                                 run_free_flight, run_push)
-
-
-def quads_to_triangles(faces: np.ndarray) -> np.ndarray:
-    """Split quads (nf, 4) into triangles (2 nf, 3); triangles pass through."""
-    faces = np.asarray(faces, dtype=int)
-    if faces.shape[1] == 3:
-        return faces
-    return np.concatenate([faces[:, [0, 1, 2]], faces[:, [0, 2, 3]]])
 
 
 def sector_summary(rates: np.ndarray, st: PushState) -> list[dict]:
@@ -63,7 +56,8 @@ def build_summary(cm: CoupledModel, case, rec: Recorder, st: PushState, push_ind
         "peak_pressure_bar": {label: float(p) for label, p in zip(cm.gas.station_labels, peaks)},
         "energy_J": {k: float(energy[k]) for k in ENERGY_TERMS},
         "clearance": clearance or {"min_m": None, "time_s": None, "sector": None, "body": None,
-                                   "required_m": case.vehicle.required_clearance, "recontact": None},
+                                   "required_m": case.vehicle.required_clearance, "recontact": None,
+                                   "verdict": None},
         "solver": solver,
         "push_end_s": float(rec.t[push_index]),
         "released": bool(np.all(np.isfinite(st.rivet_failure_time))),
@@ -139,6 +133,31 @@ def to_dataset(cm: CoupledModel, case, rec: Recorder, st: PushState, snapshots: 
     return ds
 
 
+@contextmanager
+def _observing_push(checker, cm):
+    """Hand the checker the state after every push-phase step (run_push records only every output
+    interval): simulate.push_step is wrapped for the duration of the push and restored after."""
+    if checker is None:
+        yield
+        return
+    from plfsep_mb.run import simulate
+
+    st0 = simulate.initial_push_state(cm)
+    checker.on_push_step(st0.t, st0.q, st0.Q, st0.V)
+    step = simulate.push_step
+
+    def observed(cm_, data, st):
+        out = step(cm_, data, st)
+        checker.on_push_step(st.t, st.q, st.Q, st.V)
+        return out
+
+    simulate.push_step = observed
+    try:
+        yield
+    finally:
+        simulate.push_step = step
+
+
 def run_case(case, out_dir: Path | None, progress=None, elastic: bool = True, free_flight: bool = True,
              clearance: bool = True, modal=None, sector_mass_scale=None, sector_cg_offset=None) -> results.Result:
     """Run a validated case end to end; write the run directory if `out_dir` is given.
@@ -152,7 +171,14 @@ def run_case(case, out_dir: Path | None, progress=None, elastic: bool = True, fr
                        sector_cg_offset=sector_cg_offset)
     rec = Recorder()
     cb = (lambda t, tend: progress("push", t, tend)) if progress else None
-    st, data, info = run_push(cm, rec, cb)
+    # the clearance check observes every integrator state of the run (plfsep_mb.clearance.run_check)
+    checker = None
+    if free_flight and clearance:
+        from plfsep_mb.clearance.run_check import ClearanceCheck
+
+        checker = ClearanceCheck(cm, case)
+    with _observing_push(checker, cm):
+        st, data, info = run_push(cm, rec, cb)
     push_index = len(rec.t) - 1
     e_push = energies(cm, data, st)
     solver = {"dt_s": cm.dt, "steps": info["steps"], "wall_s": time.perf_counter() - t_start,
@@ -162,26 +188,18 @@ def run_case(case, out_dir: Path | None, progress=None, elastic: bool = True, fr
         results.save(results.Result(summary, to_dataset(cm, case, rec, st)), out_dir)
     clearance_summary, clearance_ds = None, None
     if free_flight:
-        checker = None
-        if clearance:
-            try:
-                from plfsep_mb.clearance.run_check import ClearanceTracker
-            except ImportError:  # until the clearance module lands (issue 6)
-                ClearanceTracker = None
-            if ClearanceTracker is not None:
-                from plfsep_mb.run.simulate import joined_groups
-
-                checker = ClearanceTracker.for_run(cm, case, rec, push_index,
-                                                   [g for g in joined_groups(cm, st) if len(g) > 1])
         cb = (lambda t, tend: progress("free flight", t, tend)) if progress else None
-        ff = run_free_flight(cm, st, rec, cb, on_sample=checker.on_sample if checker else None)
+        if checker is not None:
+            checker.push_finished(st.v)
+        ff = run_free_flight(cm, st, rec, cb, on_sample=checker.on_free_flight_step if checker else None)
         solver["steps"] += ff["steps"]
         solver["free_flight_wall_s"] = ff["wall_s"]
         if ff["groups"]:
             solver["locked_groups"] = ff["groups"]
             solver["lock_loss_J"] = ff["lock_loss_J"]
         if checker is not None:
-            clearance_summary, clearance_ds = checker.finish()
+            groups = [[SECTORS.index(s) for s in g] for g in ff["groups"]]
+            clearance_summary, clearance_ds = checker.finish(groups, t_run=np.asarray(rec.t))
     solver["wall_s"] = time.perf_counter() - t_start
     summary = build_summary(cm, case, rec, st, push_index, e_push, clearance_summary, solver)
     result = results.Result(summary, to_dataset(cm, case, rec, st, clearance_ds=clearance_ds))

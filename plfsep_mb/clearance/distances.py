@@ -1,0 +1,401 @@
+"""Distance queries (tier 1, coal part): the immutable clearance model (sector meshes in their body
+frames, the vehicle solids of revolution, the pairs) and the signed clearance of every pair at one
+state, exact or a certified lower bound (DESIGN 2.6).
+
+* sector vs payload / booster: the exact signed distance field of plfsep_mb.clearance.geometry on the
+  (deformed) vertices; exact to model.tol (1e-6 m) below the refine band, to far_tol (1 mm, a certified
+  lower bound) above it.
+* sector vs sector: coal, in tiers, each only while the previous bound is below the refine band
+  (refine_factor × required clearance): the two sectors' convex hulls (coal.Convex GJK, ~5 µs; hull ⊇
+  sector) less the largest elastic displacements; the banded bound (meridional bands, rigid BVHs and
+  hulls built once, less the largest displacement within each band); the exact BVHModelOBBRSS distance
+  of the deformed meshes (vertices replaced + refit, a few ms). coal's mesh–mesh distance is 0 once
+  the meshes intersect (it measures no depth). A pin.GeometryModel is not used: its computeDistances
+  would run the slow BVH-vs-shape queries for every pair and cannot express the tiered bound.
+
+Frames: world = vehicle frame at t = 0, e_z from the fairing base to the nose; a sector point x (body
+frame, origin at the c.g.) with elastic displacement u (body frame) is at p + R (x + u).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple, Sequence
+
+import numpy as np
+
+from plfsep_mb.clearance.bounds import mode_shape_max, modal_displacement
+from plfsep_mb.clearance.geometry import RevolutionBody, booster_body, mesh_revolution_distance, payload_body
+
+# ----------------------------------------------------------------------------------------------
+# Model
+
+
+@dataclass(frozen=True)
+class Pair:
+    """A clearance pair: sector index and the other body ('payload', 'booster' or a sector index)."""
+
+    sector: int
+    body: str
+    other: int = -1     # sector index for sector–sector pairs
+
+
+class ClearanceModel:
+    """Immutable collision model (built once): the sector meshes in their body frames, the vehicle
+    solids of revolution in the vehicle frame, the pairs and the required clearance (m).
+
+    sector_vertices[i] (V_i, 3): body-frame vertices (origin at the c.g.), faces[i] (F_i, 3).
+    modes[i] (V_i, 3, nmodes), optional: mode shapes at the vertices (body frame, m per unit Q).
+    """
+
+    def __init__(self, sector_names: Sequence[str], sector_vertices: Sequence[np.ndarray],
+                 faces: Sequence[np.ndarray], bodies: Sequence[RevolutionBody], required_clearance: float,
+                 modes: Sequence[np.ndarray] | None = None, refine_factor: float = 3.0,
+                 sector_pairs: bool = True, tol: float = 1e-6, far_tol: float = 1e-3, skip_pairs=(),
+                 n_bands: int = 8):
+        import coal
+
+        if not (len(sector_names) == len(sector_vertices) == len(faces)):
+            raise ValueError("one name, vertex array and face array per sector")
+        if required_clearance < 0 or refine_factor < 1:
+            raise ValueError("required_clearance must be ≥ 0 and refine_factor ≥ 1")
+        self.sector_names = tuple(sector_names)
+        self.vertices = tuple(_frozen(np.asarray(v, dtype=float)) for v in sector_vertices)
+        self.faces = tuple(_frozen(np.asarray(f, dtype=np.int64)) for f in faces)
+        for name, v, f in zip(self.sector_names, self.vertices, self.faces):
+            if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or f.min() < 0 or f.max() >= len(v):
+                raise ValueError(f"sector {name}: vertices must be (V, 3) and faces (F, 3) indices into them")
+        self.bodies = tuple(bodies)
+        self.required = float(required_clearance)
+        self.refine_factor = float(refine_factor)
+        #: accuracy (m) of sector–body distances below the refine band, and above it
+        self.tol = float(tol)
+        self.far_tol = float(far_tol)
+        #: radius (m) of the sphere about the c.g. holding the whole rigid sector
+        self.r_max = _frozen(np.array([np.linalg.norm(v, axis=1).max() for v in self.vertices]))
+        if modes is not None:
+            modes = tuple(_frozen(np.asarray(m, dtype=float)) for m in modes)
+            for name, v, m in zip(self.sector_names, self.vertices, modes):
+                if m.shape[:2] != v.shape:
+                    raise ValueError(f"sector {name}: modes must be (V, 3, nmodes) at its {len(v)} vertices")
+            self.phi_max = tuple(_frozen(mode_shape_max(m)) for m in modes)
+        else:
+            self.phi_max = None
+        self.modes = modes
+        ns = len(self.sector_names)
+        pairs = [Pair(i, b.name) for i in range(ns) for b in self.bodies]
+        if sector_pairs:
+            # sectors that fly as one rigid body (a joint that did not release) are not a pair
+            skip = {tuple(sorted(p)) for p in skip_pairs}
+            pairs += [Pair(i, self.sector_names[j], j) for i in range(ns) for j in range(i + 1, ns)
+                      if (i, j) not in skip]
+        self.pairs = tuple(pairs)
+        self.pair_sector = tuple(self.sector_names[p.sector] for p in self.pairs)
+        self.pair_body = tuple(p.body for p in self.pairs)
+        self._body_index = {b.name: k for k, b in enumerate(self.bodies)}
+        # coal objects for the sector–sector pairs; the rigid ones are never modified
+        self._bvh = tuple(_bvh(v, f) for v, f in zip(self.vertices, self.faces))
+        # hulls only where a sector–sector pair needs them, and never of a flat point set (qhull crashes)
+        in_pair = {q.sector for q in self.pairs if q.other >= 0} | {q.other for q in self.pairs if q.other >= 0}
+        self._hull = tuple(_convex(v) if i in in_pair and _solid(v) else None for i, v in enumerate(self.vertices))
+        #: meridional bands of the sectors in a pair, for the banded bound (banded_bound)
+        self._bands = tuple(_mesh_bands(v, f, n_bands) if i in in_pair else ()
+                            for i, (v, f) in enumerate(zip(self.vertices, self.faces)))
+        # workspace (Pinocchio's Data): BVHs whose vertices are replaced by the deformed ones
+        self._scratch = [None] * ns
+        self._coal = coal
+
+    @property
+    def pair_names(self) -> list[str]:
+        return [f"{s}-{b}" for s, b in zip(self.pair_sector, self.pair_body)]
+
+    @property
+    def refine_band(self) -> float:
+        """Clearance (m) below which distances are computed exactly: refine_factor × required."""
+        return self.refine_factor * self.required
+
+    @classmethod
+    def from_case(cls, case, sector_vertices: Sequence[np.ndarray], faces: Sequence[np.ndarray],
+                  modes: Sequence[np.ndarray] | None = None, **kwargs) -> "ClearanceModel":
+        """Model for a validated Case: its payload envelope, booster and required clearance, with the
+        caller's sector meshes (body frame, one per sector in geometry.SECTORS order)."""
+        from plfsep_mb.physics.geometry import SECTORS, envelope_from_case
+
+        env = envelope_from_case(case)
+        bodies = (payload_body(env.radius, env.cylinder_length, env.cone_length, env.tip_radius),
+                  booster_body(env.booster_radius, env.booster_length))
+        return cls(SECTORS, sector_vertices, faces, bodies, case.vehicle.required_clearance, modes=modes, **kwargs)
+
+
+def sector_meshes_from_case(case, n_theta: int = 24, n_s: int = 60):
+    """Sector meshes of a Case for the clearance model: (vertices in body frames with world-aligned
+    axes and origin at each c.g., faces, c.g. positions (3, 3) in the vehicle frame at t = 0)."""
+    from plfsep_mb.physics.geometry import SECTOR_SPANS, SECTORS, profile_from_case, sector_mass_properties, sector_mesh
+
+    profile = profile_from_case(case)
+    verts, faces, cgs = [], [], []
+    for s in SECTORS:
+        v, f = sector_mesh(profile, SECTOR_SPANS[s], n_theta, n_s)
+        cg = sector_mass_properties(case, s).cg
+        verts.append(v - cg)
+        faces.append(f)
+        cgs.append(cg)
+    return verts, faces, np.array(cgs)
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.array(a)
+    a.setflags(write=False)
+    return a
+
+
+def _bvh(vertices: np.ndarray, faces: np.ndarray):
+    import coal
+
+    m = coal.BVHModelOBBRSS()
+    m.beginModel(len(faces), len(vertices))
+    m.addVertices(np.ascontiguousarray(vertices))
+    m.addTriangles(np.ascontiguousarray(faces))
+    m.endModel()
+    return m
+
+
+def _solid(points: np.ndarray) -> bool:
+    """True if the points span three dimensions (a convex hull exists)."""
+    c = points - points.mean(0)
+    sv = np.linalg.svd(c, compute_uv=False)
+    return bool(sv[-1] > 1e-9 * max(sv[0], 1e-300))
+
+
+def _convex(points: np.ndarray):
+    from plfsep_mb.physics.geometry import coal_convex
+
+    return coal_convex(points)
+
+
+# ----------------------------------------------------------------------------------------------
+# Distance queries
+
+
+class PairDistances(NamedTuple):
+    """Per pair (npairs,): d (m), witness points on the sector and on the body (world, m), whether d is
+    exact (to the model tol) or a certified lower bound, and the elastic margin subtracted (m)."""
+
+    d: np.ndarray
+    witness_sector: np.ndarray
+    witness_body: np.ndarray
+    exact: np.ndarray
+    margin: np.ndarray
+
+
+def distances(model: ClearanceModel, sector_R, sector_p, vehicle_p, vertex_displacement=None, **kwargs):
+    """Signed clearance of every pair (model.pairs) in the world frame.
+
+    sector_R (ns, 3, 3) body → world, sector_p (ns, 3) c.g. positions (m), vehicle_p (3,) the vehicle
+    reference point (m). vertex_displacement: per sector (V, 3) body-frame elastic displacements (or
+    None): the exact deformed geometry is used. Keywords: see distances_detailed.
+
+    Returns (d (npairs,), witness_sector (npairs, 3), witness_body (npairs, 3)), d ≥ 0 apart; d is the
+    exact distance whenever it is below model.refine_band, else possibly a certified lower bound.
+    """
+    r = distances_detailed(model, sector_R, sector_p, vehicle_p, vertex_displacement, **kwargs)
+    return r.d, r.witness_sector, r.witness_body
+
+
+def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, vertex_displacement=None, *,
+                       modal_amplitudes=None, vehicle_R=None, elastic: str = "auto",
+                       far_tol: float | None = None, exact_pairs: bool = False,
+                       only: Sequence[int] | None = None) -> PairDistances:
+    """distances() with the exact flags and elastic margins.
+
+    Elastic state: vertex_displacement (used as given), or modal_amplitudes (ns, nmodes) with
+    model.modes, u = Φ Q at the vertices. elastic = 'auto': sector–body pairs on the deformed vertices
+    (as cheap as the rigid ones once u is known); sector–sector pairs by a lower bound while it is at
+    or above the refine band — the convex hulls, then the banded bound (rigid bands less the largest
+    displacement in each band) — and from the deformed meshes (BVH refit) below it. 'exact': deformed
+    geometry wherever a distance is computed (like 'auto': sector–sector pairs above the band still
+    get the bounds unless exact_pairs); 'bound': margins only (sector–body: rigid distance less
+    max |u|, sector–sector: the banded bound; explicit vertex_displacement is still used as given
+    for sector–body pairs); 'off': flexibility ignored.
+    far_tol (m) overrides model.far_tol, the accuracy of sector–body distances above the band.
+    exact_pairs: sector–sector distances below every bound, i.e. from the (deformed) meshes unless
+    elastic = 'bound'. only: indices of the pairs to evaluate (the others are NaN, not exact).
+    """
+    far = model.far_tol if far_tol is None else float(far_tol)
+    ns = len(model.sector_names)
+    sector_R = np.asarray(sector_R, dtype=float).reshape(ns, 3, 3)
+    sector_p = np.asarray(sector_p, dtype=float).reshape(ns, 3)
+    vehicle_p = np.asarray(vehicle_p, dtype=float).reshape(3)
+    Rv = np.eye(3) if vehicle_R is None else np.asarray(vehicle_R, dtype=float)
+    if elastic not in ("auto", "exact", "bound", "off"):
+        raise ValueError(f"elastic must be 'auto', 'exact', 'bound' or 'off', got {elastic!r}")
+    todo = range(len(model.pairs)) if only is None else sorted(set(int(k) for k in only))
+    used = {s for k in todo for s in (model.pairs[k].sector, model.pairs[k].other) if s >= 0}
+
+    # per sector: the elastic displacement of the vertices (body frame), None if rigid
+    disp: list[np.ndarray | None] = [None] * ns
+    if vertex_displacement is not None:
+        for i in range(ns):
+            if vertex_displacement[i] is not None:
+                u = np.asarray(vertex_displacement[i], dtype=float)
+                if u.shape != model.vertices[i].shape:
+                    raise ValueError(f"sector {model.sector_names[i]}: vertex_displacement must be "
+                                     f"{model.vertices[i].shape}, got {u.shape}")
+                disp[i] = u
+    elif modal_amplitudes is not None and elastic != "off":
+        if model.modes is None:
+            raise ValueError("modal_amplitudes given but the ClearanceModel has no mode shapes")
+        for i in used:
+            disp[i] = modal_displacement(model.modes[i], modal_amplitudes[i])
+    bounded = elastic == "bound" and vertex_displacement is None
+
+    def to_vehicle(i, u):
+        x = model.vertices[i] if u is None else model.vertices[i] + u
+        return (x @ sector_R[i].T + sector_p[i] - vehicle_p) @ Rv
+
+    def to_world(xv):
+        return xv @ Rv.T + vehicle_p
+
+    npairs = len(model.pairs)
+    d = np.full(npairs, np.nan)
+    ws = np.full((npairs, 3), np.nan)
+    wb = np.full((npairs, 3), np.nan)
+    exact = np.zeros(npairs, dtype=bool)
+    margin = np.zeros(npairs)
+    band = model.refine_band
+    # sector–body pairs see the deformed vertices, unless only bounded (then the rigid ones less max|u|)
+    umax = [_umax(u) for u in disp]
+    Xv = {i: to_vehicle(i, None if bounded else disp[i]) for i in used}
+
+    for k in todo:
+        pair = model.pairs[k]
+        i = pair.sector
+        if pair.other < 0:
+            body = model.bodies[model._body_index[pair.body]]
+            lo, hi, w_m, w_b = mesh_revolution_distance(body, Xv[i], model.faces[i], model.tol, far, band)
+            m = umax[i] if bounded else 0.0
+            d[k], margin[k], exact[k] = lo - m, m, m == 0.0 and lo >= hi - model.tol
+            ws[k], wb[k] = to_world(w_m), to_world(w_b)
+        else:
+            d[k], ws[k], wb[k], exact[k], margin[k] = _sector_sector(
+                model, i, pair.other, sector_R, sector_p, disp, math.inf if exact_pairs else band, elastic)
+    return PairDistances(d, ws, wb, exact, margin)
+
+
+def _sector_sector(model, i, j, sector_R, sector_p, disp, band, elastic):
+    """Sector i vs sector j (deformed by disp[i], disp[j] or rigid): the convex-hull bound, the banded
+    bound, and the exact (deformed) BVH distance, each only while the previous one is below the band.
+    Returns (d, witness i, witness j, exact, margin subtracted)."""
+    coal = model._coal
+    req = coal.DistanceRequest()
+    res = coal.DistanceResult()
+    tf_i = coal.Transform3s(sector_R[i], sector_p[i])
+    tf_j = coal.Transform3s(sector_R[j], sector_p[j])
+    u_i, u_j = _umax(disp[i]), _umax(disp[j])
+    if model._hull[i] is not None and model._hull[j] is not None:
+        # deformed points lie within max|u| of the rigid mesh, hence of its hull
+        d_hull = coal.distance(model._hull[i], tf_i, model._hull[j], tf_j, req, res) - u_i - u_j
+        if d_hull >= band:
+            return d_hull, np.array(res.getNearestPoint1()), np.array(res.getNearestPoint2()), False, u_i + u_j
+    flexible = disp[i] is not None or disp[j] is not None
+    if elastic == "bound" or (flexible and math.isfinite(band)):
+        # adjacent sectors' hulls overlap, and a BVH refit of the deformed meshes costs several times
+        # the banded bound (the vibrating nose does not widen the margin at the base)
+        d_b, w_i, w_j, m = banded_bound(model, i, j, tf_i, tf_j, disp[i], disp[j],
+                                        stop=-math.inf if elastic == "bound" else band)
+        if elastic == "bound" or d_b >= band:
+            return d_b, w_i, w_j, not flexible, m
+    res.clear()
+    dist = coal.distance(_deformed_bvh(model, i, disp[i]), tf_i, _deformed_bvh(model, j, disp[j]), tf_j, req, res)
+    return dist, np.array(res.getNearestPoint1()), np.array(res.getNearestPoint2()), True, 0.0
+
+
+def banded_bound(model, i, j, tf_i, tf_j, u_i, u_j, stop=-math.inf):
+    """Lower bound (m) of the distance between deformed sectors i and j: min over pairs of meridional
+    bands (a, b) of  dist(rigid band a, rigid band b) - m_a - m_b,  m = the largest vertex displacement
+    in the band (a deformed band point lies within it of the rigid band). Band pairs are taken in
+    increasing order of their convex-hull bound, and the search ends when the next hull bound is above
+    the best value so far (then the best is the bound), or as soon as the best value is below ``stop``
+    (then it is only known that the bound is below ``stop``: the caller needs no more).
+    Returns (bound, witness on i, witness on j (world, rigid), margin of the minimising band pair)."""
+    coal = model._coal
+    req = coal.DistanceRequest()
+    res = coal.DistanceResult()
+    bands_i, bands_j = model._bands[i], model._bands[j]
+    m_i = _band_margins(bands_i, u_i)
+    m_j = _band_margins(bands_j, u_j)
+    lb = np.full((len(bands_i), len(bands_j)), -math.inf)
+    for a, ba in enumerate(bands_i):
+        for b, bb in enumerate(bands_j):
+            if ba.hull is not None and bb.hull is not None:
+                res.clear()
+                lb[a, b] = coal.distance(ba.hull, tf_i, bb.hull, tf_j, req, res) - m_i[a] - m_j[b]
+    best, w_i, w_j, m_best = math.inf, np.full(3, np.nan), np.full(3, np.nan), 0.0
+    for flat in np.argsort(lb, axis=None):
+        a, b = np.unravel_index(flat, lb.shape)
+        if lb[a, b] >= best or best < stop:
+            break
+        res.clear()
+        dist = coal.distance(bands_i[a].bvh, tf_i, bands_j[b].bvh, tf_j, req, res) - m_i[a] - m_j[b]
+        if dist < best:
+            best, m_best = dist, m_i[a] + m_j[b]
+            w_i, w_j = np.array(res.getNearestPoint1()), np.array(res.getNearestPoint2())
+    return best, w_i, w_j, m_best
+
+
+class _Band(NamedTuple):
+    """A meridional band of a sector mesh: its vertex indices, rigid BVH and convex hull (or None)."""
+
+    vertices: np.ndarray
+    bvh: object
+    hull: object
+
+
+def _mesh_bands(vertices: np.ndarray, faces: np.ndarray, n_bands: int) -> tuple:
+    """Split a sector mesh into ``n_bands`` bands of faces by the height of their centroid (body z),
+    with equal numbers of faces."""
+    zc = vertices[faces].mean(axis=1)[:, 2]
+    edges = np.quantile(zc, np.linspace(0.0, 1.0, n_bands + 1))
+    which = np.clip(np.searchsorted(edges, zc, side="right") - 1, 0, n_bands - 1)
+    bands = []
+    for b in range(n_bands):
+        f = faces[which == b]
+        if not len(f):
+            continue
+        idx, local = np.unique(f, return_inverse=True)
+        pts = vertices[idx]
+        bands.append(_Band(_frozen(idx), _bvh(pts, local.reshape(-1, 3)),
+                           _convex(pts) if len(pts) >= 4 and _solid(pts) else None))
+    return tuple(bands)
+
+
+def _band_margins(bands, u) -> np.ndarray:
+    if u is None:
+        return np.zeros(len(bands))
+    n = np.sqrt((u * u).sum(1))
+    return np.array([float(n[b.vertices].max()) for b in bands])
+
+
+def _umax(u) -> float:
+    return 0.0 if u is None else float(np.sqrt((u * u).sum(1)).max())
+
+
+def _deformed_bvh(model: ClearanceModel, i: int, u):
+    """The BVH of sector i with vertices x + u (replaced in a scratch copy, then refit)."""
+    if u is None:
+        return model._bvh[i]
+    coal = model._coal
+    entry = model._scratch[i]
+    if entry is not None and entry[0] is u:
+        return entry[1]
+    bvh = entry[1] if entry is not None else _bvh(model.vertices[i], model.faces[i])
+    vec = coal.StdVec_Vec3s()
+    vec.extend(list(model.vertices[i] + u))
+    bvh.beginReplaceModel()
+    bvh.replaceSubModel(vec)
+    bvh.endReplaceModel(True, True)  # refit the bounding volumes bottom-up
+    model._scratch[i] = (u, bvh)
+    return bvh
+
+
