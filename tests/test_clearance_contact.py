@@ -202,7 +202,7 @@ def test_spinning_plate_passing_the_booster_corner_stays_above_the_tent_bound(ca
     P[:, :, 2] = 0.55
     quat = np.array([[pin.Quaternion(pin.exp3(np.array([0.0, 1.0, 0.0]) * spin * ti)).coeffs()] * 3 for ti in t])
     Q = np.zeros((n, 3, 0))
-    plate = np.array([[x, 0.0, z] for x in np.linspace(-0.5, 0.5, 21) ])
+    plate = np.array([[x, 0.0, 0.0] for x in np.linspace(-0.5, 0.5, 21)])
     c = _check_from_states(t, P, quat, Q, V=np.zeros((n, 3, 0)), n_push=1, r_max=np.full(3, 0.5))
     bound = c.step_speeds()[:, 0]
 
