@@ -217,3 +217,20 @@ def test_spinning_plate_passing_the_booster_corner_stays_above_the_tent_bound(ca
             worst = min(worst, d(s) - tent)
     assert worst >= -1e-12
     assert min(d(s) for s in t) < 0.1       # it does pass close to the corner
+
+
+def test_monte_carlo_counts_undetermined_runs_separately_and_as_recontact_in_the_upper_bound():
+    import pyarrow as pa
+
+    from plfsep_mb.studies.montecarlo import compute_stats, wilson_interval
+
+    verdicts = ["clear"] * 16 + ["recontact"] * 2 + ["undetermined"] * 2
+    table = pa.table({"status": ["ok"] * 20, "recontact": [v == "recontact" if v != "undetermined" else None
+                                                           for v in verdicts],
+                      "clearance_verdict": verdicts, "index": list(range(20)), "error": [None] * 20,
+                      **{c: [0.1] * 20 for c in ("cg_velocity_m_s", "pitch_rate_deg_s", "min_clearance_m")}})
+    disp = SimpleNamespace(columns={})
+    p = compute_stats(table, disp, {})["p_recontact"]
+    assert (p["k"], p["undetermined"], p["clear"], p["n"]) == (2, 2, 16, 20)
+    assert p["p"] == 0.1 and p["p_upper"] == 0.2
+    assert p["wilson95"] == [wilson_interval(2, 20)[0], wilson_interval(4, 20)[1]]

@@ -50,6 +50,7 @@ def test_show_follows_the_summary_file(run_dir, tmp_path):
     summary = json.loads((run_dir / "summary.json").read_text())
     summary["case"] = "another-case"
     summary["clearance"]["recontact"] = True
+    summary["clearance"]["verdict"] = "recontact"
     summary["sectors"][0]["cg_velocity_m_s"] = 1.234
     (tmp_path / "summary.json").write_text(json.dumps(summary))  # show needs the summary only
     text = _shown(tmp_path)

@@ -520,8 +520,10 @@ def _envelope_points(ds, summary):
 
 
 def _clearance_track(anim, vis, root, ds, idx, required: float, height: float) -> dict:
-    """Animate the minimum-clearance segment (a unit cylinder scaled to the witness points): green
-    while at or above the required clearance, red below; return the per-frame values for the overlay."""
+    """Animate the minimum-clearance segment (a unit cylinder scaled to the witness points): green,
+    red once its pair is in recontact (the certified verdict, not the raw value: a pair in contact at
+    t = 0 is 'attached' until it opens past the required clearance, then 'separating' until its min
+    statistics start); return the per-frame values, pairs and states for the overlay."""
     import meshcat.geometry as g
 
     radius = 0.004 * height
@@ -531,10 +533,28 @@ def _clearance_track(anim, vis, root, ds, idx, required: float, height: float) -
     clear = ds["clearance"].values[idx]
     ws, wb = ds["witness_sector"].values[idx], ds["witness_body"].values[idx]
     pair_names = [str(p) for p in ds["pair"].values] if "pair" in ds.coords else [str(i) for i in range(clear.shape[1])]
-    value, pair, ok = [], [], []
+    npair = clear.shape[1]
+    t_frames = ds["time"].values[idx]
+
+    def pair_times(name):
+        return ds[name].values if name in ds.variables else np.full(npair, np.nan)
+
+    opened, watch = pair_times("pair_opened_time_s"), pair_times("pair_watch_time_s")
+    rc_t = pair_times("pair_recontact_time_s")
+    if "pair_opened_time_s" not in ds.variables:
+        opened = np.zeros(npair)         # older runs: every pair taken as open from t = 0
+    value, pair, ok, status = [], [], [], []
     for f in range(len(idx)):
+        t = t_frames[f]
+        attached = ~(t >= opened)
         row = np.where(np.isfinite(clear[f]), clear[f], np.inf)
+        if (~attached & np.isfinite(row)).any():
+            row = np.where(attached, np.inf, row)      # attached pairs are not the min clearance
         p = int(np.argmin(row))
+        state = ("RECONTACT" if t >= rc_t[p] else "attached" if attached[p]
+                 else "separating" if not t >= watch[p] else "")
+        n_att = int(attached.sum())
+        status.append(state + (f"; {n_att} pair(s) attached" if n_att and not attached[p] else ""))
         a, b = ws[f, p], wb[f, p]
         good = bool(np.isfinite(row[p]) and np.all(np.isfinite(a)) and np.all(np.isfinite(b)))
         length = float(np.linalg.norm(b - a)) if good else 0.0
@@ -542,7 +562,7 @@ def _clearance_track(anim, vis, root, ds, idx, required: float, height: float) -
         mid = 0.5 * (a + b) if good else np.zeros(3)
         value.append(float(row[p]) if good else None)
         pair.append(pair_names[p] if good else "")
-        ok.append(good and row[p] >= required)
+        ok.append(good and state != "RECONTACT")
         with anim.at_frame(vis, f) as frame:
             for name in ("ok", "low"):
                 node = frame[f"plfsep/clearance/{name}"]
@@ -555,7 +575,7 @@ def _clearance_track(anim, vis, root, ds, idx, required: float, height: float) -
     _visibility_track(anim, vis, "plfsep/clearance/ok", ok & valid)
     _visibility_track(anim, vis, "plfsep/clearance/low", ~ok & valid)
     _visibility_track(anim, vis, "plfsep/clearance/witness", valid)
-    return {"value": value, "pair": pair}
+    return {"value": value, "pair": pair, "status": status}
 
 
 def _overlay(summary, sectors, run_t, fps, t_push, divisor, speed, amp, snap_t, shown, clear_info, required,
@@ -568,9 +588,12 @@ def _overlay(summary, sectors, run_t, fps, t_push, divisor, speed, amp, snap_t, 
     clr = summary.get("clearance", {})
     verdict = ""
     if clr:
+        v = clr.get("verdict") or ("recontact" if clr.get("recontact") else "clear")
+        word = {"recontact": "RECONTACT", "clear": "clear (no recontact)",
+                "undetermined": f"UNDETERMINED ({clr.get('verdict_reason') or 'certificate incomplete'})"}[v]
         verdict = (f"min clearance {clr.get('min_m', float('nan')) * 1e3:.1f} mm ({clr.get('sector', '?')} / "
                    f"{clr.get('body', '?')}, t = {clr.get('time_s', float('nan')):.3f} s), required "
-                   f"{required * 1e3:.1f} mm: {'RECONTACT' if clr.get('recontact') else 'no recontact'}")
+                   f"{required * 1e3:.1f} mm: {word}")
     head = html.escape(f"plfsep replay — {summary.get('case', '')} ({summary.get('strands', '?')} strands)")
     overlay_html = (
         '<div id="plfsep-overlay">'
@@ -587,6 +610,7 @@ def _overlay(summary, sectors, run_t, fps, t_push, divisor, speed, amp, snap_t, 
         "fps": fps, "run_t": [float(x) for x in run_t], "t_push": t_push, "divisor": divisor, "speed": speed,
         "amp": amp, "snap_t": [float(x) for x in snap_t], "shown": [int(x) for x in shown],
         "clear": clear_info["value"] if clear_info else None, "pair": clear_info["pair"] if clear_info else None,
+        "status": clear_info["status"] if clear_info else None,
         "required": required,
     }
     script = "var PLFSEP = " + json.dumps(data, allow_nan=False) + ";\n" + _OVERLAY_JS
@@ -614,8 +638,9 @@ _OVERLAY_JS = r"""
     }
     if (PLFSEP.clear && PLFSEP.clear[f] !== null) {
       var c = PLFSEP.clear[f];
+      var s = PLFSEP.status[f];
       el_c.textContent = "min clearance " + (c * 1e3).toFixed(1) + " mm (" + PLFSEP.pair[f] + ")" +
-        (c < PLFSEP.required ? "  BELOW REQUIRED" : "");
+        (s ? "  " + s : "");
     } else {
       el_c.textContent = "";
     }

@@ -89,7 +89,7 @@ def summary_tables(summary: dict) -> list[Table]:
             ("minimum", mm(clr.get("min_m"))),
             ("at", f"{_f(clr.get('time_s'), '.4f')} s, {clr.get('sector', '?')} / {clr.get('body', '?')}"),
             ("required", mm(clr.get("required_m"))),
-            ("verdict", "[bold red]RECONTACT[/]" if clr.get("recontact") else "[green]no recontact[/]"),
+            ("verdict", _verdict(clr)),
         ]))
 
     solver = summary.get("solver", {})
@@ -108,3 +108,15 @@ def show_summary(run_dir, console: Console | None = None) -> None:
     console = console or Console(width=120)
     for table in summary_tables(read_summary(run_dir)):
         console.print(table)
+
+
+def _verdict(clr: dict) -> str:
+    """The three-valued clearance verdict (DESIGN 4), with the reason when undetermined."""
+    v = clr.get("verdict") or (None if clr.get("recontact") is None else ("recontact" if clr["recontact"] else "clear"))
+    if v == "recontact":
+        return "[bold red]RECONTACT[/]"
+    if v == "clear":
+        return "[green]clear (no recontact)[/]"
+    if v == "undetermined":
+        return f"[bold yellow]UNDETERMINED[/] ({clr.get('verdict_reason') or 'certificate incomplete'})"
+    return "not computed"

@@ -122,7 +122,7 @@ def surrogate_summary(case: Case, modal, sector_mass_scale, sector_cg_offset) ->
                  "pitch_rate_deg_s": pitch_mean},
         "peak_pressure_bar": {"J1@0": 42.9 * drive, "J1@653": 31.7 * drive},
         "clearance": {"min_m": min_m, "time_s": 1.2, "sector": "S1", "body": "payload", "required_m": req,
-                      "recontact": bool(min_m < req)},
+                      "recontact": bool(min_m < req), "verdict": "recontact" if min_m < req else "clear"},
         "solver": {"dt_s": case.solver.dt, "steps": 0, "wall_s": 0.0},
     }
 
@@ -163,6 +163,7 @@ def _schema(disp: Dispersions):
     cols += [("min_clearance_m", pa.float64()), ("clearance_time_s", pa.float64()),
              ("clearance_sector", pa.string()), ("clearance_body", pa.string()),
              ("required_clearance_m", pa.float64()), ("recontact", pa.bool_()),
+             ("clearance_verdict", pa.string()),
              ("released", pa.bool_()), ("push_end_s", pa.float64()), ("peak_pressure_bar", pa.float64()),
              ("wall_s", pa.float64()), ("cpu_s", pa.float64()), ("worker", pa.string())]
     return pa.schema(cols)
@@ -199,6 +200,9 @@ def summary_row(index: int, sample: Sample | None, summary: dict | None, error: 
     row["clearance_body"] = c.get("body")
     row["required_clearance_m"] = _f(c.get("required_m"))
     row["recontact"] = None if c.get("recontact") is None else bool(c["recontact"])
+    # three-valued (DESIGN 4); summaries from before the verdict existed: from the boolean
+    row["clearance_verdict"] = c.get("verdict") or (None if c.get("recontact") is None
+                                                    else "recontact" if c["recontact"] else "clear")
     row["released"] = None if summary.get("released") is None else bool(summary["released"])
     row["push_end_s"] = _f(summary.get("push_end_s"))
     peaks = list((summary.get("peak_pressure_bar") or {}).values())
@@ -315,11 +319,17 @@ def compute_stats(table, disp: Dispersions, meta: dict) -> dict:
     for col, (label, unit) in STAT_OUTPUTS.items():
         d = describe(ok[col].to_pylist()) if col in ok.column_names else None
         outputs[col] = None if d is None else {"label": label, "unit": unit, **d}
-    verdicts = [v for v in ok["recontact"].to_pylist() if v is not None]
+    col = "clearance_verdict" if "clearance_verdict" in ok.column_names else "recontact"
+    verdicts = [v if isinstance(v, str) or v is None else ("recontact" if v else "clear") for v in ok[col].to_pylist()]
+    verdicts = [v for v in verdicts if v is not None]
     if verdicts:
-        k, n = int(sum(verdicts)), len(verdicts)
-        lo, hi = wilson_interval(k, n)
-        p_rec = {"k": k, "n": n, "p": k / n, "wilson95": [lo, hi]}
+        # undetermined runs are never counted as clear: the point estimate counts only the certified
+        # recontacts, the upper Wilson bound counts the undetermined as recontacts
+        k, u, n = verdicts.count("recontact"), verdicts.count("undetermined"), len(verdicts)
+        lo, _ = wilson_interval(k, n)
+        _, hi = wilson_interval(k + u, n)
+        p_rec = {"k": k, "n": n, "undetermined": u, "clear": verdicts.count("clear"), "p": k / n,
+                 "p_upper": (k + u) / n, "wilson95": [lo, hi]}
     else:
         p_rec = {"k": None, "n": 0, "p": None, "wilson95": None,
                  "note": "no clearance verdict in the summaries (clearance not computed)"}
@@ -443,8 +453,11 @@ def write_report(stats: dict, plots: list[Path], out: Path, top: int = 8) -> Pat
         lines.append(f"p_recontact: not available ({p.get('note', '')}).")
     else:
         lo, hi = p["wilson95"]
-        lines.append(f"p_recontact = {p['k']}/{p['n']} = {p['p']:.4f}; 95 % Wilson interval "
-                     f"[{lo:.4f}, {hi:.4f}] (Wilson 1927; Agresti & Coull 1998).")
+        lines.append(f"p_recontact = {p['k']}/{p['n']} = {p['p']:.4f} ({p.get('clear', '?')} clear, "
+                     f"{p.get('undetermined', 0)} undetermined, counted as recontact in the upper bound: "
+                     f"{p.get('p_upper', p['p']):.4f}); 95 % Wilson interval [{lo:.4f}, {hi:.4f}] "
+                     f"(Wilson 1927; Agresti & Coull 1998; lower from the recontacts, upper from recontacts + "
+                     f"undetermined).")
     lines += ["", "## Sensitivity (Spearman rank correlation)", ""]
     n_ok = stats["n_ok"]
     if n_ok > 3:
@@ -809,8 +822,8 @@ def print_outcome(res: StudyOutcome) -> None:
             print(f"  {STAT_OUTPUTS[col][0]:22s} not available")
     p = s["p_recontact"]
     if p["p"] is not None:
-        print(f"  p_recontact {p['k']}/{p['n']} = {p['p']:.3f}, 95% Wilson [{p['wilson95'][0]:.3f}, "
-              f"{p['wilson95'][1]:.3f}]")
+        print(f"  p_recontact {p['k']}/{p['n']} = {p['p']:.3f} ({p.get('undetermined', 0)} undetermined, upper "
+              f"{p.get('p_upper', p['p']):.3f}), 95% Wilson [{p['wilson95'][0]:.3f}, {p['wilson95'][1]:.3f}]")
     else:
         print("  p_recontact not available (no clearance verdicts)")
     for f in res.files:
