@@ -7,7 +7,11 @@ Measures (wall time, this machine):
      (flight environment, no gravity), i.e. each sector c.g. accelerates at -1.5 g0 e_z relative to it.
      Target (issue 6): ≤ 5 s.
 
+  3. --replay FILE...: the check alone on the states of a run recorded by
+     benchmarks/record_clearance_inputs.py (every integrator state the runner handed it).
+
 Run:  python benchmarks/bench_clearance.py [--n-theta 24 --n-s 60]
+      python benchmarks/bench_clearance.py --replay /tmp/plfsep_clearance_inputs/titan4-flight.pkl
 """
 
 from __future__ import annotations
