@@ -27,7 +27,10 @@ def test_run_writes_the_contract(run_dir):
     summary = json.loads((out / "summary.json").read_text())
     assert validate_summary(summary) == []
     assert len(summary["sectors"]) == 3 and len(summary["peak_pressure_bar"]) == 12
-    assert summary["clearance"]["min_m"] is not None and isinstance(summary["clearance"]["recontact"], bool)
+    clr = summary["clearance"]
+    assert clr["min_m"] is not None
+    # the run is cut at 0.5 s while sectors are still within reach: the certificate is incomplete
+    assert clr["verdict"] == "undetermined" and clr["recontact"] is None and "within reach" in clr["verdict_reason"]
     for name in ("replay.html", "timeseries.nc"):
         assert (out / name).stat().st_size > 10_000
     assert len(list((out / "plots").glob("*.png"))) >= 6

@@ -6,8 +6,9 @@ Pair rules (every pair is watched from t0; `required` = the case's required clea
 * a pair clear at t0 (d ≥ required) is *open* from t0: any time with d < required is a recontact.
 * a pair in contact at t0 (d < required: a sector's base on the booster, neighbouring sectors along
   their joint) is *attached*. While attached, a penetration deeper than the pair's allowance, d <
-  -allowance, is a recontact. It is *open* from the first sample with d ≥ required (samples are lower
-  bounds, so the pair has truly opened past it); from then on, d < required is a recontact.
+  -allowance, is a recontact. It is *open* from the first sample with d ≥ required + d_tol (1 mm;
+  samples are lower bounds, so the pair has truly opened past it; the 1 mm lets the speed bound
+  exclude a return below required in the next interval); from then on, d < required is a recontact.
 * allowances (m): sector–payload and sector–booster: the faceting of the sector mesh, the largest
   sagitta ρ (1 - cos(Δφ/2)) of a mesh edge spanning Δφ about the vehicle axis at t0 (facets are chords
   inside the shell, so a mesh point may lie that far inside the true surface: 2.42 mm on the default
@@ -91,7 +92,7 @@ class CertifiedClearance:
     (world), exact flags (False: d is a certified lower bound, only above the refine band).
 
     Per pair: allowance (m); opened_time (t0 for a pair clear at t0, else the first sample with d ≥
-    required; NaN: never opened); watch_time (start of the min statistics, module docstring; NaN: never
+    required + d_tol; NaN: never opened); watch_time (start of the min statistics, module docstring; NaN: never
     watched); retired_time; pair_min / pair_min_time (smallest sampled clearance while watched);
     pair_lower_bound (its certified lower bound over the watched span); pair_recontact /
     pair_recontact_time (a certified lower bound of the first time, within t_tol of it when
@@ -279,7 +280,9 @@ class _Certifier:
             h = b - a
             V = self.pair_speed(a, b)
             live = np.isnan(self.retired)
-            open_a = live & (~np.isnan(self.opened) | (sa.d >= self.req))
+            # an attached pair opens at a sample past required + d_tol (from exactly `required`
+            # no positive speed bound could ever exclude the next dip below it)
+            open_a = live & (~np.isnan(self.opened) | (sa.d >= self.req + self.d_tol))
             thr = np.where(open_a, self.req, -self.allow)
             # the running peak of the samples as first evaluated (lower bounds); a dip below it is
             # confirmed on an exact value at b, because a lower bound also dips by its own slack
