@@ -494,10 +494,13 @@ def station_pressures(cm: CoupledModel, st: PushState) -> np.ndarray:
     return p_c[cm.gas.station_joint, cm.gas.station_cell]
 
 
-def run_push(cm: CoupledModel, rec: Recorder | None = None, progress=None) -> tuple[PushState, pin.Data, dict]:
+def run_push(cm: CoupledModel, rec: Recorder | None = None, progress=None,
+             on_step=None) -> tuple[PushState, pin.Data, dict]:
     """Run the push phase until the joints have released (push_finished) or push_t_max.
 
-    Returns (state, pin data, info) with info = {"steps", "wall_s", "released"}.
+    `on_step(t, q, Q, V)` (an observer such as the clearance check) is handed the initial state and
+    the state after every integrator step. Returns (state, pin data, info) with info = {"steps",
+    "wall_s", "released"}.
     """
     st = initial_push_state(cm)
     data = cm.pin_model.createData()
@@ -508,8 +511,12 @@ def run_push(cm: CoupledModel, rec: Recorder | None = None, progress=None) -> tu
         rec.sample(cm, st.t, 0, st.q, st.v, st.Q, st.V, station_pressures(cm, st), energies(cm, data, st))
     released = False
     work = _Work(cm)
+    if on_step is not None:
+        on_step(st.t, st.q, st.Q, st.V)
     for n in range(1, n_max + 1):
         push_step(cm, data, st, work)
+        if on_step is not None:
+            on_step(st.t, st.q, st.Q, st.V)
         released = push_finished(cm, st)
         if rec is not None and (n % every == 0 or released or n == n_max):
             e = energies(cm, data, st)
