@@ -143,7 +143,7 @@ def _rates(par, link_ab, m, U, wk, lw, dm, dU):
         mlim = abs(dp) * lim[l] * (rTu * rTu)
         if pr < par[PR_CRIT]:
             psi = par[PSI_CRIT]                  # paper Eq 18, choked
-        elif mlim <= cda[l] * hi * math.sqrt(k_lb * pr * (1.0 - pr)) * rTu:
+        elif mlim * mlim <= (cda[l] * hi * rTu) ** 2 * (k_lb * pr * (1.0 - pr)):
             psi = -1.0                           # the limiter binds below even the lower bound of psi
         else:
             s = pr ** inv_g                      # paper Eq 17: pr^(2/g) - pr^((g+1)/g) = s (s - pr)

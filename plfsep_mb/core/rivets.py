@@ -81,7 +81,8 @@ def rivet_step(d, F, W, k, d1, F1, d_f, opening, plastic, max_opening, failed, w
         # past failure the rivet is gone: integrate the work only up to the failure displacement
         d_e = min(max(d_new, -d_f), d_f)
         knee = max(dmax_old, d1)
-        y_old = max(F1, backbone_force(d, F, dmax_old))
+        # below d_1 the backbone is the elastic line, so F_b(delta_max) <= F_1 there
+        y_old = F1 if dmax_old <= d1 else max(F1, backbone_force(d, F, dmax_old))
         trial = k * (d_e - dp_old)
         beyond = d_e > knee
         upper = backbone_force(d, F, min(d_e, d_f)) if beyond else y_old
