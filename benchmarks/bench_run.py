@@ -8,8 +8,8 @@ processes, per phase and per step, and the code before the compiled core side by
   compile + modal load + build + push phase; warm: the same again with the compile cache present;
 * per phase (warm, in process): modal model load, coupled-model build, push phase, free flight +
   clearance (run_case without files);
-* per step (warm): forces_and_loads, rigid (pin.aba + rigid_increment + pin.integrate), advance
-  (modes, kinematics, gas, ledger) and the Python around them;
+* per step (warm): `simulate.step_forces` (core.push.forces_and_loads), `step_rigid` (pin.aba +
+  rigid_increment + pin.integrate), `step_advance` (modes, kinematics, gas, ledger) and the rest;
 * --old REF: the push phase of commit REF (a git worktree in a temporary folder, its own
   benchmarks/bench_run.py), e.g. 33b94be, the last commit before the compiled core.
 """
@@ -61,12 +61,7 @@ def import_time() -> float:
 
 def per_step(case_name: str, n_skip: int = 1500, n: int = 1000) -> dict:
     """Warm per-step breakdown (µs) of the push loop, from a manual loop mirroring push_step."""
-    import pinocchio as pin
-
-    from plfsep_mb.core import push as core
     from plfsep_mb.inputs.case import load_case
-    from plfsep_mb.physics.gas import network as gasnet
-    from plfsep_mb.physics.joint.rivets import curve_arrays
     from plfsep_mb.run import simulate as S
 
     cm = S.build_coupled(load_case(case_name))
@@ -78,38 +73,13 @@ def per_step(case_name: str, n_skip: int = 1500, n: int = 1000) -> dict:
     acc = {"forces_and_loads": 0.0, "rigid (aba + increment + integrate)": 0.0, "advance": 0.0}
     t_all = time.perf_counter()
     for _ in range(n):
-        dt, gm, gs, r = cm.dt, cm.gas.model, st.gas, st.rivets
-        par, ipar, cells, link_ab, link_cda = gm.packed
         t0 = time.perf_counter()
-        core.forces_and_loads(
-            st.t, dt, cm.bellows_rule, cm.n_cells, st.delta, st.delta_prev, st.engaged, par, cells,
-            gs.U.reshape(-1), gs.opening.reshape(-1), cm.bellows_width * cm.cell_length, cm.p_amb,
-            cm.contact_stiffness, cm.min_gas_opening, *curve_arrays(cm.rivet_curve), r.opening, r.plastic,
-            r.max_opening, r.failed, r.work, cm.rivet_scale, cm.rivets_enabled, st.rivet_failure_time,
-            cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign, cm.normals, cm.side_X0,
-            *cm.spline, st.p, st.R, st.Y, st.nbs, st.f_bellows, st.f_rivet, w.F, w.M, w.f_local, w.m_local,
-            w.f_modal, st.impulse, st.angular_impulse, st.ledger, w.info)
+        S.step_forces(cm, st, w)
         t1 = time.perf_counter()
-        for k, jid in enumerate(w.jids):
-            f = w.fext[jid]
-            f.linear = w.f_local[k]
-            f.angular = w.m_local[k]
-        a = pin.aba(cm.pin_model, data, st.q, st.v, w.tau, w.fext)
-        core.rigid_increment(st.R, st.v, a, dt, w.v_w, w.w, w.dq)
-        st.q = pin.integrate(cm.pin_model, st.q, w.dq)
+        S.step_rigid(cm, data, st, w)
         t2 = time.perf_counter()
-        core.advance(
-            st.t, dt, cm.bellows_rule, st.steps, cm.n_cells, st.q, st.v, w.v_w, w.w, cm.masses, cm.gravity,
-            cm.coef_push, w.twozw, st.Q, st.V, w.f_modal, cm.R0, cm.Phi, cm.n_nodes, cm.side_sector,
-            cm.side_edge, cm.side_sign, cm.normals, cm.side_X0, *cm.spline, st.p, st.R, st.Y, st.nbs, st.delta,
-            st.delta_prev, st.engaged, st.f_bellows, cm.engage_limit, cm.min_gas_opening, st.d_gas,
-            st.d_gas_prev, par, ipar, cells, link_ab, link_cda, gs.m.reshape(-1), gs.U.reshape(-1),
-            gs.opening.reshape(-1), gs.ignited.reshape(-1), gs.ledger, *gasnet.work_arrays(gm, gs), st.ledger,
-            w.info)
+        S.step_advance(cm, st, w)
         t3 = time.perf_counter()
-        gs.t = st.t + dt
-        st.t += dt
-        st.steps += 1
         acc["forces_and_loads"] += t1 - t0
         acc["rigid (aba + increment + integrate)"] += t2 - t1
         acc["advance"] += t3 - t2

@@ -340,15 +340,13 @@ def _raise(cm: CoupledModel, status: int, info) -> None:
     raise SimulationError(f"t = {t:.6f} s: {what} = {value!r} at {where}")
 
 
-def push_step(cm: CoupledModel, data: pin.Data, st: PushState, work: _Work | None = None) -> None:
-    """Advance the coupled system by one push-phase step cm.dt (module docstring, `core.push`)."""
-    w = work if work is not None else _Work(cm)
-    dt = cm.dt
+def step_forces(cm: CoupledModel, st: PushState, w: _Work) -> None:
+    """Joint forces at t_n and their loads on the sectors (core.push.forces_and_loads)."""
     gm, gs = cm.gas.model, st.gas
     par, ipar, cells, link_ab, link_cda = gm.packed
     r = st.rivets
     status = core.forces_and_loads(
-        st.t, dt, cm.bellows_rule, cm.n_cells, st.delta, st.delta_prev, st.engaged, par, cells,
+        st.t, cm.dt, cm.bellows_rule, cm.n_cells, st.delta, st.delta_prev, st.engaged, par, cells,
         gs.U.reshape(-1), gs.opening.reshape(-1), cm.bellows_width * cm.cell_length, cm.p_amb,
         cm.contact_stiffness, cm.min_gas_opening, *curve_arrays(cm.rivet_curve), r.opening, r.plastic,
         r.max_opening, r.failed, r.work, cm.rivet_scale, cm.rivets_enabled, st.rivet_failure_time,
@@ -356,13 +354,24 @@ def push_step(cm: CoupledModel, data: pin.Data, st: PushState, work: _Work | Non
         *cm.spline, st.p, st.R, st.Y, st.nbs, st.f_bellows, st.f_rivet, w.F, w.M, w.f_local, w.m_local,
         w.f_modal, st.impulse, st.angular_impulse, st.ledger, w.info)
     _raise(cm, status, w.info)
+
+
+def step_rigid(cm: CoupledModel, data: pin.Data, st: PushState, w: _Work) -> None:
+    """The rigid sectors over the step on Pinocchio: pin.aba, the world-axes velocity update, pin.integrate."""
     for k, jid in enumerate(w.jids):
         f = w.fext[jid]
         f.linear = w.f_local[k]
         f.angular = w.m_local[k]
     a = pin.aba(cm.pin_model, data, st.q, st.v, w.tau, w.fext)
-    core.rigid_increment(st.R, st.v, a, dt, w.v_w, w.w, w.dq)
+    core.rigid_increment(st.R, st.v, a, cm.dt, w.v_w, w.w, w.dq)
     st.q = pin.integrate(cm.pin_model, st.q, w.dq)
+
+
+def step_advance(cm: CoupledModel, st: PushState, w: _Work) -> None:
+    """Modes, openings at t_n+1, gas to t_n+1 and the ledger (core.push.advance); the clock."""
+    dt = cm.dt
+    gm, gs = cm.gas.model, st.gas
+    par, ipar, cells, link_ab, link_cda = gm.packed
     status = core.advance(
         st.t, dt, cm.bellows_rule, st.steps, cm.n_cells, st.q, st.v, w.v_w, w.w, cm.masses, cm.gravity,
         cm.coef_push, w.twozw, st.Q, st.V, w.f_modal, cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge,
@@ -374,6 +383,14 @@ def push_step(cm: CoupledModel, data: pin.Data, st: PushState, work: _Work | Non
     gs.t = st.t + dt
     st.t += dt
     st.steps += 1
+
+
+def push_step(cm: CoupledModel, data: pin.Data, st: PushState, work: _Work | None = None) -> None:
+    """Advance the coupled system by one push-phase step cm.dt (module docstring, `core.push`)."""
+    w = work if work is not None else _Work(cm)
+    step_forces(cm, st, w)
+    step_rigid(cm, data, st, w)
+    step_advance(cm, st, w)
 
 
 def push_finished(cm: CoupledModel, st: PushState) -> bool:
