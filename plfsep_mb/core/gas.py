@@ -55,7 +55,7 @@ VENT_M, VENT_E, HEAT, WORK, CHG_M, CHG_U, CHG_CHEM, SUBSTEPS, NEXT_IGN = range(9
 WP, WT, WVINV, WDM, WDU, WM2, WU2, WWALL, WRSQ = range(9)
 
 
-@njit(cache=True, fastmath=FAST)
+@njit(cache=True, fastmath=FAST, error_model="numpy")
 def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw):
     """Opening-dependent link areas, C volumes, wall areas and limiter coefficients at `delta`."""
     nc = delta.size
@@ -89,7 +89,7 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw):
         lim[l] = par[LIMITER] / (h * g * (wk[WVINV, link_ab[0, l]] + wk[WVINV, link_ab[1, l]]))
 
 
-@njit(cache=True, fastmath=FAST)
+@njit(cache=True, fastmath=FAST, error_model="numpy")
 def _g_max(link_ab, wk, lw, nsub):
     """max over subcells of sum over their links of Cd A / V (1/m): the fastest filling rate / c."""
     acc = np.zeros(nsub + 1)
@@ -103,7 +103,7 @@ def _g_max(link_ab, wk, lw, nsub):
     return g
 
 
-@njit(cache=True, fastmath=FAST)
+@njit(cache=True, fastmath=FAST, error_model="numpy")
 def _rates(par, link_ab, m, U, wk, lw, dm, dU):
     """dm/dt, dU/dt (N + 1 with the ambient last): paper Eqs 16-19 with DESIGN 2.3 energy."""
     N = m.size
@@ -163,7 +163,7 @@ def _rates(par, link_ab, m, U, wk, lw, dm, dU):
         dU[b] += e
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _exp_neg(x):
     """exp(-x) for x >= 0; below 1e-3 the Taylor series to x^5 (error < x^6/720 < 1.4e-21, i.e.
     round-off), which is most subcells in a step, and far cheaper than the library call."""
@@ -172,7 +172,7 @@ def _exp_neg(x):
     return math.exp(-x)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _check(m, U, t, info):
     """Status of the state: a NaN/inf or a negative mass or internal energy, located in `info`."""
     for k in range(m.size):
@@ -198,7 +198,7 @@ def _check(m, U, t, info):
     return S.OK
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _isentropic_C(par, cells, U, delta_old, delta_new, ledger, t, info):
     """U_C <- U_C (V_old/V_new)^(gamma-1): adiabatic volume change, exact p dV (paper Eq 23)."""
     ex = par[GAMMA] - 1.0
@@ -219,7 +219,7 @@ def _isentropic_C(par, cells, U, delta_old, delta_new, ledger, t, info):
     return S.OK
 
 
-@njit(cache=True, fastmath=FAST)
+@njit(cache=True, fastmath=FAST, error_model="numpy")
 def gas_step(par, ipar, cells, link_ab, link_cda, m, U, opening, ignited, ledger, wk, lw,
              t, dt, delta0, rate, info):
     """Advance the gas (m, U, opening, ignited, ledger: in place) from t to t + dt (s).
@@ -333,7 +333,7 @@ def gas_step(par, ipar, cells, link_ab, link_cda, m, U, opening, ignited, ledger
     return S.OK
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def bellows_pressure(par, cells, U, opening, out):
     """Bellows (subcell C) pressure p_C (Pa) per flat cell: (gamma - 1) U_C / V_C (paper Eq 24)."""
     for c in range(opening.size):

@@ -10,7 +10,7 @@ from __future__ import annotations
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def modal_step(coef, Q, V, f0, f1, Q_out, V_out):
     """One step of the recurrence for flat arrays (Q, V, f0, f1 -> Q_out, V_out; may alias Q, V)."""
     for i in range(Q.size):
@@ -19,7 +19,7 @@ def modal_step(coef, Q, V, f0, f1, Q_out, V_out):
         V_out[i] = coef[2, i] * q + coef[3, i] * v + coef[6, i] * f0[i] + coef[7, i] * f1[i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def modal_energy(omega, Q, V):
     """(strain, kinetic) energy (J) of mass-normalized modes: 1/2 sum Omega^2 Q^2, 1/2 sum V^2."""
     es, ek = 0.0, 0.0

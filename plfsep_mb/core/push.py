@@ -52,7 +52,7 @@ BELLOWS_V1 = 1
 L_BELLOWS_WORK, L_DAMPING, L_GRAVITY_WORK = range(3)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def nodal_displacements(Phi, Q, Y):
     """Y[e] = Φ_e [Q_1 Q_2 Q_3]: joint-node displacements (structural frame, (3 n_nodes, 3 sectors))
     of every edge; one BLAS product per edge, so Φ is read once for the three sectors."""
@@ -61,7 +61,7 @@ def nodal_displacements(Phi, Q, Y):
         Y[e] = np.dot(Phi[e], QT)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def kinematics(q, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0,
                bands, B, B_start, q_index, q_weight, p, R, Y, nbs, delta):
     """Poses, joint-node displacements and openings delta (3 joints, queries) at configuration (q, Q).
@@ -99,7 +99,7 @@ def kinematics(q, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0
             delta[j, qi] += sg * x
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gcells, gU, gopening,
                      width_len, p_amb, k_contact, min_opening,
                      rv_d, rv_F, rv_W, rv_k, rv_d1, rv_F1, rv_df, rv_open, rv_plastic, rv_max, rv_failed,
@@ -166,7 +166,7 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
                  q_index, q_weight, R, Y, nbs, F, M, f_local, m_local, f_modal, impulse, angular_impulse, info)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0, bands, B, B_start,
           q_index, q_weight, R, Y, nbs, F, M, f_local, m_local, f_modal, impulse, angular_impulse, info):
     """Loads of the net separating point forces fpt (3 joints, queries; N, positive apart), acting as
@@ -236,7 +236,7 @@ def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X
 
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rigid_increment(R, v, a, dt, v_w, w, dq):
     """Semi-implicit Euler on the free-flyers with the c.g. velocity updated in world axes.
 
@@ -261,7 +261,7 @@ def rigid_increment(R, v, a, dt, v_w, w, dq):
             dq[o + 3 + i] = w[k, i] * dt
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def bellows_gas_opening(rule, steps, dt, n_cells, delta, delta_prev, engaged, f_bellows, engage_limit,
                         min_gas_opening, d_gas, d_gas_prev, d0, rate, ledger):
     """The opening path the gas sees over step n (d0 at t_n, rate), the bellows latch and the rail work
@@ -290,7 +290,7 @@ def bellows_gas_opening(rule, steps, dt, n_cells, delta, delta_prev, engaged, f_
                 d_gas[j, i] = dg
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, twozw,
             Qf, Vf, f_modal, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0,
             bands, B, B_start, q_index, q_weight, p, R, Y, nbs, delta, delta_prev, engaged, f_bellows,

@@ -16,7 +16,7 @@ from numba import njit
 from . import status as S
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _seg(d, x):
     """Index i of the curve segment [d_i, d_i+1] holding x (clamped to the first / last)."""
     n = d.size
@@ -34,7 +34,7 @@ def _seg(d, x):
     return lo
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def backbone_force(d, F, x):
     """Test-curve force F_b(x) (N), linear between the knots, held at the end values outside."""
     if x <= d[0]:
@@ -45,7 +45,7 @@ def backbone_force(d, F, x):
     return F[i] + (F[i + 1] - F[i]) * (x - d[i]) / (d[i + 1] - d[i])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def backbone_work(d, F, W, x):
     """Area under the test curve from 0 to x (J), exact for the piecewise-linear curve."""
     x = min(max(x, 0.0), d[d.size - 1])
@@ -55,7 +55,7 @@ def backbone_work(d, F, W, x):
     return W[i] + F[i] * h + 0.5 * slope * h * h
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rivet_step(d, F, W, k, d1, F1, d_f, opening, plastic, max_opening, failed, work, delta, scale,
                force, newly, info):
     """Advance every rivet to shear displacement delta (m); state in place.

@@ -7,7 +7,7 @@ import math
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def quat_to_matrix(x, y, z, w, R):
     """R (3, 3) of the quaternion (x, y, z, w) after normalisation (body -> world, Hamilton)."""
     n = math.sqrt(x * x + y * y + z * z + w * w)
@@ -23,7 +23,7 @@ def quat_to_matrix(x, y, z, w, R):
     R[2, 2] = 1.0 - 2.0 * (x * x + y * y)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def poses(q, p, R):
     """c.g. positions p (n, 3) and rotations R (n, 3, 3) of n free-flyers from q (7 n)."""
     for k in range(p.shape[0]):

@@ -119,7 +119,7 @@ def build_spline_map(s_nodes, s_query) -> SplineMap:
     return SplineMap(x, sq, bands, B, B_start, idx.astype(np.int64), w)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _thomas(sub, cp, piv, rhs, out):
     n = rhs.size
     out[0] = rhs[0] / piv[0]
@@ -129,7 +129,7 @@ def _thomas(sub, cp, piv, rhs, out):
         out[i] -= cp[i] * out[i + 1]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def spline_forward(bands, B, B_start, q_index, q_weight, n, y, out):
     """u = S y: the spline of the nodal values y[:n] at the query points (into out)."""
     rhs = np.empty(n)
@@ -144,7 +144,7 @@ def spline_forward(bands, B, B_start, q_index, q_weight, n, y, out):
         out[q] = w[0] * y[i] + w[1] * y[i + 1] + w[2] * m[i] + w[3] * m[i + 1]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def spline_adjoint(bands, B, B_start, q_index, q_weight, n, f, out):
     """g = Sᵀ f: the point values f lumped to the n nodes (into out[:n]); same virtual work."""
     gm = np.zeros(n)
