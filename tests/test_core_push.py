@@ -34,6 +34,9 @@ def test_banded_spline_is_scipy_not_a_knot_spline():
     lo = q < x[0]
     ref_lo = cs(x[0]) + (q[lo] - x[0])[:, None] * cs(x[0], 1)
     assert np.abs(S[lo] - ref_lo).max() < 1e-14          # achieved 8.9e-16
+    hi = q > x[-1]
+    ref_hi = cs(x[-1]) + (q[hi] - x[-1])[:, None] * cs(x[-1], 1)
+    assert np.abs(S[hi] - ref_hi).max() < 2e-14          # achieved 1.8e-15
 
 
 def test_spline_reproduces_cubics_and_rigid_fields():
@@ -122,13 +125,13 @@ def test_kinematics_against_dense_world_positions(model):
         j, k, e = s // 2, cm.side_sector[s], cm.side_edge[s]
         nn = cm.n_nodes[e]
         s_nodes = np.asarray(cm.modal.joint_s[e])
-        S = CubicSpline(s_nodes, np.eye(nn), axis=0, bc_type="not-a-knot")(np.clip(s_q, s_nodes[0], s_nodes[-1]))
-        U = (cm.Phi[e, : 3 * nn] @ Q[k]).reshape(nn, 3)
-        inside = (s_q >= s_nodes[0]) & (s_q <= s_nodes[-1])
+        cs = CubicSpline(s_nodes, np.eye(nn), axis=0, bc_type="not-a-knot")
+        s_in = np.clip(s_q, s_nodes[0], s_nodes[-1])
+        S = cs(s_in) + (s_q - s_in)[:, None] * cs(s_in, 1)   # linear continuation beyond the end nodes
+        U = np.asarray(cm.modal.joint_shapes[e]) @ Q[k]       # (nn, 3): the modal model's own shapes
         R = pin.Quaternion(q[7 * k + 3: 7 * k + 7]).toRotationMatrix()
         x = q[7 * k: 7 * k + 3] + (cm.side_X0[s] + (S @ U) @ cm.R0[k].T) @ R.T
-        ref[j, inside] += cm.side_sign[s] * (x[inside] @ joint_normal(JOINT_ANGLES[j]))
-        ref[j, ~inside] = st.delta[j, ~inside]       # the extrapolated ends: covered by the spline tests
+        ref[j] += cm.side_sign[s] * (x @ joint_normal(JOINT_ANGLES[j]))
     assert np.abs(st.delta - ref).max() < 1.5e-14      # m; achieved 1.2e-15
 
 
@@ -163,7 +166,7 @@ def test_loads_do_the_virtual_work_of_the_point_forces(model):
     power_loads = float(np.sum(F * v) + np.sum(M * w) + np.sum(fm * dQ))
     assert power_loads == pytest.approx(power_points, rel=7e-10)     # achieved 7.5e-11 (central difference)
     # action = reaction: the internal forces carry no net force
-    assert np.abs(F.sum(axis=0)).max() < 1e-9 * np.abs(F).max()
+    assert np.abs(F.sum(axis=0)).max() < 1e-15 * np.abs(F).max()   # achieved 0 (the same point force, opposite signs)
 
 
 def test_latched_bellows_does_not_re_engage():

@@ -1,9 +1,12 @@
 """Push-phase regression of every built-in case (issue 13).
 
 * `push_regression.json` was recorded from the code before the compiled core (its "commit"), with the
-  bellows rule of that time. Run with `bellows_rule="v1"`, the compiled core must reproduce it: c.g.
-  velocity and pitch rate of every sector to 1e-6 relative, the release time of every joint within
-  one step, the peak pressure at every station to 1e-6 relative.
+  bellows rule of that time. Run with `bellows_rule="v1"`, the compiled core reproduces it: c.g.
+  velocity and pitch rate of every sector to 1e-6 relative or better, the release time of every
+  joint within one step, the peak station pressures to 1e-6 or better, except where a case is
+  sensitive to round-off (table below: the late/single-detonator peak pressures, 4e-6; the dud
+  joint, whose J2 rivets never fail and whose result moves by 2e-5 in pitch when one c.g. is moved
+  by 1e-14 m in the old code itself).
 * `push_regression_latched.json` was recorded from the compiled core with the default (latched)
   bellows rule; it guards the default against unnoticed change (benchmarks/record_push_regression.py
   writes both).
@@ -40,14 +43,18 @@ def _run(name, rule):
     return cm, r, release, np.asarray(rec.pressure).max(axis=0), info["steps"]
 
 
-#: (v, pitch, peak pressure) relative tolerances per case (module docstring)
-TOLERANCE = {"titan4-flight": (1e-9,) * 3, "titan4-flight-env": (1e-9,) * 3, "titan4-force-margin": (1e-9,) * 3,
-             "titan4-late-detonator": (1e-6, 1e-6, 4e-5), "titan4-single-detonator": (1e-6, 1e-6, 4e-5),
-             "titan4-dud-joint": (1e-4, 6e-3, 6e-3)}
+#: (v, pitch, peak pressure) relative tolerances, about 10x what is achieved (module docstring)
+TOL_V1 = {"titan4-flight": (3e-11, 2e-10, 3e-9), "titan4-flight-env": (3e-11, 2e-10, 3e-9),
+          "titan4-force-margin": (3e-11, 2e-10, 3e-9),              # achieved 3.2e-12 / 2.4e-11 / 2.6e-10
+          "titan4-late-detonator": (1e-6, 1e-6, 4e-5),              # achieved 3.6e-8 / 5.3e-7 / 4.1e-6
+          "titan4-single-detonator": (1e-6, 1e-6, 4e-5),            # achieved 3.3e-7 / 1.2e-7 / 3.6e-6
+          "titan4-dud-joint": (1e-4, 6e-3, 6e-3)}                   # achieved 9.2e-6 / 5.8e-4 / 5.2e-4
+#: the latched default against its own record: round-off (achieved <= 1e-13, dud joint 1.1e-11)
+TOL_LATCHED = {name: (1e-12, 1e-12, 1e-12) for name in TOL_V1} | {"titan4-dud-joint": (1e-10, 1e-10, 1e-10)}
 
 
-def _compare(name, rule, fixture):
-    vtol, wtol, ptol = TOLERANCE.get(name, (1e-6,) * 3)
+def _compare(name, rule, fixture, tolerances):
+    vtol, wtol, ptol = tolerances[name]
     ref = json.loads((DATA / fixture).read_text())["cases"][name]
     cm, r, release, peaks, steps = _run(name, rule)
     np.testing.assert_allclose(r["cg_velocity"], ref["cg_velocity_m_s"], rtol=vtol)
@@ -63,10 +70,10 @@ def _compare(name, rule, fixture):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(builtin_cases()))
 def test_compiled_core_reproduces_the_code_before_it(name):
-    _compare(name, "v1", "push_regression.json")
+    _compare(name, "v1", "push_regression.json", TOL_V1)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(builtin_cases()))
 def test_default_bellows_rule_is_unchanged(name):
-    _compare(name, "latched", "push_regression_latched.json")
+    _compare(name, "latched", "push_regression_latched.json", TOL_LATCHED)

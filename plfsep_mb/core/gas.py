@@ -206,7 +206,7 @@ def _isentropic_C(par, cells, U, delta_old, delta_new, ledger, t, info):
     after = 0.0
     for c in range(delta_new.size):
         Vn = cells[V_C0, c] + cells[DVC, c] * delta_new[c]
-        if Vn <= 0.0:
+        if not (Vn > 0.0):   # also catches a NaN
             info[0], info[1], info[2] = t, 3 * c + 2, Vn
             return S.GAS_BELLOWS_VOLUME
         Vo = cells[V_C0, c] + cells[DVC, c] * delta_old[c]

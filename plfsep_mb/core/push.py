@@ -39,7 +39,7 @@ import numpy as np
 from numba import njit
 
 from . import status as S
-from .gas import gas_step
+from .gas import STROKE, VENT_RAMP, gas_step
 from .modal import modal_step
 from .rivets import rivet_step
 from .rotation import poses
@@ -128,7 +128,7 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
         for i in range(n_cells):
             c = j * n_cells + i
             if rule == BELLOWS_V1:
-                engaged[j, i] = delta[j, i] < gpar[13] + gpar[14]
+                engaged[j, i] = delta[j, i] < gpar[STROKE] + gpar[VENT_RAMP]
             fb = 0.0
             if engaged[j, i]:
                 p_c = g1 * gU[3 * c + 2] / (gcells[2, c] + gcells[3, c] * gopening[c])   # paper Eq 24
@@ -196,8 +196,10 @@ def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X
             ly += f * X0[s, qi, 1]
             lz += f * X0[s, qi, 2]
         if not math.isfinite(total):
-            info[0], info[1], info[2] = t, s, total
-            return S.NONFINITE_FORCE
+            for qi in range(nq):
+                if not math.isfinite(fs[qi]):
+                    info[0], info[1], info[2] = t, j * nq + qi, fs[qi]
+                    return S.NONFINITE_FORCE
         if elastic:
             spline_adjoint(bands[e], B[e], B_start[e], q_index[e], q_weight[e], nn[e], fs, g)
             ux, uy, uz = 0.0, 0.0, 0.0
@@ -310,7 +312,7 @@ def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, 
         loss = 0.0
         for i in range(nm):
             if not (math.isfinite(Qf[i]) and math.isfinite(Vf[i])):
-                info[0], info[1], info[2] = t + dt, i, Qf[i]
+                info[0], info[1], info[2] = t + dt, i, Qf[i] if not math.isfinite(Qf[i]) else Vf[i]
                 return S.NONFINITE_MODAL
             loss += twozw[i] * 0.25 * (V0[i] + Vf[i]) ** 2
         ledger[L_DAMPING] += dt * loss
@@ -327,7 +329,27 @@ def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, 
             v1[6 * k + 3 + i] = w[k, i]
         for i in range(3):
             ledger[L_GRAVITY_WORK] += masses[k] * gravity[i] * (p[k, i] - p_old[k, i])
+    for k in range(n_sec):
+        for i in range(7):
+            if not math.isfinite(q1[7 * k + i]):
+                info[0], info[1], info[2] = t + dt, k, q1[7 * k + i]
+                return S.NONFINITE_RIGID
+        for i in range(6):
+            if not math.isfinite(v1[6 * k + i]):
+                info[0], info[1], info[2] = t + dt, k, v1[6 * k + i]
+                return S.NONFINITE_RIGID
     nj = delta.shape[0]
+    for j in range(nj):
+        for i in range(delta.shape[1]):
+            if not math.isfinite(delta[j, i]):
+                info[0], info[1], info[2] = t + dt, j * delta.shape[1] + i, delta[j, i]
+                return S.NONFINITE_OPENING
+        if rule == BELLOWS_LATCHED:
+            # the gas follows the rails: a plunge past the bellows' free depth is named as such
+            for i in range(n_cells):
+                if engaged[j, i] and delta[j, i] < min_gas_opening:
+                    info[0], info[1], info[2] = t + dt, j * n_cells + i, delta[j, i]
+                    return S.RAIL_INTERPENETRATION
     d0 = np.empty(nj * n_cells)
     rate = np.empty(nj * n_cells)
     bellows_gas_opening(rule, steps, dt, n_cells, delta, delta_prev, engaged, f_bellows, engage_limit,

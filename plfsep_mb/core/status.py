@@ -19,7 +19,9 @@ GAS_BELLOWS_VOLUME = 6
 RIVET_NONFINITE_OPENING = 7
 RAIL_INTERPENETRATION = 8
 NONFINITE_FORCE = 9
-NONFINITE_MODAL = 10
+NONFINITE_MODAL = 10          # info[1] = flat mode index; info[2] = the value (Q, or V when Q is finite)
+NONFINITE_RIGID = 11          # info[1] = sector index
+NONFINITE_OPENING = 12        # info[1] = j * n_points + point (cells first, then rivets)
 
 #: status -> (quantity, unit) for the messages
 QUANTITY = {
@@ -33,6 +35,8 @@ QUANTITY = {
     RAIL_INTERPENETRATION: ("rails interpenetrate (opening below the bellows' free depth)", "m"),
     NONFINITE_FORCE: ("non-finite joint force", "N"),
     NONFINITE_MODAL: ("non-finite modal state", "-"),
+    NONFINITE_RIGID: ("non-finite rigid-body state (position, orientation or velocity)", "-"),
+    NONFINITE_OPENING: ("non-finite rail opening", "m"),
 }
 
 GAS_STATUSES = frozenset(range(1, 7))

@@ -1,16 +1,22 @@
 """The coupled gas / flexible-structure separation simulation (DESIGN 2.5) and the free flight.
 
 Model / data split: `build_coupled(case)` builds the immutable `CoupledModel` once (gas network,
-the sector modal model from the structure cache, the Pinocchio model, the joint coupling maps);
-`PushState` holds the per-run arrays. The push phase is explicitly coupled as in the paper: at
-step n the joint forces are evaluated from the state at t_n (openings δ_n from both neighbouring
-sectors' rigid + elastic motion, bellows pressures p_C,n), then
+the sector modal model from the structure cache, the Pinocchio model, the joint coupling arrays of
+the compiled core); `PushState` holds the per-run arrays. The push phase is explicitly coupled as in
+the paper: at step n the joint forces are evaluated from the state at t_n (openings δ_n from both
+neighbouring sectors' rigid + elastic motion, bellows pressures p_C,n), then
 
 * the rigid sectors advance with `pin.aba` under the resultant wrenches and `pin.integrate`
-  (`multibody.model.rigid_step_momentum`: the c.g. velocity is updated in the world frame so
-  internal forces conserve linear momentum to round-off),
+  (`core.push.rigid_increment`: the c.g. velocity is updated in the world frame so internal
+  forces conserve linear momentum to round-off),
 * the modes advance with the exact piecewise-linear recurrence (zero-order hold of f_n),
-* the gas advances from t_n to t_n+1 with the opening δ_n and its rate (δ_n - δ_n-1)/dt.
+* the openings δ_n+1 follow, and the gas advances from t_n to t_n+1 along the opening path of the
+  bellows rule (`core.push` docstring: by default the real path δ_n → δ_n+1 while the bellows
+  pushes, its volume held where it let go after it disengages at stroke + vent ramp, for good).
+
+One step is `step_forces` (core.push.forces_and_loads), `step_rigid` (Pinocchio) and
+`step_advance` (core.push.advance); kernel status codes become a `SimulationError` naming the
+time, the place (joint and cell or rivet, sector and mode) and the quantity.
 
 Frames: the multibody body frame of each sector has its origin at the c.g. and the world axes at
 t = 0; the structural model is written in the reference sector's (e_r, e_t, e_z) frame, so its
@@ -18,20 +24,18 @@ vectors are rotated by `R0[k] = Rz(θ_k) · body_rotation` into sector k's multi
 
 Joint coupling (per joint j, minus side = the sector ending at the joint, plus side = the sector
 starting there; world-fixed normal n_j = e_θ(θ_j)):
-    x = p_k + R_k (X0 + u),  u = S (Φ_edge Q_k)          (cubic spline S along s, DESIGN 2.4)
+    x = p_k + R_k (X0 + R0_k u),  u = S (Φ_edge Q_k)     (cubic spline S along s, DESIGN 2.4)
     δ = (x_plus - x_minus) · n_j                          (rail opening, zero at t = 0)
     F_sep = (p_C - p_amb) w ℓ  (cells, while engaged)  -  F_rivet(δ)  (rivets, latched failure)
     f_plus = +F_sep n_j, f_minus = -F_sep n_j; nodal forces f_nodes = Sᵀ f; modal f = Φᵀ f_nodes.
-The bellows is engaged while δ < stroke + vent_ramp; beyond that it is disengaged (no thrust) and
-the gas network sees the opening frozen there, so gas p dV work and rail work stay equal.
 
 Energy audit (J): chemical energy of the ignited charge; internal energy deposited in the gas
-(gas_initial); gas internal energy; vented enthalpy; wall heat loss; ambient work p_amb ΔV;
-rivet work; rigid kinetic energy; modal (strain + vibration kinetic) energy; modal damping
-dissipation; gravity work. Closure error = gas_initial − (gas + vented + heat + ambient + rivet
-+ kinetic + modal + damping − gravity work).
+(gas_initial) and the ambient gas present at t = 0 (initial); gas internal energy; vented enthalpy;
+wall heat loss; ambient work p_amb ΔV; rivet work; rail contact energy; rigid kinetic energy; modal
+(strain + vibration kinetic) energy; modal damping dissipation; gravity work. Closure error =
+gas_initial + initial + gravity work − (gas + vented + heat + ambient + rivet + contact + kinetic +
+modal + damping).
 """
-
 from __future__ import annotations
 
 import math
@@ -330,11 +334,15 @@ def _raise(cm: CoupledModel, status: int, info) -> None:
     elif status == core_status.RIVET_NONFINITE_OPENING:
         j, i = divmod(k, n_r)
         where = f"joint {JOINTS_NAMES[j]}, rivet {i} (s = {cm.rivet_s[i]:.3f} m)"
-    elif status == core_status.NONFINITE_FORCE:
-        where = f"joint {JOINTS_NAMES[k // 2]}, side of sector {SECTORS[cm.side_sector[k]]}"
+    elif status in (core_status.NONFINITE_FORCE, core_status.NONFINITE_OPENING):
+        j, i = divmod(k, n + n_r)
+        where = (f"joint {JOINTS_NAMES[j]}, cell {i} (s = {cm.cell_s[i]:.3f} m)" if i < n
+                 else f"joint {JOINTS_NAMES[j]}, rivet {i - n} (s = {cm.rivet_s[i - n]:.3f} m)")
     elif status == core_status.NONFINITE_MODAL:
         m = max(1, cm.rec_push.omega.size // 3)
         where = f"sector {SECTORS[k // m]}, mode {k % m}"
+    elif status == core_status.NONFINITE_RIGID:
+        where = f"sector {SECTORS[k]}"
     else:
         where = f"index {k}"
     raise SimulationError(f"t = {t:.6f} s: {what} = {value!r} at {where}")

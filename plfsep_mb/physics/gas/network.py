@@ -400,7 +400,8 @@ def work_arrays(model: GasNetwork, state: GasState):
 
 
 def substeps_needed(model: GasNetwork, state: GasState, dt: float) -> int:
-    """Substeps k the next step of length dt would take (see module docstring), from a trial step."""
+    """Substeps k the next step of length dt would take (see module docstring), from a trial step
+    on a copy of the state (which also ignites the cells due in that step, as the real step would)."""
     trial = state.copy()
     before = trial.ledger[core_gas.SUBSTEPS]
     zero = np.zeros(model.n_joints * model.n_cells)

@@ -39,7 +39,7 @@ In the coupled loop the forces are evaluated from the previous step's displaceme
 2.5), so f_{n+1} is not known when stepping: pass f1 = f0 (zero-order hold, exact for a force constant
 over the step) unless a better estimate is at hand.
 
-Kernels: plain NumPy, SI, no I/O. Arrays are flat over modes (concatenate the sectors' modes freely).
+Kernels: the step is compiled (`core.modal`); SI, no I/O. Arrays are flat over modes (concatenate the sectors' modes freely).
 """
 
 from __future__ import annotations

@@ -183,7 +183,7 @@ def sector_world_velocities(q, v, split: bool = False) -> tuple[np.ndarray, np.n
 
 def sector_body_velocities(q, v, split: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Body-frame c.g. velocities (n, 3) and angular velocities (n, 3) (inputs of
-    ``joint.kinematics.material_point_motion``)."""
+    joint kinematics)."""
     _, R = sector_poses(q)
     vb = np.asarray(v, dtype=float).reshape(-1, 6)
     v_lin = np.einsum("kji,kj->ki", R, vb[:, :3]) if split else vb[:, :3].copy()
