@@ -192,3 +192,33 @@ def test_latched_bellows_does_not_re_engage():
     assert engaged.tolist() == [[False, True]]
     assert rate[0] == 0.0 and d_gas[0, 0] == pytest.approx(0.0101)
     assert ledger[core.L_BELLOWS_WORK] == pytest.approx(50.0 * 0.0001)
+
+
+@pytest.mark.parametrize("where,expect", [
+    ("v", "non-finite rigid-body state"), ("U", "gas network: non-finite internal energy"),
+    ("Q", "non-finite modal state"), ("rivet", "non-finite rivet shear displacement")])
+def test_kernel_faults_are_named(model, where, expect):
+    # a NaN injected into the state is reported with the time, the place and the quantity
+    from plfsep_mb.run.simulate import SimulationError, _Work, push_step
+    cm = model
+    st = initial_push_state(cm)
+    data, w = cm.pin_model.createData(), _Work(cm)
+    for _ in range(5):
+        push_step(cm, data, st, w)
+    if where == "v":
+        st.v[7] = np.nan
+        place = "sector S2"
+    elif where == "U":
+        st.gas.U[1, 17, 1] = np.nan
+        place = "joint J2, cell 17"
+    elif where == "Q":
+        st.V[cm.rec_push.omega.size // 3 + 4] = np.nan
+        place = "sector S2, mode 4"
+    else:
+        st.delta[2, cm.n_cells + 3] = np.nan
+        place = "joint J3, rivet 3"
+    with pytest.raises(SimulationError) as err:
+        for _ in range(2):
+            push_step(cm, data, st, w)
+    msg = str(err.value)
+    assert expect in msg and "t = " in msg and place in msg
