@@ -156,31 +156,51 @@ def cmd_modes(case: CaseArg = DEFAULT_CASE, out: OutOpt = Path("modes"), set_: S
         console.print(f"wrote {f}", highlight=False)
 
 
+#: exit codes of `plfsep run` (DESIGN 4; README "Outputs and failures")
+EXIT_BAD_INPUT, EXIT_NUMERICAL_FAULT, EXIT_MISSING_PART = 2, 3, 4
+
+
 @app.command("run")
 def cmd_run(case: CaseArg = DEFAULT_CASE,
             out: Annotated[Optional[Path], typer.Option("--out", help="run directory (default runs/<case>)")] = None,
             set_: SetOpt = None,
             no_replay: Annotated[bool, typer.Option("--no-replay", help="skip replay.html and plots/")] = False) -> None:
-    """Run the coupled separation simulation; write summary.json, timeseries.nc, replay.html, plots/."""
+    """Run the coupled separation simulation; write summary.json, timeseries.nc, replay.html, plots/.
+
+    Exit 0: complete; 2: bad input (nothing run); 3: numerical fault (what was computed is written,
+    "status": "failed"); 4: a part of the package is missing or broken (named); 128 + signal number on
+    SIGINT / SIGTERM (what was computed is written, "status": "interrupted")."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from plfsep_mb.run.runner import run_case
+    from plfsep_mb.outputs.results import Interrupted
+    from plfsep_mb.run.runner import MissingPartError, run_case
+    from plfsep_mb.run.simulate import SimulationError
 
     c = resolve(case, set_)
     out = out or Path("runs") / c.name
-    with Progress(TextColumn("[bold]{task.description:12s}"), BarColumn(), TextColumn("{task.fields[t]}"),
-                  TimeElapsedColumn(), console=console, transient=False) as bar:
-        tasks: dict[str, int] = {}
+    try:
+        views = None if no_replay else _view_builders()  # before the run: a missing part must not cost one
+        with Progress(TextColumn("[bold]{task.description:12s}"), BarColumn(), TextColumn("{task.fields[t]}"),
+                      TimeElapsedColumn(), console=console, transient=False) as bar:
+            tasks: dict[str, int] = {}
 
-        def progress(phase: str, t: float, t_end: float) -> None:
-            if phase not in tasks:
-                tasks[phase] = bar.add_task(phase, total=t_end, t="")
-            bar.update(tasks[phase], completed=t, t=f"t = {t * 1e3:9.3f} ms")
+            def progress(phase: str, t: float, t_end: float) -> None:
+                if phase not in tasks:
+                    tasks[phase] = bar.add_task(phase, total=t_end, t="")
+                bar.update(tasks[phase], completed=t, t=f"t = {t * 1e3:9.3f} ms")
 
-        run_case(c, out, progress=progress)
-    outputs = [out / "summary.json", out / "timeseries.nc"]
-    if not no_replay:
-        outputs += _build_views(out)
+            run_case(c, out, progress=progress)
+        outputs = [out / "summary.json", out / "timeseries.nc"]
+        if views is not None:
+            build_replay, make_plots = views
+            outputs += [build_replay(out)] + make_plots(out)
+    except SimulationError as exc:
+        _fail(EXIT_NUMERICAL_FAULT, f"numerical fault: {exc}; what was computed is in {out} (\"status\": \"failed\")")
+    except MissingPartError as exc:
+        _fail(EXIT_MISSING_PART, str(exc))
+    except Interrupted as exc:
+        _fail(128 + exc.signum, f"interrupted by {exc}; {out}/summary.json says what was written "
+                                f"(\"status\": \"interrupted\" with t_reached_s, or \"complete\")")
     from plfsep_mb.outputs.report import show_summary
 
     show_summary(out, console=console)
@@ -188,22 +208,24 @@ def cmd_run(case: CaseArg = DEFAULT_CASE,
         console.print(f"wrote {f}", highlight=False)
 
 
-def _build_views(run_dir: Path) -> list[Path]:
-    """replay.html and plots/ from a saved run (when those modules are available)."""
-    written: list[Path] = []
-    try:
-        from plfsep_mb.outputs.replay import build_replay
-    except ImportError:
-        build_replay = None
+def _fail(code: int, message: str) -> None:
+    """One line on stderr, then exit with `code` (no traceback)."""
+    print(f"error: {' '.join(message.split())}", file=sys.stderr)
+    raise typer.Exit(code)
+
+
+def _view_builders():
+    """(build_replay, make_plots); an optional part that does not import is an error naming it
+    (`--no-replay` is how a user asks for less), never a quietly missing file."""
+    from plfsep_mb.run.runner import MissingPartError
+
     try:
         from plfsep_mb.outputs.plots import make_plots
-    except ImportError:
-        make_plots = None
-    if build_replay is not None:
-        written.append(build_replay(run_dir))
-    if make_plots is not None:
-        written.extend(make_plots(run_dir))
-    return written
+        from plfsep_mb.outputs.replay import build_replay
+    except ImportError as exc:
+        raise MissingPartError(f"replay.html and plots/: expected module {exc.name or '?'} to import; given "
+                               f"{type(exc).__name__}: {exc} (repair the installation, or pass --no-replay)") from None
+    return build_replay, make_plots
 
 
 @app.command("gas")

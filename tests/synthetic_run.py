@@ -349,6 +349,7 @@ def make_synthetic_run(out_dir, *, t_end: float = 3.0, push_dt: float = 50e-6,
                       "verdict": "recontact" if clearance[ti, pi] < required else "clear"},
         "solver": {"dt_s": c.solver.dt, "steps": int(t_push / c.solver.dt + (t_end - t_push) / free_dt),
                    "wall_s": 0.0},
+        "status": "complete",
     }
     assert not results.validate_summary(results._jsonable(summary)), results.validate_summary(summary)
     results.save(results.Result(summary=summary, dataset=ds), out)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from plfsep_mb.outputs.results import atomic_path
 from plfsep_mb.outputs.replay import SECTOR_COLORS, RunDataError, load_run, push_end_time
 
 PLOTS_DIR = "plots"
@@ -255,8 +256,9 @@ def make_plots(run_dir, only: tuple[str, ...] | None = None) -> list[Path]:
         except KeyError:  # a variable the figure needs beyond its declared ones is missing
             continue
         path = out_dir / f"{name}.png"
-        # metadata off: identical data must give identical files
-        fig.savefig(path, dpi=110, bbox_inches="tight", metadata={"Software": None})
+        # metadata off: identical data must give identical files; temporary name + rename (DESIGN 4)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight", metadata={"Software": None})
         plt.close(fig)
         written.append(path)
     return written

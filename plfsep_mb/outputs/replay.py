@@ -22,7 +22,6 @@ import gc
 import html
 import json
 import math
-import os
 import signal
 import threading
 from pathlib import Path
@@ -354,13 +353,7 @@ def _build_replay(run_dir: Path, out, fps, push_seconds, free_seconds, max_faces
         if len(page.encode("utf-8")) <= MAX_HTML_BYTES or max_faces < 500:
             break
         max_faces //= 2
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(page, encoding="utf-8")
-        tmp.replace(out)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return out
+    return results.write_text_atomic(out, page)
 
 
 def _scene_html(res: results.Result, run_dir: Path, fps, push_seconds, free_seconds, max_faces, max_copies,

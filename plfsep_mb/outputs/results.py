@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import signal
 import threading
 from dataclasses import dataclass
@@ -75,45 +76,71 @@ class Result:
         return self.summary["case"]
 
 
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM during a run or a write (a KeyboardInterrupt, so that every caller that
+    stops on Ctrl-C also stops on SIGTERM); `signum` says which."""
+
+    def __init__(self, signum: int = signal.SIGINT):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+
+
+#: the signals a run stops on (DESIGN 4: the files left are complete and say so)
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
 @contextlib.contextmanager
 def deferred_interrupt():
-    """Hold Ctrl-C (SIGINT) until the block ends, then raise KeyboardInterrupt.
+    """Hold SIGINT and SIGTERM until the block ends, then raise Interrupted.
 
     h5py can be left with its global lock taken when a KeyboardInterrupt lands inside its code (a
     read, a write, or the garbage collection of its objects at any later moment), and the process
-    then hangs instead of stopping. Inside this block SIGINT only sets a flag; the interrupt is
-    raised when the block is left, so file I/O and replay building finish whole (a few seconds)."""
+    then hangs instead of stopping. Inside this block a signal only sets a flag; it is raised when
+    the block is left, so file I/O and replay building finish whole (a few seconds)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     hit = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: hit.append(signum))
+    previous = {s: signal.signal(s, lambda signum, frame: hit.append(signum)) for s in STOP_SIGNALS}
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
     if hit:
-        raise KeyboardInterrupt
+        raise Interrupted(hit[0])
+
+
+def _tmp_name(path: Path) -> Path:
+    """A temporary sibling of `path` (hidden, per process: two writers never share one)."""
+    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+
+
+@contextlib.contextmanager
+def atomic_path(path: Path):
+    """Yield a temporary path to write; on success rename it to `path`, on failure remove it
+    (DESIGN 4: every output file appears whole or not at all)."""
+    path = Path(path)
+    tmp = _tmp_name(path)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def write_text_atomic(path: Path, text: str) -> Path:
     """Write a text file through a temporary name and a rename (DESIGN 4: every output atomic)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
-    return path
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return Path(path)
 
 
 def write_summary(summary: dict, out_dir: Path) -> Path:
     """Write summary.json (SI; names carry the unit) atomically."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / SUMMARY_FILE
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
-    tmp.replace(path)
-    return path
+    return write_text_atomic(out_dir / SUMMARY_FILE, json.dumps(_jsonable(summary), indent=2) + "\n")
 
 
 def write_timeseries(ds: xr.Dataset, out_dir: Path) -> Path:
@@ -121,16 +148,16 @@ def write_timeseries(ds: xr.Dataset, out_dir: Path) -> Path:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / TIMESERIES_FILE
-    tmp = path.with_suffix(".nc.tmp")
     encoding = {name: {"zlib": True, "complevel": 4} for name, var in ds.data_vars.items()
                 if var.dtype.kind == "f" and var.size > 64}
-    ds.to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        ds.to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
     return path
 
 
 def save(result: Result, out_dir: Path) -> None:
-    """Save a Result as summary.json + timeseries.nc (Ctrl-C is held until both are written)."""
+    """Save a Result as summary.json + timeseries.nc (SIGINT/SIGTERM are held until both are written;
+    the summary goes last, so a summary on disk always has its time series)."""
     ds = result.dataset.copy()
     ds.attrs["summary_json"] = json.dumps(_jsonable(result.summary))
     with deferred_interrupt():
@@ -170,8 +197,14 @@ def _jsonable(obj):
 
 SUMMARY_KEYS = {
     "case": str, "strands": int, "sectors": list, "mean": dict, "peak_pressure_bar": dict,
-    "energy_J": dict, "clearance": dict, "solver": dict,
+    "energy_J": dict, "clearance": dict, "solver": dict, "status": str,
 }
+#: summary["status"] (DESIGN 4). Besides it: "interrupted" carries "t_reached_s" (the last time
+#: computed) and "signal"; "failed" carries "error" (the SimulationError message, which names the
+#: time, the place and the quantity) and "t_reached_s"; "intermediate": true marks the summary
+#: written at the end of the push phase, before the free flight (its status is "interrupted" until
+#: the run finishes, so a run killed outright leaves a file that says what it is).
+STATUSES = ("complete", "interrupted", "failed")
 SECTOR_KEYS = ("name", "cg_velocity_m_s", "radial_velocity_m_s", "pitch_rate_deg_s", "yaw_rate_deg_s",
                "roll_rate_deg_s", "release_time_s")
 ENERGY_KEYS = ("charge", "gas_initial", "rivet_work", "kinetic", "strain", "vented", "heat_loss", "closure_error")
@@ -195,6 +228,12 @@ def validate_summary(summary: dict) -> list[str]:
         for key in keys:
             if key not in summary.get(group, {}):
                 problems.append(f"{group} missing {key!r}")
+    if summary.get("status") not in STATUSES:
+        problems.append(f"'status' should be one of {', '.join(STATUSES)}")
+    elif summary["status"] != "complete" and "t_reached_s" not in summary:
+        problems.append(f"status {summary['status']!r} without 't_reached_s'")
+    if summary.get("status") == "failed" and not summary.get("error"):
+        problems.append("status 'failed' without 'error'")
     for key in ("cg_velocity_m_s", "pitch_rate_deg_s"):
         if key not in summary.get("mean", {}):
             problems.append(f"mean missing {key!r}")

@@ -124,6 +124,7 @@ def surrogate_summary(case: Case, modal, sector_mass_scale, sector_cg_offset) ->
         "clearance": {"min_m": min_m, "time_s": 1.2, "sector": "S1", "body": "payload", "required_m": req,
                       "recontact": bool(min_m < req), "verdict": "recontact" if min_m < req else "clear"},
         "solver": {"dt_s": case.solver.dt, "steps": 0, "wall_s": 0.0},
+        "status": "complete",
     }
 
 
