@@ -1,0 +1,137 @@
+"""Located numerical faults (issue 17): a fault injected at a chosen step stops the run with a
+SimulationError naming the time, the joint/cell/sector and the quantity; what was computed is written
+with "status": "failed" and the message; `plfsep run` exits 3 with one line."""
+
+import json
+import sys
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import plfsep_mb.physics.multibody.model as mbmodel
+import plfsep_mb.run.simulate as simulate
+from plfsep_mb.inputs.case import load_case
+from plfsep_mb.outputs.results import validate_summary
+from plfsep_mb.physics.structure.build import modal_model_from_case
+from plfsep_mb.run.runner import run_case
+from plfsep_mb.run.simulate import SimulationError
+
+# a short push (2 ms of the ~9 ms) and 8 free-flight steps: the faults below land in both phases
+SHORT = ["solver.push_t_max=2 ms", "solver.t_end=10 ms"]
+
+
+@pytest.fixture(scope="module")
+def modal():
+    return modal_model_from_case(load_case("titan4-flight"))
+
+
+def inject_in_push(monkeypatch, at_step: int, corrupt):
+    """Corrupt the push state just before step `at_step` (the kernels must then catch it)."""
+    real = simulate.push_step
+
+    def push_step(cm, data, st, work=None):
+        if st.steps + 1 == at_step:
+            corrupt(st)
+        return real(cm, data, st, work)
+
+    monkeypatch.setattr(simulate, "push_step", push_step)
+
+
+def assert_failed_outputs(out, message, t_fault):
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed" and summary["error"] == message
+    assert validate_summary(summary) == []
+    assert summary["t_reached_s"] <= t_fault
+    ds = xr.load_dataset(out / "timeseries.nc", engine="h5netcdf")
+    assert float(ds.time[-1]) == summary["t_reached_s"]
+    assert json.loads(ds.attrs["summary_json"])["status"] == "failed"
+    assert not [p.name for p in out.rglob("*.tmp")]
+    return summary, ds
+
+
+def test_nan_in_a_cell_energy_is_located(tmp_path, monkeypatch, modal):
+    def corrupt(st):
+        st.gas.U[1, 57, 0] = np.nan  # joint J2, cell 57, subcell A (inner tube)
+
+    inject_in_push(monkeypatch, 300, corrupt)
+    with pytest.raises(SimulationError) as err:
+        run_case(load_case("titan4-flight", SHORT), tmp_path, modal=modal, clearance=False)
+    msg = str(err.value)
+    # step 300 starts at t = 299 dt = 0.598 ms
+    assert "J2" in msg and "cell 57" in msg and "internal energy" in msg and "0.000598" in msg, msg
+    summary, ds = assert_failed_outputs(tmp_path, msg, 600e-6)
+    assert "rivet_failure_time" not in ds  # the push state stays inside run_push: not invented
+    assert all(s["release_time_s"] is None for s in summary["sectors"]) and summary["released"] is None
+    assert summary["t_reached_s"] > 0  # the samples before the fault are kept
+
+
+def test_nan_in_a_bellows_is_located_at_its_joint(tmp_path, monkeypatch, modal):
+    # the bellows subcell (C) is read by the joint-force kernel before the gas kernel checks it, so
+    # the fault is named as the joint force at the joint and side (not the cell): located, less finely
+    def corrupt(st):
+        st.gas.U[1, 57, 2] = np.nan
+
+    inject_in_push(monkeypatch, 300, corrupt)
+    with pytest.raises(SimulationError) as err:
+        run_case(load_case("titan4-flight", SHORT), tmp_path, modal=modal, clearance=False)
+    msg = str(err.value)
+    assert "non-finite joint force" in msg and "joint J2" in msg and "0.000598" in msg, msg
+    assert_failed_outputs(tmp_path, msg, 600e-6)
+
+
+def test_negative_mass_in_a_cell_is_located(tmp_path, monkeypatch, modal):
+    def corrupt(st):
+        st.gas.m[0, 10, 0] = -1e-6
+
+    inject_in_push(monkeypatch, 120, corrupt)
+    with pytest.raises(SimulationError) as err:
+        run_case(load_case("titan4-flight", SHORT), tmp_path, modal=modal, clearance=False)
+    msg = str(err.value)
+    assert "J1" in msg and "cell 10" in msg and "negative mass" in msg and "t = 0.000238 s" in msg, msg
+    assert_failed_outputs(tmp_path, msg, 240e-6)
+
+
+def test_nan_in_the_free_flight_is_located(tmp_path, monkeypatch, modal):
+    real = simulate.modal_step
+    calls = []
+
+    def modal_step(rec, Q, V, f):
+        Q, V = real(rec, Q, V, f)
+        calls.append(1)
+        if len(calls) == 3:  # the third free-flight step
+            Q = Q.copy()
+            Q.reshape(3, -1)[1, 4] = np.nan
+        return Q, V
+
+    monkeypatch.setattr(simulate, "modal_step", modal_step)
+    with pytest.raises(SimulationError) as err:
+        run_case(load_case("titan4-flight", SHORT), tmp_path, modal=modal)
+    msg = str(err.value)
+    assert "non-finite modal coordinate component 4" in msg and "sector S2" in msg and "free flight" in msg, msg
+    summary, ds = assert_failed_outputs(tmp_path, msg, 10e-3)
+    assert "intermediate" not in summary
+    # the push phase finished: its results (rivet failures) are written, the clearance is not a verdict
+    assert "rivet_failure_time" in ds and summary["push_end_s"] == pytest.approx(2e-3)
+    assert summary["clearance"]["verdict"] is None
+    assert int((ds.phase == 1).sum()) == 2  # two free-flight samples before the fault
+
+
+def test_cli_exits_3_with_one_line(tmp_path, monkeypatch, capsys):
+    from plfsep_mb.cli import main
+
+    def corrupt(st):
+        st.gas.U[2, 5, 1] = np.inf
+
+    inject_in_push(monkeypatch, 50, corrupt)
+    out = tmp_path / "run"
+    monkeypatch.setattr(sys, "argv", ["plfsep", "run", "titan4-flight", "--out", str(out), "--no-replay",
+                                      *(a for s in SHORT for a in ("--set", s))])
+    with pytest.raises(SystemExit) as ex:
+        main()
+    assert ex.value.code == 3
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and err.startswith("error: numerical fault: ") and "t = 9.8e-05 s" in err, err
+    assert "J3" in err and "cell 5" in err and str(out) in err and "Traceback" not in err
+    assert json.loads((out / "summary.json").read_text())["status"] == "failed"
+    assert not (out / "plots").exists() and not (out / "replay.html").exists()
