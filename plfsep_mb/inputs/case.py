@@ -29,6 +29,13 @@ class CaseError(Exception):
     """A case that cannot be used: message names file, key, expected and given."""
 
 
+#: largest magnitude of any quantity in SI (the largest in the built-in cases: 7.2e10 Pa)
+MAX_MAGNITUDE = 1e15
+#: largest counts a case may imply (steps, samples, frames, rivets): each is far above the
+#: built-in cases (4.5e3 push steps at 2 us, 1.4e3 rivets, 30 frames) and keeps one run within memory
+MAX_STEPS, MAX_SAMPLES, MAX_ITEMS = 50_000_000, 2_000_000, 200_000
+
+
 # ----------------------------------------------------------------------------------------------
 # Quantity fields: strings with units in, SI floats out.
 
@@ -44,6 +51,8 @@ def _quantity(dimension: str, gt: float | None = None, ge: float | None = None,
             raise ValueError(f"expected {exc}") from None
         if not math.isfinite(x):
             raise ValueError(f"expected a finite {dimension}")
+        if abs(x) > MAX_MAGNITUDE:  # beyond any hardware; the meshes and loops built from it would not end
+            raise ValueError(f"expected a {dimension.replace('_', ' ')} of magnitude <= {MAX_MAGNITUDE:g} (SI)")
         for bound, ok, word in ((gt, lambda a, b: a > b, ">"), (ge, lambda a, b: a >= b, ">="),
                                 (lt, lambda a, b: a < b, "<"), (le, lambda a, b: a <= b, "<=")):
             if bound is not None and not ok(x, bound):
@@ -138,6 +147,15 @@ class Fairing(_Section):
         if not self.cap_radius * math.cos(self.cone2_half_angle) < self.cone_break_radius:
             raise ValueError("cap_radius too large: the cap must be tangent to the forward cone below the "
                              "cone break (cap_radius*cos(cone2_half_angle) < cone_break_radius)")
+        from plfsep_mb.physics.geometry import make_profile  # the one profile rule (lazy: no import cycle)
+
+        try:
+            profile = make_profile(self.length, self.diameter, self.cone1_half_angle, self.cone_break_radius,
+                                   self.cone2_half_angle, self.cap_radius)
+        except ValueError as exc:
+            raise ValueError(f"expected a fairing that closes: {exc}") from None
+        if profile.height / self.frame_spacing > MAX_ITEMS:
+            raise ValueError(f"expected at most {MAX_ITEMS} ring frames (length / frame_spacing)")
         return self
 
 
@@ -319,6 +337,45 @@ class Structure(_Section):
     cutoff: Frequency
     damping_ratio: float = Field(ge=0.0, lt=1.0)
 
+    @model_validator(mode="after")
+    def _external_readable(self):
+        if isinstance(self.model, str) and self.model != "builtin":
+            check_external_model(Path(self.model))
+        return self
+
+
+def check_external_model(path: Path) -> None:
+    """An external model (physics/structure/external.py) must be an .npz that reads whole with plain
+    arrays (numpy refuses object arrays without pickle), or a directory holding K.mtx, M.mtx and one:
+    found here, before a run starts, not mid-build. ValueError names what is wrong."""
+    import zipfile
+
+    import numpy as np
+
+    npz = path / "model.npz" if path.is_dir() else path
+    if path.is_dir():
+        missing = [n for n in ("K.mtx", "M.mtx", "model.npz") if not (path / n).is_file()]
+        if missing:
+            raise ValueError(f"expected \"builtin\" or an external model directory with K.mtx, M.mtx, model.npz; "
+                             f"{path} lacks {', '.join(missing)}")
+    elif not path.is_file():
+        raise ValueError(f"expected \"builtin\" or an existing external model (.npz file or directory); no file {path}")
+    try:
+        with zipfile.ZipFile(npz) as zf:
+            bad = zf.testzip()  # reads every member and checks its CRC: a truncated file fails here
+            if bad is not None:
+                raise ValueError(f"member {bad} is corrupt")
+            for name in zf.namelist():
+                with zf.open(name) as fh:
+                    version = np.lib.format.read_magic(fh)
+                    read = np.lib.format.read_array_header_1_0 if version == (1, 0) else \
+                        np.lib.format.read_array_header_2_0
+                    _, _, dtype = read(fh)
+                if dtype.hasobject:
+                    raise ValueError(f"array {name.removesuffix('.npy')} holds Python objects (dtype {dtype})")
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
+        raise ValueError(f"expected an external model .npz of plain numeric arrays; {npz} is not one ({exc})") from None
+
 
 class Environment(_Section):
     kind: Literal["ground", "flight"]
@@ -385,6 +442,22 @@ class Case(_Section):
     def _consistent(self):
         if self.vehicle.payload_envelope_diameter >= self.fairing.diameter:
             raise ValueError("vehicle.payload_envelope_diameter must be smaller than fairing.diameter")
+        height = self.fairing.length
+        if max(self.outputs.stations) > height:
+            raise ValueError(f"expected outputs.stations at heights within the fairing (<= {height:g} m), "
+                             f"not up to {max(self.outputs.stations):g} m")
+        j, sv = self.joint, self.solver
+        counts = (("joint.rivets.pitch", height / j.rivets.pitch, MAX_ITEMS, "rivets per joint"),
+                  ("joint.inner_vent_pitch", height / j.inner_vent_pitch, MAX_ITEMS, "inner vents per joint"),
+                  ("joint.outer_vent_pitch", height / j.outer_vent_pitch, MAX_ITEMS, "outer vents per joint"),
+                  ("solver.dt", sv.push_t_max / sv.dt, MAX_STEPS, "push-phase steps (push_t_max / dt)"),
+                  ("solver.free_flight_dt", sv.t_end / sv.free_flight_dt, MAX_STEPS,
+                   "free-flight steps (t_end / free_flight_dt)"),
+                  ("solver.output_interval", sv.push_t_max / sv.output_interval, MAX_SAMPLES,
+                   "push-phase samples (push_t_max / output_interval)"))
+        for key, n, limit, what in counts:
+            if n > limit:
+                raise ValueError(f"expected at most {limit:g} {what}; {key} gives {n:.3g}")
         return self
 
 
@@ -440,6 +513,9 @@ def _read_toml(path: Path) -> dict:
             return tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise CaseError(f"{path}: expected valid TOML; given malformed TOML ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise CaseError(f"{path}: expected a UTF-8 TOML file; given a byte {exc.object[exc.start:exc.start + 1]!r} "
+                        f"at offset {exc.start} that is not UTF-8") from None
     except OSError as exc:
         raise CaseError(f"{path}: expected a readable case file; given {exc.strerror}") from None
 
