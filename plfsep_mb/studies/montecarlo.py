@@ -226,12 +226,26 @@ def run_file(out: Path, index: int) -> Path:
 
 
 def read_runs(out: Path, schema=None):
-    """All rows in DIR/runs as one pyarrow Table sorted by index (empty table if none)."""
+    """All rows in DIR/runs as one pyarrow Table sorted by index (empty table if none). A row file
+    that does not read back as the one row of its run (truncated by a crash of the machine, or
+    overwritten) is moved aside as `<name>.corrupt` with a note on stderr, so that its run is pending
+    again and is redone."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     files = sorted((Path(out) / "runs").glob("run-*.parquet"))
-    tables = [pq.read_table(f) for f in files]
+    tables = []
+    for f in files:
+        try:
+            t = pq.read_table(f)
+            if t.num_rows != 1 or t["index"].to_pylist() != [int(f.stem.split("-")[1])]:
+                raise ValueError(f"expected the one row of run {f.stem}; given {t.num_rows} row(s)")
+        except (OSError, ValueError, KeyError, pa.ArrowException) as exc:
+            os.replace(f, f.with_name(f.name + ".corrupt"))
+            print(f"warning: {f}: unreadable row file ({type(exc).__name__}: {exc}); moved aside as "
+                  f"{f.name}.corrupt, the run will be redone", file=sys.stderr)
+            continue
+        tables.append(t)
     if not tables:
         return schema.empty_table() if schema is not None else pa.table({"index": pa.array([], pa.int64())})
     if schema is not None:
