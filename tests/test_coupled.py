@@ -35,7 +35,8 @@ def test_internal_joint_forces_conserve_linear_momentum(modal):
     P = cm.masses[:, None] * v_w
     scale = np.abs(P).sum()
     assert scale > 1e3  # the sectors really move (kg m/s)
-    assert np.abs(P.sum(axis=0)).max() < 1e-10 * scale
+    # achieved 4.4e-16 of the scale (round-off): ~10x that
+    assert np.abs(P.sum(axis=0)).max() < 4e-15 * scale
     speeds = np.linalg.norm(v_w, axis=1)
     assert speeds.max() - speeds.min() > 1e-3 * speeds.max()
 
@@ -46,21 +47,24 @@ def test_energy_closure_without_rivets_and_heat_loss(modal):
     cm, st, data, _ = push(["joint.rivets.enabled=false", "gas.wall_heat_transfer=0 W/(m^2*K)"], modal=modal)
     e = energies(cm, data, st)
     assert e["kinetic"] > 0.05 * e["gas_initial"]
-    assert abs(e["closure_error"]) < 5e-3 * e["gas_initial"]
-    # the rails receive the gas p dV work less the ambient share (same opening history on both sides)
-    assert e["bellows_work"] + e["ambient_work"] == pytest.approx(e["gas_work"], rel=5e-3)
+    # achieved 1.38e-5 of the gas energy (the bound was 0.5 %, ~360x that)
+    assert abs(e["closure_error"]) < 1e-4 * e["gas_initial"]
+    # the rails receive the gas p dV work less the ambient share (same opening history on both sides);
+    # achieved 4.4e-4 relative (the opening seen by the gas lags the rails by one step)
+    assert e["bellows_work"] + e["ambient_work"] == pytest.approx(e["gas_work"], rel=3e-3)
 
 
 def test_nominal_case_is_symmetric(modal):
     cm, st, _, _ = push(["solver.push_t_max=4 ms"], modal=modal)
     v_w, _ = sector_world_velocities(st.q, st.v)
     speeds = np.linalg.norm(v_w, axis=1)
-    assert speeds.max() / speeds.min() - 1 < 1e-3
+    # achieved 3.5e-13 and 1.1e-11 deg (round-off of a symmetric set-up): ~10x those
+    assert speeds.max() / speeds.min() - 1 < 3e-12
     for k, name in enumerate(("S1", "S2", "S3")):
         e_r = sector_axes(name)[0]
         horizontal = v_w[k, :2]
         angle = math.degrees(math.atan2(e_r[0] * horizontal[1] - e_r[1] * horizontal[0], e_r[:2] @ horizontal))
-        assert abs(angle) < 0.1
+        assert abs(angle) < 1e-10
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +77,8 @@ def test_rigid_limit_velocity_is_impulse_over_mass(rigid_push):
     cm, st, _, _ = rigid_push
     v_w, _ = sector_world_velocities(st.q, st.v)
     expected = st.impulse / cm.masses[:, None] + cm.gravity[None, :] * st.t
-    assert np.all(np.linalg.norm(v_w - expected, axis=1) < 1e-3 * np.linalg.norm(expected, axis=1))
+    # achieved 7.0e-15 relative (round-off): ~10x that
+    assert np.all(np.linalg.norm(v_w - expected, axis=1) < 7e-14 * np.linalg.norm(expected, axis=1))
 
 
 @pytest.mark.slow
@@ -110,7 +115,8 @@ def test_rigid_limit_angular_momentum_is_angular_impulse(rigid_push):
     L = np.einsum("kij,kj->ki", cm.inertia_world, w_w)
     pitch_axis = np.array([sector_axes(n)[1] for n in ("S1", "S2", "S3")])
     assert np.all(np.abs(np.einsum("ki,ki->k", st.angular_impulse, pitch_axis)) > 100.0)  # N m s
-    assert np.all(np.linalg.norm(L - st.angular_impulse, axis=1) < 2e-3 * np.linalg.norm(st.angular_impulse, axis=1))
+    # achieved 6.3e-15 relative (round-off): ~10x that
+    assert np.all(np.linalg.norm(L - st.angular_impulse, axis=1) < 6e-14 * np.linalg.norm(st.angular_impulse, axis=1))
 
 
 def test_locking_unreleased_sectors_conserves_momentum():
