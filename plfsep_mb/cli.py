@@ -199,8 +199,9 @@ def cmd_run(case: CaseArg = DEFAULT_CASE,
     except MissingPartError as exc:
         _fail(EXIT_MISSING_PART, str(exc))
     except Interrupted as exc:
-        _fail(128 + exc.signum, f"interrupted by {exc}; {out}/summary.json says what was written "
-                                f"(\"status\": \"interrupted\" with t_reached_s, or \"complete\")")
+        written = (f"{out}/summary.json says what was written (\"status\": \"interrupted\" with t_reached_s, "
+                   f"or \"complete\")") if (out / "summary.json").exists() else "nothing was written"
+        _fail(128 + exc.signum, f"interrupted by {exc}; {written}")
     from plfsep_mb.outputs.report import show_summary
 
     show_summary(out, console=console)

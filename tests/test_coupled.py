@@ -90,8 +90,9 @@ def test_time_step_convergence(modal):
 
     v1, p1 = mean_rates(2.0)
     v2, p2 = mean_rates(1.0)
-    assert abs(v2 / v1 - 1) < 5e-3
-    assert abs(p2 / p1 - 1) < 1e-2
+    # achieved 3.3e-4 (velocity) and 4.1e-4 (pitch rate) between 2 us and 1 us: ~10x those
+    assert abs(v2 / v1 - 1) < 3e-3
+    assert abs(p2 / p1 - 1) < 4e-3
 
 
 @pytest.mark.slow
@@ -102,6 +103,7 @@ def test_gas_cell_convergence(modal):
         return np.linalg.norm(v_w, axis=1).mean()
 
     v100, v200, v400 = velocity(100), velocity(200), velocity(400)
+    # achieved 4.5e-3 (100 -> 200 cells) and 6.4e-3 (200 -> 400): the bound is within 2.2x of them
     assert abs(v200 / v100 - 1) < 1e-2
     assert abs(v400 / v200 - 1) < 1e-2
 

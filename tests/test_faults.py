@@ -125,6 +125,10 @@ def test_cli_exits_3_with_one_line(tmp_path, monkeypatch, capsys):
 
     inject_in_push(monkeypatch, 50, corrupt)
     out = tmp_path / "run"
+    # an earlier complete run in the same directory: none of it may remain beside the failed one
+    (out / "plots").mkdir(parents=True)
+    for name in ("summary.json", "timeseries.nc", "replay.html", "plots/energy_budget.png"):
+        (out / name).write_text('{"status": "complete"}')
     monkeypatch.setattr(sys, "argv", ["plfsep", "run", "titan4-flight", "--out", str(out), "--no-replay",
                                       *(a for s in SHORT for a in ("--set", s))])
     with pytest.raises(SystemExit) as ex:
@@ -134,4 +138,4 @@ def test_cli_exits_3_with_one_line(tmp_path, monkeypatch, capsys):
     assert err.count("\n") == 0 and err.startswith("error: numerical fault: ") and "t = 9.8e-05 s" in err, err
     assert "J3" in err and "cell 5" in err and str(out) in err and "Traceback" not in err
     assert json.loads((out / "summary.json").read_text())["status"] == "failed"
-    assert not (out / "plots").exists() and not (out / "replay.html").exists()
+    assert not list((out / "plots").glob("*.png")) and not (out / "replay.html").exists()

@@ -12,10 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
+from plfsep_mb.outputs import results
 from plfsep_mb.outputs.results import atomic_path
 from plfsep_mb.outputs.replay import SECTOR_COLORS, RunDataError, load_run, push_end_time
 
-PLOTS_DIR = "plots"
+PLOTS_DIR = results.PLOTS_DIR
 #: energy terms drawn as lines, not stacked: the source (charge) and the residual (closure error)
 _ENERGY_NOT_STACKED = ("charge", "closure_error")
 

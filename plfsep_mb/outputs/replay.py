@@ -30,7 +30,7 @@ import numpy as np
 
 from plfsep_mb.outputs import results
 
-REPLAY_FILE = "replay.html"
+REPLAY_FILE = results.REPLAY_FILE
 MAX_HTML_BYTES = 20 * 1024 * 1024
 #: sector colours, shared with plots.py so a sector looks the same everywhere
 SECTOR_COLORS = {"S1": 0xD62728, "S2": 0x1F77B4, "S3": 0x2CA02C}
@@ -580,14 +580,17 @@ def _overlay(summary, sectors, run_t, fps, t_push, divisor, speed, amp, snap_t, 
                  f'<span class="sw" style="background:#{BOOSTER_COLOR:06x}"></span>booster')
     clr = summary.get("clearance", {})
     verdict = ""
-    if clr:
+    if clr and clr.get("min_m") is None:  # not computed (e.g. a run that stopped): no verdict, never "clear"
+        verdict = "no clearance verdict"
+    elif clr:
         v = clr.get("verdict") or ("recontact" if clr.get("recontact") else "clear")
         word = {"recontact": "RECONTACT", "clear": "clear (no recontact)",
                 "undetermined": f"UNDETERMINED ({clr.get('verdict_reason') or 'certificate incomplete'})"}[v]
         verdict = (f"min clearance {clr.get('min_m', float('nan')) * 1e3:.1f} mm ({clr.get('sector', '?')} / "
                    f"{clr.get('body', '?')}, t = {clr.get('time_s', float('nan')):.3f} s), required "
                    f"{required * 1e3:.1f} mm: {word}")
-    head = html.escape(f"plfsep replay — {summary.get('case', '')} ({summary.get('strands', '?')} strands)")
+    head = html.escape(f"plfsep replay — {summary.get('case', '')} ({summary.get('strands', '?')} strands)"
+                       + (f" — {results.status_line(summary)}" if results.status_line(summary) else ""))
     overlay_html = (
         '<div id="plfsep-overlay">'
         f'<div>{head}</div>'

@@ -9,7 +9,7 @@ from rich.console import Console
 from rich.table import Table
 
 from plfsep_mb.outputs.replay import RunDataError
-from plfsep_mb.outputs.results import SUMMARY_FILE
+from plfsep_mb.outputs.results import SUMMARY_FILE, status_line
 
 
 def read_summary(run_dir) -> dict:
@@ -106,7 +106,11 @@ def summary_tables(summary: dict) -> list[Table]:
 def show_summary(run_dir, console: Console | None = None) -> None:
     """Print a run directory's summary.json as rich tables."""
     console = console or Console(width=120)
-    for table in summary_tables(read_summary(run_dir)):
+    summary = read_summary(run_dir)
+    line = status_line(summary)
+    if line:
+        console.print(f"[bold red]{line}[/bold red]", highlight=False)
+    for table in summary_tables(summary):
         console.print(table)
 
 

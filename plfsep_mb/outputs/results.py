@@ -62,6 +62,8 @@ import xarray as xr
 
 SUMMARY_FILE = "summary.json"
 TIMESERIES_FILE = "timeseries.nc"
+REPLAY_FILE = "replay.html"   # plfsep_mb.outputs.replay
+PLOTS_DIR = "plots"           # plfsep_mb.outputs.plots
 
 
 @dataclass
@@ -155,6 +157,16 @@ def write_timeseries(ds: xr.Dataset, out_dir: Path) -> Path:
     return path
 
 
+def clear_run_dir(out_dir: Path) -> None:
+    """Remove the outputs of an earlier run from `out_dir` (summary.json, timeseries.nc, replay.html,
+    plots/*.png), so that a run that stops early cannot leave an earlier run's results beside its own."""
+    out_dir = Path(out_dir)
+    for name in (SUMMARY_FILE, TIMESERIES_FILE, REPLAY_FILE):
+        (out_dir / name).unlink(missing_ok=True)
+    for png in (out_dir / PLOTS_DIR).glob("*.png"):
+        png.unlink()
+
+
 def save(result: Result, out_dir: Path) -> None:
     """Save a Result as summary.json + timeseries.nc (SIGINT/SIGTERM are held until both are written;
     the summary goes last, so a summary on disk always has its time series)."""
@@ -210,6 +222,23 @@ SECTOR_KEYS = ("name", "cg_velocity_m_s", "radial_velocity_m_s", "pitch_rate_deg
 ENERGY_KEYS = ("charge", "gas_initial", "rivet_work", "kinetic", "strain", "vented", "heat_loss", "closure_error")
 CLEARANCE_KEYS = ("min_m", "time_s", "sector", "body", "required_m", "recontact", "verdict")
 SOLVER_KEYS = ("dt_s", "steps", "wall_s")
+
+
+def status_line(summary: dict) -> str | None:
+    """None for a complete run; else one line saying what the summary is (interrupted or failed,
+    the time reached, the error), for every view of a run (show, replay, report)."""
+    status = summary.get("status", "complete")  # summaries from before issue 17 are complete runs
+    if status == "complete":
+        return None
+    t = summary.get("t_reached_s")
+    line = f"NOT A RESULT: run {status.upper()}" + (f" at t = {t:.6f} s" if isinstance(t, (int, float)) else "")
+    if summary.get("intermediate"):
+        line += " (intermediate summary written at the end of the push phase)"
+    if summary.get("signal"):
+        line += f" by {summary['signal']}"
+    if summary.get("error"):
+        line += f": {summary['error']}"
+    return line
 
 
 def validate_summary(summary: dict) -> list[str]:

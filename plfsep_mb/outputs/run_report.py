@@ -20,7 +20,7 @@ from pathlib import Path
 
 from plfsep_mb.outputs.replay import REPLAY_FILE, RunDataError
 from plfsep_mb.outputs.report import read_summary, summary_tables
-from plfsep_mb.outputs.results import TIMESERIES_FILE, write_text_atomic
+from plfsep_mb.outputs.results import TIMESERIES_FILE, status_line, write_text_atomic
 
 _CSS = """
 body{font-family:system-ui,-apple-system,"Segoe UI",sans-serif;margin:2em auto;max-width:1100px;color:#222;padding:0 1em}
@@ -196,7 +196,7 @@ def build_report(run_dir, out, compare_dir=None) -> Path:
         ["case", str(summary.get("case", "?"))],
         ["description", str(case_json.get("description", ""))],
         ["strands", str(summary.get("strands", "?"))],
-        ["run status", str(summary.get("status", "complete"))],
+        ["run status", status_line(summary) or "complete"],
         ["run directory", str(run_dir.resolve())],
         ["run written", mtime],
         ["push-phase step / steps / wall", f"{solver.get('dt_s', float('nan')) * 1e6:g} µs / {solver.get('steps', '?')} / "

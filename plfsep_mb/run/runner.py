@@ -209,6 +209,8 @@ def run_case(case, out_dir: Path | None, progress=None, elastic: bool = True, fr
     partial results, "status": "failed") or results.Interrupted (after writing them with "status":
     "interrupted"; or after the complete results, when the signal came once the time loop was done).
     """
+    if out_dir is not None:
+        results.clear_run_dir(out_dir)
     stop = _StopSignals()
     with stop.installed():
         result = _run(case, out_dir, progress, elastic, free_flight, clearance, modal, sector_mass_scale,
