@@ -365,7 +365,7 @@ def main() -> None:
         app(standalone_mode=True)
     except (CaseError, UsageError) as exc:
         print(f"error: {exc}", file=sys.stderr)
-        sys.exit(2)
+        sys.exit(EXIT_BAD_INPUT)
 
 
 if __name__ == "__main__":  # pragma: no cover

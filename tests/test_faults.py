@@ -139,3 +139,24 @@ def test_cli_exits_3_with_one_line(tmp_path, monkeypatch, capsys):
     assert "J3" in err and "cell 5" in err and str(out) in err and "Traceback" not in err
     assert json.loads((out / "summary.json").read_text())["status"] == "failed"
     assert not list((out / "plots").glob("*.png")) and not (out / "replay.html").exists()
+
+
+@pytest.mark.parametrize("module, words", [("plfsep_mb.outputs.replay", ["replay.html", "--no-replay"]),
+                                           ("plfsep_mb.clearance.run_check", ["clearance"])])
+def test_a_missing_part_is_an_error_naming_it(tmp_path, monkeypatch, capsys, module, words):
+    # no silent degradation: a part that does not import stops `plfsep run` (exit 4) before it runs,
+    # instead of a quiet "clearance": null or a missing replay
+    from plfsep_mb.cli import main
+
+    monkeypatch.setitem(sys.modules, module, None)  # `import module` now raises ImportError
+    out = tmp_path / "run"
+    monkeypatch.setattr(sys, "argv", ["plfsep", "run", "titan4-flight", "--out", str(out),
+                                      *(a for s in SHORT for a in ("--set", s))])
+    with pytest.raises(SystemExit) as ex:
+        main()
+    assert ex.value.code == 4
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and err.startswith("error: ") and module in err, err
+    for w in words:
+        assert w in err, err
+    assert not (out / "summary.json").exists()

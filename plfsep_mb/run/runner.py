@@ -221,20 +221,20 @@ def run_case(case, out_dir: Path | None, progress=None, elastic: bool = True, fr
 
 def _run(case, out_dir, progress, elastic, free_flight, clearance, modal, sector_mass_scale, sector_cg_offset,
          stop: _StopSignals) -> results.Result:
+    ClearanceCheck = None
+    if free_flight and clearance:  # before the build: a missing part must not cost one
+        try:
+            from plfsep_mb.clearance.run_check import ClearanceCheck
+        except ImportError as exc:  # never a quiet "clearance": null
+            raise MissingPartError(f"clearance: expected module {exc.name or '?'} to import; given "
+                                   f"{type(exc).__name__}: {exc} (repair the installation)") from None
     t_start = time.perf_counter()
     cm = build_coupled(case, elastic=elastic, modal=modal, sector_mass_scale=sector_mass_scale,
                        sector_cg_offset=sector_cg_offset)
     rec = Recorder()
     cb = (lambda t, tend: progress("push", t, tend)) if progress else None
     # the clearance check observes every integrator state of the run (plfsep_mb.clearance.run_check)
-    checker = None
-    if free_flight and clearance:
-        try:
-            from plfsep_mb.clearance.run_check import ClearanceCheck
-        except ImportError as exc:  # never a quiet "clearance": null
-            raise MissingPartError(f"clearance: expected module {exc.name or '?'} to import; given "
-                                   f"{type(exc).__name__}: {exc} (repair the installation)") from None
-        checker = ClearanceCheck(cm, case)
+    checker = ClearanceCheck(cm, case) if ClearanceCheck is not None else None
 
     def on_push_step(t, q, Q, V):
         stop.check()
