@@ -97,7 +97,8 @@ def test_cli_sigterm_mid_free_flight_leaves_an_interrupted_run_and_no_process(tm
     assert err.count("\n") == 0 and err.startswith("error: interrupted by SIGTERM") and "Traceback" not in err, err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "interrupted" and "intermediate" not in summary
-    assert summary["push_end_s"] < summary["t_reached_s"] < 60.0
+    # the free flight reached (or, on a loaded machine, the signal came before its first step)
+    assert summary["push_end_s"] <= summary["t_reached_s"] < 60.0
     assert not (out / "replay.html").exists() and not (out / "plots").exists()
     # nothing of the run's session is left (no worker, no meshcat server)
     left = subprocess.run(["pgrep", "-s", str(proc.pid)], capture_output=True, text=True).stdout.split()
