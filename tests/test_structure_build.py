@@ -186,6 +186,6 @@ def test_sector_placement_matches_geometry_for_all_sectors(tmp_path, monkeypatch
 
 def test_missing_external_model_is_a_case_error():
     from plfsep_mb.inputs.case import CaseError
-    case = load_case("titan4-flight", overrides=("structure.model=/nonexistent/sector.npz",))
-    with pytest.raises(CaseError, match="structure.model"):
-        modal_model_and_hit(case)
+    # found by the case loader, before any build (issue 17: never a run that starts)
+    with pytest.raises(CaseError, match=r"key 'structure'.*no file /nonexistent/sector.npz"):
+        load_case("titan4-flight", overrides=("structure.model=/nonexistent/sector.npz",))
