@@ -12,9 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
+from plfsep_mb.outputs import results
+from plfsep_mb.outputs.results import atomic_path
 from plfsep_mb.outputs.replay import SECTOR_COLORS, RunDataError, load_run, push_end_time
 
-PLOTS_DIR = "plots"
+PLOTS_DIR = results.PLOTS_DIR
 #: energy terms drawn as lines, not stacked: the source (charge) and the residual (closure error)
 _ENERGY_NOT_STACKED = ("charge", "closure_error")
 
@@ -255,8 +257,9 @@ def make_plots(run_dir, only: tuple[str, ...] | None = None) -> list[Path]:
         except KeyError:  # a variable the figure needs beyond its declared ones is missing
             continue
         path = out_dir / f"{name}.png"
-        # metadata off: identical data must give identical files
-        fig.savefig(path, dpi=110, bbox_inches="tight", metadata={"Software": None})
+        # metadata off: identical data must give identical files; temporary name + rename (DESIGN 4)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight", metadata={"Software": None})
         plt.close(fig)
         written.append(path)
     return written
