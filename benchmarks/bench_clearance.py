@@ -8,7 +8,9 @@ Measures (wall time, this machine):
      Target (issue 6): ≤ 5 s.
 
   3. --replay FILE...: the check alone on the states of a run recorded by
-     benchmarks/record_clearance_inputs.py (every integrator state the runner handed it).
+     benchmarks/record_clearance_inputs.py (every integrator state the runner handed it): wall and
+     CPU time, sample evaluations and the model's work counters (u = Φ Q evaluations of one sector,
+     sector–body kernels, BVH refits, sector–sector pairs: load-independent), against the recording.
 
 Run:  python benchmarks/bench_clearance.py [--n-theta 24 --n-s 60]
       python benchmarks/bench_clearance.py --replay /tmp/plfsep_clearance_inputs/titan4-flight.pkl
@@ -126,11 +128,14 @@ def replay(paths):
             blob = pickle.load(f)
         check = object.__new__(ClearanceCheck)
         check.__dict__.update(blob["check"])
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         s, _ = check.finish(blob["groups"], blob["t_run"])
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         r = check.result
-        print(f"{path}: check {wall:.2f} s ({s['evaluations']} evaluations), {s['verdict']}"
+        before = blob.get("summary", {})
+        print(f"{path}: check {wall:.2f} s wall, {cpu:.2f} s CPU ({s['evaluations']} evaluations; work "
+              f"{check.model.counters}; recorded run: {before.get('evaluations')} evaluations, "
+              f"{blob.get('wall_s', float('nan')):.2f} s), {s['verdict']}"
               f"{' (' + s['verdict_reason'] + ')' if s['verdict_reason'] else ''}: min {s['min_m'] * 1e3:.1f} mm "
               f"{s['sector']}-{s['body']} at {s['time_s']:.4f} s; end {r.end_time:.3f} s ({r.end_reason})")
         for k, name in enumerate(check.model.pair_names):

@@ -55,6 +55,8 @@ from plfsep_mb.clearance.distances import ClearanceModel, PairDistances, distanc
 #: pair states of the state machine (CertifiedClearance.pair_state)
 ATTACHED, OPEN, WATCHED, RECONTACT, RETIRED = "attached", "open", "watched", "recontact", "retired"
 VERDICTS = ("clear", "recontact", "undetermined")
+#: minima within this of each other (m) are a tie for the reported worst pair (the kernel tolerance)
+TIE_TOL = 1e-6
 
 
 @dataclass
@@ -160,7 +162,10 @@ class CertifiedClearance:
             m = np.where(t == t.min(), np.nan_to_num(self.pair_min, nan=np.inf), np.inf)
             return int(np.argmin(m)) if np.isfinite(m).any() else int(np.argmin(t))
         if np.isfinite(self.pair_min).any():
-            return int(np.nanargmin(self.pair_min))
+            # pairs whose minima agree to the kernel tolerance (symmetric pairs, TIE_TOL) are reported
+            # by the first of them, so a symmetric case names S1 whatever the round-off
+            m = np.nan_to_num(self.pair_min, nan=np.inf)
+            return int(np.flatnonzero(m <= m.min() + TIE_TOL)[0])
         return int(np.argmin(self._opened_min()[0]))
 
     def _opened_min(self):
@@ -222,6 +227,7 @@ class _Certifier:
         self.allow = allowance
         self.samples: dict[float, PairDistances] = {}
         self.first: dict[float, np.ndarray] = {}   # d as first evaluated (before any exact replacement)
+        self.evaluated: dict[float, np.ndarray] = {}  # per sample: pairs computed (not a tent fill)
         self.states: dict = {}
         self.opened = np.full(n, np.nan)
         self.watch = np.full(n, np.nan)
@@ -241,11 +247,22 @@ class _Certifier:
         return distances_detailed(self.model, st.sector_R, st.sector_p, st.vehicle_p, st.vertex_displacement,
                                   modal_amplitudes=st.modal_amplitudes, vehicle_R=st.vehicle_R, **kw)
 
-    def evaluate(self, t: float) -> PairDistances:
+    def evaluate(self, t: float, need=None, tent=None) -> PairDistances:
+        """The sample at t: every pair, or (bisection midpoints) only the pairs `need` (bool (npairs,)),
+        the others filled with `tent`, the Lipschitz lower bound from the parent interval's ends
+        (module docstring, 'Lazy midpoints'), flagged not exact and not evaluated."""
         if t not in self.samples:
             st = self.state_at(t)
             self.states[t] = st
-            self.samples[t] = self._distances(st, elastic=self.elastic)
+            if need is None or need.all():
+                self.samples[t] = self._distances(st, elastic=self.elastic)
+                self.evaluated[t] = np.ones(len(self.model.pairs), dtype=bool)
+            else:
+                r = self._distances(st, elastic=self.elastic, only=np.flatnonzero(need))
+                got = ~np.isnan(r.d)          # the requested pairs and their symmetry images
+                r.d[~got], r.exact[~got], r.margin[~got] = tent[~got], False, 0.0
+                self.samples[t] = r
+                self.evaluated[t] = got
             self.first[t] = self.samples[t].d.copy()
         return self.samples[t]
 
@@ -253,8 +270,10 @@ class _Certifier:
         """Replace the sample at t of the pairs ks by exact values (deformed geometry, model tol)."""
         r = self._distances(self.states[t], elastic=self.exact_mode, far_tol=self.model.tol, exact_pairs=True,
                             only=ks)
+        got = ~np.isnan(r.d)                  # ks and their symmetry images, all exact now
         for name, arr in zip(PairDistances._fields, self.samples[t]):
-            arr[ks] = getattr(r, name)[ks]
+            arr[got] = getattr(r, name)[got]
+        self.evaluated[t] |= got
         return self.samples[t]
 
     def pair_speed(self, a: float, b: float) -> np.ndarray:
@@ -287,7 +306,19 @@ class _Certifier:
             # the running peak of the samples as first evaluated (lower bounds); a dip below it is
             # confirmed on an exact value at b, because a lower bound also dips by its own slack
             peak = np.maximum(self.runmax, self.first[a])
-            start = live & np.isnan(self.watch) & open_a & (self.first[b] < peak - self.d_tol)
+            # (a tent fill at b is no sample of the pair: its start waits for the pair's next sample)
+            start = live & np.isnan(self.watch) & open_a & self.evaluated[b] & (self.first[b] < peak - self.d_tol)
+            loose = start & ~sb.exact & (self.sec_j >= 0)
+            if loose.any() and self.exact_mode == "exact" and self.states[b].modal_amplitudes is not None:
+                # two sectors: banded bounds first, from the amplitudes alone, then with u = Φ Q (no BVH
+                # refit); if one is not below the peak by d_tol, neither is the exact value (they are
+                # lower bounds of it), so no start
+                for mode in ("amplitude", "bound"):
+                    ks = np.flatnonzero(start & loose)
+                    if not len(ks):
+                        break
+                    rb = self._distances(self.states[b], elastic=mode, exact_pairs=True, only=ks)
+                    start &= ~(loose & (np.nan_to_num(rb.d, nan=-np.inf) >= peak - self.d_tol))
             if (start & ~sb.exact).any():
                 sb = self.make_exact(b, np.flatnonzero(start & ~sb.exact))
             start &= sb.d < peak - self.d_tol
@@ -296,13 +327,17 @@ class _Certifier:
             # min over [a, b] of max(d_a - V (t - a), d_b - V (b - t)), less the kernel tolerance
             L = np.where(np.abs(sa.d - sb.d) >= V * h, lo_end, 0.5 * (sa.d + sb.d - V * h)) - self.tol
             need_verdict = live & (L < thr) & (sa.d >= thr) & (a < self.rc_t)
-            pm = np.minimum(self.pmin, np.where(watch_a, lo_end, np.inf))
+            # the running min of evaluated samples only (a tent fill is not a sample of the pair)
+            lo_eval = np.minimum(np.where(self.evaluated[a], sa.d, np.inf), np.where(self.evaluated[b], sb.d, np.inf))
+            pm = np.minimum(self.pmin, np.where(watch_a, lo_eval, np.inf))
             tol_min = np.maximum(self.d_tol, self.min_rel_tol * np.where(np.isfinite(pm), np.maximum(pm - self.req, 0), 0))
             need_min = watch_a & (L < pm - tol_min) & ~self.rc
             budget_left = len(self.samples) < self.refine_budget
             if (need_verdict.any() or need_min.any()) and h > self.t_tol and budget_left:
                 m = 0.5 * (a + b)
-                self.evaluate(m)
+                # lazy midpoint: only the pairs that need it; the tent at m bounds the others
+                tent = np.maximum(sa.d, sb.d) - V * (0.5 * h)
+                self.evaluate(m, need_verdict | need_min, tent)
                 stack.append((m, b))
                 stack.append((a, m))
                 continue
@@ -316,7 +351,7 @@ class _Certifier:
         newly = watch_a & np.isnan(self.watch)
         self.watch[newly] = a
         for t_s, d_s, use in ((a, sa.d, newly), (b, sb.d, watch_a)):
-            better = use & (d_s < self.pmin)
+            better = use & self.evaluated[t_s] & (d_s < self.pmin)
             self.pmin[better], self.pmin_t[better] = d_s[better], t_s
         self.plb[watch_a] = np.minimum(self.plb[watch_a], L[watch_a])
         hit = np.isnan(self.retired) & (sb.d < thr)
@@ -374,6 +409,7 @@ class _Certifier:
                 continue
             end = self.retired[k] if np.isfinite(self.retired[k]) else np.inf
             ts = all_t[(all_t >= self.watch[k]) & (all_t <= end)]
+            ts = ts[[bool(self.evaluated[t][k]) for t in ts]]
             if not len(ts):
                 continue
             lo = np.array([self.samples[t].d[k] for t in ts])
@@ -386,8 +422,8 @@ class _Certifier:
                     st = self.states[t]
                     if self.sec_j[k] >= 0 and self.exact_mode == "exact" and st.modal_amplitudes is not None:
                         # two sectors: the banded bound first (no BVH refit of the deformed meshes)
-                        rb = self._distances(st, elastic="bound", exact_pairs=True, only=(k,))
-                        if rb.d[k] >= best - self.d_tol:
+                        if any(self._distances(st, elastic=mode, exact_pairs=True, only=(k,)).d[k] >= best - self.d_tol
+                               for mode in ("amplitude", "bound")):
                             continue
                     self.make_exact(t, [k])
                 if self.samples[t].d[k] < best:

@@ -12,6 +12,14 @@ state, exact or a certified lower bound (DESIGN 2.6).
   of the deformed meshes (vertices replaced + refit, a few ms). coal's mesh–mesh distance is 0 once
   the meshes intersect (it measures no depth). A pin.GeometryModel is not used: its computeDistances
   would run the slow BVH-vs-shape queries for every pair and cannot express the tiered bound.
+* symmetry: when the three sectors are one mesh rotated by 120° about e_z (vertices, faces and mode
+  shapes to round-off) and a state is symmetric to round-off, only sector 0's pairs (S1-payload,
+  S1-booster, S1-S2) are computed, and every other pair gets its representative's value less the
+  state's measured asymmetry δ (`_Symmetry`), a rigorous lower bound because a distance is
+  1-Lipschitz in the positions of the points; states that are not symmetric are evaluated in full.
+* vehicle solids: the exact field (default, `vehicle="exact"`) or coal (`vehicle="coal"`: the sector
+  BVH against circumscribed and inscribed polygonal coal.Convex of each solid, `_CoalVehicle`),
+  selectable; the coal path is slower and brackets the exact value by the polygon sagitta.
 
 Frames: world = vehicle frame at t = 0, e_z from the fairing base to the nose; a sector point x (body
 frame, origin at the c.g.) with elastic displacement u (body frame) is at p + R (x + u).
@@ -25,7 +33,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from plfsep_mb.clearance.bounds import mode_shape_max, modal_displacement
+from plfsep_mb.clearance.bounds import elastic_bound, mode_shape_max, modal_displacement
 from plfsep_mb.clearance.geometry import RevolutionBody, booster_body, mesh_revolution_distance, payload_body
 
 # ----------------------------------------------------------------------------------------------
@@ -53,7 +61,7 @@ class ClearanceModel:
                  faces: Sequence[np.ndarray], bodies: Sequence[RevolutionBody], required_clearance: float,
                  modes: Sequence[np.ndarray] | None = None, refine_factor: float = 3.0,
                  sector_pairs: bool = True, tol: float = 1e-6, far_tol: float = 1e-3, skip_pairs=(),
-                 n_bands: int = 8):
+                 n_bands: int = 8, symmetry: bool = True):
         import coal
 
         if not (len(sector_names) == len(sector_vertices) == len(faces)):
@@ -102,9 +110,17 @@ class ClearanceModel:
         #: meridional bands of the sectors in a pair, for the banded bound (banded_bound)
         self._bands = tuple(_mesh_bands(v, f, n_bands) if i in in_pair else ()
                             for i, (v, f) in enumerate(zip(self.vertices, self.faces)))
+        self._band_phi = tuple(_band_phi(b, m) if b else None for b, m in zip(self._bands, modes)) \
+            if modes is not None else (None,) * ns
         # workspace (Pinocchio's Data): BVHs whose vertices are replaced by the deformed ones
         self._scratch = [None] * ns
+        self._modal_cache = [dict() for _ in range(ns)]
         self._coal = coal
+        #: the 3-fold symmetry of the sectors if the meshes have it (None: every pair is evaluated)
+        self.symmetry = _Symmetry.of(self) if symmetry else None
+        #: work counters (load-independent cost): 'modal' evaluations u = Φ Q of one sector,
+        #: 'body' sector–body kernel calls, 'refit' deformed-BVH refits, 'ss' sector–sector pairs
+        self.counters = {"modal": 0, "body": 0, "refit": 0, "ss": 0}
 
     @property
     def pair_names(self) -> list[str]:
@@ -216,8 +232,10 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
     displacement in each band) — and from the deformed meshes (BVH refit) below it. 'exact': deformed
     geometry wherever a distance is computed (like 'auto': sector–sector pairs above the band still
     get the bounds unless exact_pairs); 'bound': margins only (sector–body: rigid distance less
-    max |u|, sector–sector: the banded bound; explicit vertex_displacement is still used as given
-    for sector–body pairs); 'off': flexibility ignored.
+    max |u|, sector–sector: the banded bound; an explicit vertex_displacement is still used as given
+    for sector–body pairs); 'amplitude': as 'bound' with margins from the modal amplitudes alone, no
+    evaluation of u (max |u| over a vertex set ≤ Σ_k |Q_k| max_set |φ_k|, _ModalBound); 'off':
+    flexibility ignored.
     far_tol (m) overrides model.far_tol, the accuracy of sector–body distances above the band.
     exact_pairs: sector–sector distances below every bound, i.e. from the (deformed) meshes unless
     elastic = 'bound'. only: indices of the pairs to evaluate (the others are NaN, not exact).
@@ -228,9 +246,20 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
     sector_p = np.asarray(sector_p, dtype=float).reshape(ns, 3)
     vehicle_p = np.asarray(vehicle_p, dtype=float).reshape(3)
     Rv = np.eye(3) if vehicle_R is None else np.asarray(vehicle_R, dtype=float)
-    if elastic not in ("auto", "exact", "bound", "off"):
-        raise ValueError(f"elastic must be 'auto', 'exact', 'bound' or 'off', got {elastic!r}")
+    if elastic not in ("auto", "exact", "bound", "amplitude", "off"):
+        raise ValueError(f"elastic must be 'auto', 'exact', 'bound', 'amplitude' or 'off', got {elastic!r}")
+    amplitude = elastic == "amplitude"
+    if amplitude:
+        elastic = "bound"
     todo = range(len(model.pairs)) if only is None else sorted(set(int(k) for k in only))
+    sym = model.symmetry
+    delta = None
+    if sym is not None and vehicle_R is None:
+        delta = sym.asymmetry(sector_R, sector_p, vehicle_p, vertex_displacement,
+                              None if elastic == "off" else modal_amplitudes)
+        if delta is not None:
+            wanted = todo
+            todo = sorted({sym.rep[k] for k in wanted})
     used = {s for k in todo for s in (model.pairs[k].sector, model.pairs[k].other) if s >= 0}
 
     # per sector: the elastic displacement of the vertices (body frame), None if rigid
@@ -247,7 +276,11 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
         if model.modes is None:
             raise ValueError("modal_amplitudes given but the ClearanceModel has no mode shapes")
         for i in used:
-            disp[i] = modal_displacement(model.modes[i], modal_amplitudes[i])
+            if amplitude:
+                # margins from the amplitudes only, without evaluating u = Φ Q (_ModalBound)
+                disp[i] = _ModalBound(model.phi_max[i], model._band_phi[i], np.asarray(modal_amplitudes[i], dtype=float))
+            else:
+                disp[i] = _modal_displacement_cached(model, i, modal_amplitudes[i])
     bounded = elastic == "bound" and vertex_displacement is None
 
     def to_vehicle(i, u):
@@ -274,13 +307,123 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
         if pair.other < 0:
             body = model.bodies[model._body_index[pair.body]]
             lo, hi, w_m, w_b = mesh_revolution_distance(body, Xv[i], model.faces[i], model.tol, far, band)
+            model.counters["body"] += 1
             m = umax[i] if bounded else 0.0
             d[k], margin[k], exact[k] = lo - m, m, m == 0.0 and lo >= hi - model.tol
             ws[k], wb[k] = to_world(w_m), to_world(w_b)
         else:
             d[k], ws[k], wb[k], exact[k], margin[k] = _sector_sector(
                 model, i, pair.other, sector_R, sector_p, disp, math.inf if exact_pairs else band, elastic)
+            model.counters["ss"] += 1
+    if delta is not None:
+        sym.fill(d, ws, wb, exact, margin, delta, [k for k in range(npairs) if sym.rep[k] in todo], model.tol)
     return PairDistances(d, ws, wb, exact, margin)
+
+
+def _rz(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+class _Symmetry:
+    """3-fold symmetry of a model: sector k is sector 0 rotated by G_k = R_z(2πk/3 · sense) (body-frame
+    vertices ε_X and mode shapes ε_Φ,j per mode off by round-off, faces identical), the vehicle solids
+    are of revolution about e_z, and the pairs are the full set (3 per body, the 3 sector–sector pairs).
+
+    At a state, δ_k bounds |x_k - G_k x_0| over corresponding (deformed) points x = p + R (X + u):
+      δ_k = |p_k - G_k p_0| + ‖R_k - G_k R_0 G_kᵀ‖_F (r_max + |u_k|) + ε_X + |u_k - G_k u_0|_max,
+      |u_k - G_k u_0| ≤ Σ_j φmax_j |Q_k,j - Q_0,j| + Σ_j ε_Φ,j |Q_0,j|  (modal),  |u_k| ≤ Σ_j φmax_j |Q_k,j|,
+    and the vehicle reference point off the axis adds 2 |p_veh,⊥| (the solids are then G_k-rotated
+    about a parallel axis). A distance is 1-Lipschitz in each point, so
+      d(S_k, body) ≥ d(S_0, body) - δ_k,   d(S_i, S_j) ≥ d(S_0, S_1) - 2 (δ_1 + δ_2)
+    (the pair (i, j) is the G image of (0, 1) with each end off by at most δ_i + δ_j ≤ δ_1 + δ_2,
+    counting the chain |x_2 - G x_1| ≤ δ_2 + δ_1). Used only where every δ ≤ sym_tol (1e-9 m, a
+    thousandth of the kernel tolerance; the built-in symmetric cases measure ~5e-11 m), so a copy of
+    an exact value stays exact to the model tol."""
+
+    sym_tol = 1e-9
+
+    def __init__(self, G, eps_x, eps_phi, rep, shift, swap):
+        self.G, self.eps_x, self.eps_phi = G, eps_x, eps_phi
+        self.rep, self.shift, self.swap = rep, shift, swap
+        self.phi_max = None
+        self.r_max = None
+
+    @classmethod
+    def of(cls, model) -> "_Symmetry | None":
+        if len(model.sector_names) != 3 or any(len(f) != len(model.faces[0]) or np.any(f != model.faces[0])
+                                               for f in model.faces[1:]):
+            return None
+        ns = 3
+        full = {(p.sector, p.body if p.other < 0 else p.other) for p in model.pairs}
+        want = {(i, b.name) for i in range(ns) for b in model.bodies}
+        ss = {(i, j) for i in range(ns) for j in range(i + 1, ns)}
+        if full != want | ss and full != want:
+            return None
+        X0 = model.vertices[0]
+        for sense in (1.0, -1.0):
+            G = [_rz(sense * 2.0 * math.pi * k / 3.0) for k in range(ns)]
+            eps_x = np.array([float(np.abs(model.vertices[k] - X0 @ G[k].T).max()) for k in range(ns)])
+            if eps_x.max() <= 1e-3 * cls.sym_tol:
+                break
+        else:
+            return None
+        eps_phi = None
+        if model.modes is not None:
+            if any(m.shape != model.modes[0].shape for m in model.modes):
+                return None
+            eps_phi = np.array([np.sqrt(((model.modes[k] - np.einsum("ij,vjm->vim", G[k], model.modes[0])) ** 2)
+                                        .sum(axis=1)).max(axis=0) for k in range(ns)])
+        index = {(p.sector, p.body if p.other < 0 else p.other): k for k, p in enumerate(model.pairs)}
+        rep, shift, swap = [], [], []
+        for p in model.pairs:
+            if p.other < 0:
+                rep.append(index[(0, p.body)]), shift.append(p.sector), swap.append(False)
+            else:
+                # (i, i+1 mod 3) is G_i (0, 1); (0, 2) is G_2 (0, 1) with the ends swapped
+                i, j = p.sector, p.other
+                fwd = (j - i) % 3 == 1
+                rep.append(index[(0, 1)]), shift.append(i if fwd else j), swap.append(not fwd)
+        sym = cls(np.array(G), eps_x, eps_phi, np.array(rep), np.array(shift), np.array(swap))
+        sym.phi_max = model.phi_max
+        sym.r_max = model.r_max
+        sym.ss_rep = index.get((0, 1), -1)
+        return sym
+
+    def asymmetry(self, sector_R, sector_p, vehicle_p, vertex_displacement, modal_amplitudes):
+        """δ (3,) per sector (m, class docstring), or None if any δ exceeds sym_tol."""
+        G = self.G
+        delta = np.zeros(3)
+        off_axis = 2.0 * math.hypot(vehicle_p[0], vehicle_p[1])
+        for k in (1, 2):
+            dp = float(np.linalg.norm(sector_p[k] - G[k] @ sector_p[0]))
+            dR = float(np.linalg.norm(sector_R[k] - G[k] @ sector_R[0] @ G[k].T))
+            if vertex_displacement is not None and (vertex_displacement[0] is not None
+                                                    or vertex_displacement[k] is not None):
+                if vertex_displacement[0] is None or vertex_displacement[k] is None:
+                    return None
+                u0, uk = np.asarray(vertex_displacement[0]), np.asarray(vertex_displacement[k])
+                du = float(np.sqrt(((uk - u0 @ G[k].T) ** 2).sum(1)).max())
+                uk_max = float(np.sqrt((uk * uk).sum(1)).max())
+            elif modal_amplitudes is not None and self.phi_max is not None:
+                Q0, Qk = np.abs(modal_amplitudes[0]), np.asarray(modal_amplitudes[k])
+                du = float(self.phi_max[k] @ np.abs(Qk - modal_amplitudes[0]) + self.eps_phi[k] @ Q0)
+                uk_max = float(self.phi_max[k] @ np.abs(Qk))
+            else:
+                du, uk_max = 0.0, 0.0
+            delta[k] = dp + dR * (self.r_max[k] + uk_max) + self.eps_x[k] + du + off_axis
+        return delta if delta.max() <= self.sym_tol else None
+
+    def fill(self, d, ws, wb, exact, margin, delta, ks, tol) -> None:
+        """Pairs ks from their representatives (already computed), less δ; witnesses rotated by G."""
+        for k in ks:
+            r, s = self.rep[k], self.shift[k]
+            if r == k:
+                continue
+            dk = 2.0 * (delta[1] + delta[2]) if r == self.ss_rep else delta[s]
+            d[k], margin[k], exact[k] = d[r] - dk, margin[r], exact[r] and dk <= 1e-3 * tol
+            a, b = self.G[s] @ ws[r], self.G[s] @ wb[r]
+            ws[k], wb[k] = (b, a) if self.swap[k] else (a, b)
 
 
 def _sector_sector(model, i, j, sector_R, sector_p, disp, band, elastic):
@@ -370,15 +513,52 @@ def _mesh_bands(vertices: np.ndarray, faces: np.ndarray, n_bands: int) -> tuple:
     return tuple(bands)
 
 
+class _ModalBound(NamedTuple):
+    """The elastic state of a sector known only by its modal amplitudes q (elastic='bound'): the
+    displacement of any point of a vertex set is at most Σ_k |q_k| max_(v in set) |φ_k(v)| (triangle
+    inequality; one mode: exactly max |u|). phi_max (nmodes,) over the sector, band_phi (nbands, nmodes)."""
+
+    phi_max: np.ndarray
+    band_phi: np.ndarray
+    q: np.ndarray
+
+
+def _band_phi(bands, modes) -> np.ndarray:
+    """max over each band's vertices of |φ_k(v)| (nbands, nmodes)."""
+    n = np.sqrt((modes * modes).sum(axis=1))
+    return _frozen(np.array([n[b.vertices].max(axis=0) for b in bands]).reshape(len(bands), modes.shape[-1]))
+
+
 def _band_margins(bands, u) -> np.ndarray:
     if u is None:
         return np.zeros(len(bands))
+    if isinstance(u, _ModalBound):
+        return u.band_phi @ np.abs(u.q)
     n = np.sqrt((u * u).sum(1))
     return np.array([float(n[b.vertices].max()) for b in bands])
 
 
 def _umax(u) -> float:
+    if isinstance(u, _ModalBound):
+        return elastic_bound(u.phi_max, u.q)
     return 0.0 if u is None else float(np.sqrt((u * u).sum(1)).max())
+
+
+def _modal_displacement_cached(model: ClearanceModel, i: int, q) -> np.ndarray:
+    """u = Φ_i Q (V, 3) for the amplitudes q of sector i, from a small cache keyed by the bytes of q:
+    the certifier asks again at the same state (exact replacements, polish), and the same array
+    object also lets _deformed_bvh skip the refit. Read-only, so a caller cannot alter the cache."""
+    key = np.asarray(q, dtype=float).tobytes()
+    cache = model._modal_cache[i]
+    u = cache.get(key)
+    if u is None:
+        u = modal_displacement(model.modes[i], q)
+        u.setflags(write=False)
+        model.counters["modal"] += 1
+        if len(cache) >= 16:
+            cache.pop(next(iter(cache)))      # oldest first (dicts keep insertion order)
+        cache[key] = u
+    return u
 
 
 def _deformed_bvh(model: ClearanceModel, i: int, u):
@@ -395,6 +575,7 @@ def _deformed_bvh(model: ClearanceModel, i: int, u):
     bvh.beginReplaceModel()
     bvh.replaceSubModel(vec)
     bvh.endReplaceModel(True, True)  # refit the bounding volumes bottom-up
+    model.counters["refit"] += 1
     model._scratch[i] = (u, bvh)
     return bvh
 
