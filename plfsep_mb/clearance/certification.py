@@ -337,7 +337,8 @@ class _Certifier:
                 m = 0.5 * (a + b)
                 # lazy midpoint: only the pairs that need it; the tent at m bounds the others
                 tent = np.maximum(sa.d, sb.d) - V * (0.5 * h)
-                self.evaluate(m, need_verdict | need_min, tent)
+                # (attached pairs are evaluated too: their opening is read off their samples)
+                self.evaluate(m, need_verdict | need_min | (live & ~open_a), tent)
                 stack.append((m, b))
                 stack.append((a, m))
                 continue
@@ -404,6 +405,9 @@ class _Certifier:
         geometry, one pair at a time, in increasing order of d until the next lower bound is within d_tol
         of the best exact value found (branch and bound over the samples)."""
         all_t = np.array(sorted(self.samples))
+        # the search order from the samples before polishing: symmetric pairs (whose exact values
+        # one replacement sets together) then take the same path and report the same min
+        before = {t: self.samples[t].d.copy() for t in all_t}
         for k in range(len(self.model.pairs)):
             if not np.isfinite(self.watch[k]) or self.rc[k]:
                 continue
@@ -412,7 +416,7 @@ class _Certifier:
             ts = ts[[bool(self.evaluated[t][k]) for t in ts]]
             if not len(ts):
                 continue
-            lo = np.array([self.samples[t].d[k] for t in ts])
+            lo = np.array([before[t][k] for t in ts])
             best, best_t = np.inf, np.nan
             for n in np.argsort(lo):
                 if lo[n] >= best - self.d_tol:

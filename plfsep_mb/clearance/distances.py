@@ -34,7 +34,8 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from plfsep_mb.clearance.bounds import elastic_bound, mode_shape_max, modal_displacement
-from plfsep_mb.clearance.geometry import RevolutionBody, booster_body, mesh_revolution_distance, payload_body
+from plfsep_mb.clearance.geometry import (RevolutionBody, booster_body, mesh_revolution_distance, payload_body,
+                                          revolution_sd)
 
 # ----------------------------------------------------------------------------------------------
 # Model
@@ -115,6 +116,8 @@ class ClearanceModel:
         # workspace (Pinocchio's Data): BVHs whose vertices are replaced by the deformed ones
         self._scratch = [None] * ns
         self._modal_cache = [dict() for _ in range(ns)]
+        #: per sector: the mode split of the partial evaluation (_partial_body_distance), or None
+        self._split = tuple(_mode_split(m) for m in modes) if modes is not None else (None,) * ns
         self._coal = coal
         #: the 3-fold symmetry of the sectors if the meshes have it (None: every pair is evaluated)
         self.symmetry = _Symmetry.of(self) if symmetry else None
@@ -262,8 +265,10 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
             todo = sorted({sym.rep[k] for k in wanted})
     used = {s for k in todo for s in (model.pairs[k].sector, model.pairs[k].other) if s >= 0}
 
-    # per sector: the elastic displacement of the vertices (body frame), None if rigid
+    # per sector: the elastic displacement of the vertices (body frame), None if rigid; or, for a
+    # sector in sector–body pairs only, its amplitudes for the partial evaluation (_partial_body_distance)
     disp: list[np.ndarray | None] = [None] * ns
+    partial: dict[int, np.ndarray] = {}
     if vertex_displacement is not None:
         for i in range(ns):
             if vertex_displacement[i] is not None:
@@ -279,6 +284,9 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
             if amplitude:
                 # margins from the amplitudes only, without evaluating u = Φ Q (_ModalBound)
                 disp[i] = _ModalBound(model.phi_max[i], model._band_phi[i], np.asarray(modal_amplitudes[i], dtype=float))
+            elif elastic != "bound" and model._split[i] is not None and not any(
+                    model.pairs[k].other >= 0 and i in (model.pairs[k].sector, model.pairs[k].other) for k in todo):
+                partial[i] = np.asarray(modal_amplitudes[i], dtype=float)   # sector–body pairs only
             else:
                 disp[i] = _modal_displacement_cached(model, i, modal_amplitudes[i])
     bounded = elastic == "bound" and vertex_displacement is None
@@ -299,14 +307,17 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
     band = model.refine_band
     # sector–body pairs see the deformed vertices, unless only bounded (then the rigid ones less max|u|)
     umax = [_umax(u) for u in disp]
-    Xv = {i: to_vehicle(i, None if bounded else disp[i]) for i in used}
+    Xv = {i: to_vehicle(i, None if bounded else disp[i]) for i in used if i not in partial}
 
     for k in todo:
         pair = model.pairs[k]
         i = pair.sector
         if pair.other < 0:
             body = model.bodies[model._body_index[pair.body]]
-            lo, hi, w_m, w_b = mesh_revolution_distance(body, Xv[i], model.faces[i], model.tol, far, band)
+            if i in partial:
+                lo, hi, w_m, w_b = _partial_body_distance(model, i, body, partial[i], lambda x, i=i: (x @ sector_R[i].T + sector_p[i] - vehicle_p) @ Rv, far)
+            else:
+                lo, hi, w_m, w_b = mesh_revolution_distance(body, Xv[i], model.faces[i], model.tol, far, band)
             model.counters["body"] += 1
             m = umax[i] if bounded else 0.0
             d[k], margin[k], exact[k] = lo - m, m, m == 0.0 and lo >= hi - model.tol
@@ -544,6 +555,67 @@ def _umax(u) -> float:
     return 0.0 if u is None else float(np.sqrt((u * u).sum(1)).max())
 
 
+#: modes evaluated on every vertex by the partial evaluation (_partial_body_distance)
+N_LOW_MODES = 32
+
+
+def _mode_split(modes: np.ndarray | None):
+    """(low mode shapes (V, 3, m0), c_H (V,) = √(Σ_(k ≥ m0) |φ_k(v)|²)) for the partial evaluation, or None."""
+    if modes is None or modes.shape[-1] <= N_LOW_MODES:
+        return None
+    low = _frozen(np.ascontiguousarray(modes[:, :, :N_LOW_MODES]))
+    return low, _frozen(np.sqrt((modes[:, :, N_LOW_MODES:] ** 2).sum(axis=(1, 2))))
+
+
+def _partial_body_distance(model: ClearanceModel, i: int, body: RevolutionBody, q: np.ndarray, to_vehicle, far_tol):
+    """mesh_revolution_distance of the deformed sector i (amplitudes q) without u = Φ q on every vertex.
+
+    Split u = Φ_L q_L + Φ_H q_H (the first N_LOW_MODES modes, the rest): at vertex v the high part is
+    at most r_v = c_H(v) |q_H| (Cauchy–Schwarz over the modes), so a deformed triangle lies within
+    r_T = max of its corners' r_v of the triangle of the vertices x̃ = x + Φ_L q_L, and sd ≥ min over
+    its corners of sd(x̃) - (longest edge of x̃) - r_T on it (|∇sd| ≤ 1). The exact vertices (all
+    modes, rows of Φ) are computed only for the triangles whose bound is below the best exact value
+    less the tolerance (the tolerance rule of mesh_revolution_distance), and mesh_revolution_distance
+    runs on them; the culled triangles' smallest bound joins its lower bound. Same contract (lo, hi,
+    witnesses) and tolerance as mesh_revolution_distance on the fully deformed mesh.
+    to_vehicle: body-frame points (V', 3) → vehicle frame."""
+    low, c_h = model._split[i]
+    F = model.faces[i]
+    key = ("low", np.asarray(q).tobytes())
+    cache = model._modal_cache[i]
+    u_low = cache.get(key)
+    if u_low is None:
+        u_low = (low.reshape(-1, low.shape[-1]) @ q[:N_LOW_MODES]).reshape(low.shape[:-1])
+        model.counters["modal"] += N_LOW_MODES / len(q)
+        _cache_put(cache, key, u_low)
+    r = c_h * float(np.linalg.norm(q[N_LOW_MODES:]))
+    X0 = model.vertices[i]
+    Xt = to_vehicle(X0 + u_low)
+    f, _, _ = revolution_sd(body, Xt)
+    # an upper bound from exact vertices: the 16 of smallest sd(x̃) - r_v
+    seed = np.argpartition(f - r, min(16, len(f) - 1))[:16]
+    exact_rows = lambda rows: to_vehicle(X0[rows] + model.modes[i][rows] @ q)
+    Xs = exact_rows(seed)
+    fs, _, ns_ = revolution_sd(body, Xs)
+    j = int(np.argmin(fs))
+    hi, w_seed = float(fs[j]), (Xs[j], ns_[j])
+    Pa, Pb, Pc = Xt[F[:, 0]], Xt[F[:, 1]], Xt[F[:, 2]]
+    edge = np.sqrt(np.maximum(np.maximum(((Pb - Pa) ** 2).sum(1), ((Pc - Pa) ** 2).sum(1)), ((Pc - Pb) ** 2).sum(1)))
+    lip = (np.minimum(np.minimum(f[F[:, 0]], f[F[:, 1]]), f[F[:, 2]]) - edge
+           - np.maximum(np.maximum(r[F[:, 0]], r[F[:, 1]]), r[F[:, 2]]))
+    band = model.refine_band
+    tol = model.tol
+    far_tol = max(far_tol, tol)
+    cand = lip < hi - (far_tol if hi - far_tol >= band else tol)
+    lo_culled = float(lip[~cand].min()) if not cand.all() else math.inf
+    rows, local = np.unique(F[cand], return_inverse=True)
+    model.counters["modal"] += len(rows) / len(X0) * (1.0 - N_LOW_MODES / len(q))
+    lo, hi_sub, w_m, w_b = mesh_revolution_distance(body, exact_rows(rows), local.reshape(-1, 3), tol, far_tol, band)
+    if hi < hi_sub:
+        hi_sub, (w_m, w_b) = hi, w_seed
+    return min(lo, lo_culled), hi_sub, w_m, w_b
+
+
 def _modal_displacement_cached(model: ClearanceModel, i: int, q) -> np.ndarray:
     """u = Φ_i Q (V, 3) for the amplitudes q of sector i, from a small cache keyed by the bytes of q:
     the certifier asks again at the same state (exact replacements, polish), and the same array
@@ -555,10 +627,14 @@ def _modal_displacement_cached(model: ClearanceModel, i: int, q) -> np.ndarray:
         u = modal_displacement(model.modes[i], q)
         u.setflags(write=False)
         model.counters["modal"] += 1
-        if len(cache) >= 16:
-            cache.pop(next(iter(cache)))      # oldest first (dicts keep insertion order)
-        cache[key] = u
+        _cache_put(cache, key, u)
     return u
+
+
+def _cache_put(cache: dict, key, value, size: int = 16) -> None:
+    if len(cache) >= size:
+        cache.pop(next(iter(cache)))      # oldest first (dicts keep insertion order)
+    cache[key] = value
 
 
 def _deformed_bvh(model: ClearanceModel, i: int, u):
