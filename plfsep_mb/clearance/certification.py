@@ -29,6 +29,12 @@ threshold (-allowance attached, required open) down to t_tol; a leaf still not e
 recontact (conservative, `pair_confirmed` False), one not excluded because the refinement budget ran
 out makes the verdict `undetermined`.
 
+Lazy midpoints: a bisection midpoint m of [a, b] is evaluated only for the pairs that need the
+refinement, or are still attached (their opening is read off their samples); every other pair gets
+the tent  max(d_a, d_b) - V (b - a)/2, a lower bound of D(m), flagged not exact and not evaluated.
+It is no worse than not refining that pair: the children's tents from it are at least the parent's,
+so no decision changes; tent fills count in no min statistic and start no watch.
+
 Min statistics: a pair open at t0 is watched from t0; an attached pair from the sample before its
 clearance, exactly evaluated, first falls more than d_tol below its running peak since opening (the
 separation itself is not the min clearance). The watched min is certified to within max(d_tol,
@@ -126,6 +132,8 @@ class CertifiedClearance:
     undetermined_reason: str | None
     evaluations: int
     wall_s: float
+    #: (nt, npairs) False where a sample is a tent fill of a lazy midpoint (a lower bound, no sample)
+    evaluated: np.ndarray | None = None
 
     @property
     def verdict(self) -> str:
@@ -516,4 +524,4 @@ def certify(model: ClearanceModel, state_at: Callable[[float], State], t0: float
     return CertifiedClearance(model.pair_sector, model.pair_body, c.req, times, d, ws, wb, ex, allow, c.opened,
                               c.watch, c.retired, c.pmin, c.pmin_t, c.plb, c.rc, c.rc_t, c.confirmed,
                               c.undetermined, ta, end_reason, "; ".join(reasons) or None, len(c.samples),
-                              time.perf_counter() - wall0)
+                              time.perf_counter() - wall0, np.array([c.evaluated[t] for t in times]))

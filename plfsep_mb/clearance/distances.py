@@ -62,7 +62,7 @@ class ClearanceModel:
                  faces: Sequence[np.ndarray], bodies: Sequence[RevolutionBody], required_clearance: float,
                  modes: Sequence[np.ndarray] | None = None, refine_factor: float = 3.0,
                  sector_pairs: bool = True, tol: float = 1e-6, far_tol: float = 1e-3, skip_pairs=(),
-                 n_bands: int = 8, symmetry: bool = True):
+                 n_bands: int = 8, symmetry: bool = True, vehicle: str = "exact", n_sides: int = 512):
         import coal
 
         if not (len(sector_names) == len(sector_vertices) == len(faces)):
@@ -119,6 +119,11 @@ class ClearanceModel:
         #: per sector: the mode split of the partial evaluation (_partial_body_distance), or None
         self._split = tuple(_mode_split(m) for m in modes) if modes is not None else (None,) * ns
         self._coal = coal
+        if vehicle not in ("exact", "coal"):
+            raise ValueError(f"vehicle must be 'exact' or 'coal', got {vehicle!r}")
+        #: sector–body distances: the exact field ('exact') or coal polygons ('coal', _CoalVehicle)
+        self.vehicle = vehicle
+        self._coal_vehicle = {b.name: _CoalVehicle(b, n_sides) for b in self.bodies} if vehicle == "coal" else None
         #: the 3-fold symmetry of the sectors if the meshes have it (None: every pair is evaluated)
         self.symmetry = _Symmetry.of(self) if symmetry else None
         #: work counters (load-independent cost): 'modal' evaluations u = Φ Q of one sector,
@@ -284,9 +289,13 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
             if amplitude:
                 # margins from the amplitudes only, without evaluating u = Φ Q (_ModalBound)
                 disp[i] = _ModalBound(model.phi_max[i], model._band_phi[i], np.asarray(modal_amplitudes[i], dtype=float))
-            elif elastic != "bound" and model._split[i] is not None and not any(
-                    model.pairs[k].other >= 0 and i in (model.pairs[k].sector, model.pairs[k].other) for k in todo):
-                partial[i] = np.asarray(modal_amplitudes[i], dtype=float)   # sector–body pairs only
+            elif model._split[i] is not None:
+                # u = Φ Q only as far as a query needs it: the partial evaluation for sector–body
+                # pairs, low-mode bounds then the full u for sector–sector pairs (_Deformation)
+                q = np.asarray(modal_amplitudes[i], dtype=float)
+                if elastic != "bound":
+                    partial[i] = q
+                disp[i] = _Deformation(model, i, q)
             else:
                 disp[i] = _modal_displacement_cached(model, i, modal_amplitudes[i])
     bounded = elastic == "bound" and vertex_displacement is None
@@ -306,7 +315,6 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
     margin = np.zeros(npairs)
     band = model.refine_band
     # sector–body pairs see the deformed vertices, unless only bounded (then the rigid ones less max|u|)
-    umax = [_umax(u) for u in disp]
     Xv = {i: to_vehicle(i, None if bounded else disp[i]) for i in used if i not in partial}
 
     for k in todo:
@@ -314,12 +322,19 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
         i = pair.sector
         if pair.other < 0:
             body = model.bodies[model._body_index[pair.body]]
-            if i in partial:
+            if model.vehicle == "coal":
+                u = disp[i].full() if isinstance(disp[i], _Deformation) else disp[i]
+                if i in partial:
+                    u = _modal_displacement_cached(model, i, partial[i])
+                lo, hi, w_m, w_b = model._coal_vehicle[body.name].distance(
+                    model, _deformed_bvh(model, i, None if bounded else u), Rv.T @ sector_R[i],
+                    (sector_p[i] - vehicle_p) @ Rv)
+            elif i in partial:
                 lo, hi, w_m, w_b = _partial_body_distance(model, i, body, partial[i], lambda x, i=i: (x @ sector_R[i].T + sector_p[i] - vehicle_p) @ Rv, far)
             else:
                 lo, hi, w_m, w_b = mesh_revolution_distance(body, Xv[i], model.faces[i], model.tol, far, band)
             model.counters["body"] += 1
-            m = umax[i] if bounded else 0.0
+            m = _umax(disp[i]) if bounded else 0.0
             d[k], margin[k], exact[k] = lo - m, m, m == 0.0 and lo >= hi - model.tol
             ws[k], wb[k] = to_world(w_m), to_world(w_b)
         else:
@@ -329,6 +344,44 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
     if delta is not None:
         sym.fill(d, ws, wb, exact, margin, delta, [k for k in range(npairs) if sym.rep[k] in todo], model.tol)
     return PairDistances(d, ws, wb, exact, margin)
+
+
+class _CoalVehicle:
+    """The coal path of a vehicle solid of revolution (DESIGN 2.6: the sector BVH against coal
+    shapes): two coal.Convex polyhedra of n_sides per meridian vertex, circumscribed (apothem ρ: each
+    cross-section is the n-gon around the circle, so the hull contains the solid) and inscribed
+    (corners on the circles: contained in the convex solid). The distance to the solid is between
+    the two, which differ by at most the sagitta ρ_max (1/cos(π/n) - 1) (0.04 mm for the 2.54 m
+    radius at n = 512). coal's BVH–convex distance is ≥ 0 (0 once they intersect: no depth), so
+    penetrations read 0: the exact field (the default) is the one that measures depth."""
+
+    def __init__(self, body: RevolutionBody, n_sides: int):
+        from plfsep_mb.physics.geometry import coal_convex
+
+        ang = 2.0 * math.pi * (np.arange(n_sides) + 0.5) / n_sides
+        ring = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+
+        def solid(scale):
+            pts = [np.column_stack([rho * scale * ring, np.full(n_sides, z)]) if rho > 0 else np.array([[0.0, 0.0, z]])
+                   for rho, z in body.chain]
+            return coal_convex(np.vstack(pts))
+
+        self.sagitta = body.max_radius * (1.0 / math.cos(math.pi / n_sides) - 1.0)
+        self.outer = solid(1.0 / math.cos(math.pi / n_sides))
+        self.inner = solid(1.0)
+
+    def distance(self, model, bvh, R, p):
+        """(lo, hi, witness on the sector, witness on the body), vehicle frame (m): the sector BVH at
+        pose (R, p) in the vehicle frame against the circumscribed (lo) and inscribed (hi) polyhedra."""
+        coal = model._coal
+        req = coal.DistanceRequest()
+        tf = coal.Transform3s(np.asarray(R), np.asarray(p))
+        one = coal.Transform3s()
+        res_o, res_i = coal.DistanceResult(), coal.DistanceResult()
+        lo = coal.distance(bvh, tf, self.outer, one, req, res_o)
+        hi = coal.distance(bvh, tf, self.inner, one, req, res_i)
+        model.counters["body"] += 1
+        return (max(lo, 0.0), max(hi, 0.0), np.array(res_i.getNearestPoint1()), np.array(res_i.getNearestPoint2()))
 
 
 def _rz(angle: float) -> np.ndarray:
@@ -545,6 +598,9 @@ def _band_margins(bands, u) -> np.ndarray:
         return np.zeros(len(bands))
     if isinstance(u, _ModalBound):
         return u.band_phi @ np.abs(u.q)
+    if isinstance(u, _Deformation):
+        n = u.norms()
+        return np.array([float(n[b.vertices].max()) for b in bands])
     n = np.sqrt((u * u).sum(1))
     return np.array([float(n[b.vertices].max()) for b in bands])
 
@@ -552,6 +608,8 @@ def _band_margins(bands, u) -> np.ndarray:
 def _umax(u) -> float:
     if isinstance(u, _ModalBound):
         return elastic_bound(u.phi_max, u.q)
+    if isinstance(u, _Deformation):
+        return float(u.norms().max())
     return 0.0 if u is None else float(np.sqrt((u * u).sum(1)).max())
 
 
@@ -567,6 +625,43 @@ def _mode_split(modes: np.ndarray | None):
     return low, _frozen(np.sqrt((modes[:, :, N_LOW_MODES:] ** 2).sum(axis=(1, 2))))
 
 
+def _low_displacement(model: ClearanceModel, i: int, q: np.ndarray):
+    """(u_L (V, 3) = Φ_L q_L of the first N_LOW_MODES modes, r (V,) = c_H |q_H| bounding the rest)."""
+    low, c_h = model._split[i]
+    key = ("low", q.tobytes())
+    cache = model._modal_cache[i]
+    u_low = cache.get(key)
+    if u_low is None:
+        u_low = (low.reshape(-1, low.shape[-1]) @ q[:N_LOW_MODES]).reshape(low.shape[:-1])
+        u_low.setflags(write=False)
+        model.counters["modal"] += N_LOW_MODES / len(q)
+        _cache_put(cache, key, u_low)
+    return u_low, c_h * float(np.linalg.norm(q[N_LOW_MODES:]))
+
+
+class _Deformation:
+    """The elastic displacement u = Φ q of sector i at one state, evaluated only as far as a query
+    needs it: bounds of |u| per vertex from the low modes, |u(v)| ≤ |u_L(v)| + c_H(v) |q_H| (the split of
+    _partial_body_distance), for the hull and banded bounds; the full u (cached) for a deformed BVH,
+    after which the bounds are the exact |u(v)|."""
+
+    def __init__(self, model: ClearanceModel, i: int, q: np.ndarray):
+        self.model, self.i, self.q = model, i, q
+        self._u = None
+
+    def full(self) -> np.ndarray:
+        if self._u is None:
+            self._u = _modal_displacement_cached(self.model, self.i, self.q)
+        return self._u
+
+    def norms(self) -> np.ndarray:
+        """Bound (m) of |u| at every vertex (V,)."""
+        if self._u is not None:
+            return np.sqrt((self._u * self._u).sum(1))
+        u_low, r = _low_displacement(self.model, self.i, self.q)
+        return np.sqrt((u_low * u_low).sum(1)) + r
+
+
 def _partial_body_distance(model: ClearanceModel, i: int, body: RevolutionBody, q: np.ndarray, to_vehicle, far_tol):
     """mesh_revolution_distance of the deformed sector i (amplitudes q) without u = Φ q on every vertex.
 
@@ -579,16 +674,8 @@ def _partial_body_distance(model: ClearanceModel, i: int, body: RevolutionBody, 
     runs on them; the culled triangles' smallest bound joins its lower bound. Same contract (lo, hi,
     witnesses) and tolerance as mesh_revolution_distance on the fully deformed mesh.
     to_vehicle: body-frame points (V', 3) → vehicle frame."""
-    low, c_h = model._split[i]
     F = model.faces[i]
-    key = ("low", np.asarray(q).tobytes())
-    cache = model._modal_cache[i]
-    u_low = cache.get(key)
-    if u_low is None:
-        u_low = (low.reshape(-1, low.shape[-1]) @ q[:N_LOW_MODES]).reshape(low.shape[:-1])
-        model.counters["modal"] += N_LOW_MODES / len(q)
-        _cache_put(cache, key, u_low)
-    r = c_h * float(np.linalg.norm(q[N_LOW_MODES:]))
+    u_low, r = _low_displacement(model, i, q)
     X0 = model.vertices[i]
     Xt = to_vehicle(X0 + u_low)
     f, _, _ = revolution_sd(body, Xt)
@@ -641,6 +728,8 @@ def _deformed_bvh(model: ClearanceModel, i: int, u):
     """The BVH of sector i with vertices x + u (replaced in a scratch copy, then refit)."""
     if u is None:
         return model._bvh[i]
+    if isinstance(u, _Deformation):
+        u = u.full()
     coal = model._coal
     entry = model._scratch[i]
     if entry is not None and entry[0] is u:

@@ -245,11 +245,14 @@ class ClearanceCheck:
         the pair states (opened / watched / recontact times)."""
         t_run = self.T if t_run is None else np.asarray(t_run)
         n = np.clip(np.searchsorted(res.times, t_run), 0, len(res.times) - 1)
-        # sector-sector samples above the refine band may be loose lower bounds (hulls, bands):
+        # sector-sector samples above the refine band may be loose lower bounds (hulls, bands), and so
+        # is any pair's tent fill at a lazy midpoint:
         # "clearance" interpolates every certified sample, "clearance_accurate" only where both
         # neighbouring samples are accurate (sector-body ones are within far_tol), NaN elsewhere
         two_sectors = np.array([p.other >= 0 for p in self.model.pairs])
         loose = ~res.exact & two_sectors[None, :]
+        if res.evaluated is not None:
+            loose |= ~res.evaluated            # tent fills of lazy midpoints: lower bounds only
         d_run = np.stack([np.interp(t_run, res.times, res.d[:, k]) for k in range(res.d.shape[1])], axis=1)
         i0 = np.clip(np.searchsorted(res.times, t_run, side="right") - 1, 0, len(res.times) - 1)
         i1 = np.minimum(i0 + 1, len(res.times) - 1)
