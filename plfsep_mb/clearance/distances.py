@@ -4,12 +4,15 @@ state, exact or a certified lower bound (DESIGN 2.6).
 
 * sector vs payload / booster: the exact signed distance field of plfsep_mb.clearance.geometry on the
   (deformed) vertices; exact to model.tol (1e-6 m) below the refine band, to far_tol (1 mm, a certified
-  lower bound) above it.
+  lower bound) above it. With more than N_LOW_MODES (32) modes, u = Φ Q is evaluated on every vertex
+  for the low modes only and in full only near the witness (`_partial_body_distance`): the same value.
 * sector vs sector: coal, in tiers, each only while the previous bound is below the refine band
   (refine_factor × required clearance): the two sectors' convex hulls (coal.Convex GJK, ~5 µs; hull ⊇
   sector) less the largest elastic displacements; the banded bound (meridional bands, rigid BVHs and
   hulls built once, less the largest displacement within each band); the exact BVHModelOBBRSS distance
-  of the deformed meshes (vertices replaced + refit, a few ms). coal's mesh–mesh distance is 0 once
+  of the deformed meshes (vertices replaced + refit, a few ms). The displacement bounds of the first
+  two tiers come from the low modes (`_Deformation`), so u = Φ Q in full is computed (and cached per
+  state) only for the last tier. coal's mesh–mesh distance is 0 once
   the meshes intersect (it measures no depth). A pin.GeometryModel is not used: its computeDistances
   would run the slow BVH-vs-shape queries for every pair and cannot express the tiered bound.
 * symmetry: when the three sectors are one mesh rotated by 120° about e_z (vertices, faces and mode
@@ -338,8 +341,17 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
             d[k], margin[k], exact[k] = lo - m, m, m == 0.0 and lo >= hi - model.tol
             ws[k], wb[k] = to_world(w_m), to_world(w_b)
         else:
+            image = None
+            if delta is not None and (i, pair.other) == (0, 1):
+                # a symmetric state: S2 is within δ_2 of the image G S1, whose deformed mesh is S1's
+                # (one u = Φ Q and one refit instead of two for the last tier)
+                image = (sym.G[1] @ sector_R[0], sym.G[1] @ sector_p[0], float(delta[1]))
             d[k], ws[k], wb[k], exact[k], margin[k] = _sector_sector(
-                model, i, pair.other, sector_R, sector_p, disp, math.inf if exact_pairs else band, elastic)
+                model, i, pair.other, sector_R, sector_p, disp, math.inf if exact_pairs else band, elastic,
+                image=image)
+            if image is not None and exact[k]:
+                d[k] -= image[2]
+                exact[k] = image[2] <= 1e-3 * model.tol
             model.counters["ss"] += 1
     if delta is not None:
         sym.fill(d, ws, wb, exact, margin, delta, [k for k in range(npairs) if sym.rep[k] in todo], model.tol)
@@ -401,7 +413,9 @@ class _Symmetry:
     about a parallel axis). A distance is 1-Lipschitz in each point, so
       d(S_k, body) ≥ d(S_0, body) - δ_k,   d(S_i, S_j) ≥ d(S_0, S_1) - 2 (δ_1 + δ_2)
     (the pair (i, j) is the G image of (0, 1) with each end off by at most δ_i + δ_j ≤ δ_1 + δ_2,
-    counting the chain |x_2 - G x_1| ≤ δ_2 + δ_1). Used only where every δ ≤ sym_tol (1e-9 m, a
+    counting the chain |x_2 - G x_1| ≤ δ_2 + δ_1). The representative S1–S2 pair's last tier (the
+    deformed meshes) measures S1 against its own image G S1, within δ_1 of S2, and subtracts δ_1: one
+    u = Φ Q and one BVH refit instead of two. Used only where every δ ≤ sym_tol (1e-9 m, a
     thousandth of the kernel tolerance; the built-in symmetric cases measure ~5e-11 m), so a copy of
     an exact value stays exact to the model tol."""
 
@@ -490,9 +504,11 @@ class _Symmetry:
             ws[k], wb[k] = (b, a) if self.swap[k] else (a, b)
 
 
-def _sector_sector(model, i, j, sector_R, sector_p, disp, band, elastic):
+def _sector_sector(model, i, j, sector_R, sector_p, disp, band, elastic, image=None):
     """Sector i vs sector j (deformed by disp[i], disp[j] or rigid): the convex-hull bound, the banded
     bound, and the exact (deformed) BVH distance, each only while the previous one is below the band.
+    image = (R, p, δ): the last tier measures sector i against its own deformed mesh at pose (R, p)
+    (the symmetry image standing in for j, within δ of it; the caller subtracts δ).
     Returns (d, witness i, witness j, exact, margin subtracted)."""
     coal = model._coal
     req = coal.DistanceRequest()
@@ -514,7 +530,12 @@ def _sector_sector(model, i, j, sector_R, sector_p, disp, band, elastic):
         if elastic == "bound" or d_b >= band:
             return d_b, w_i, w_j, not flexible, m
     res.clear()
-    dist = coal.distance(_deformed_bvh(model, i, disp[i]), tf_i, _deformed_bvh(model, j, disp[j]), tf_j, req, res)
+    bvh_i = _deformed_bvh(model, i, disp[i])
+    if image is not None:
+        bvh_j, tf_j = bvh_i, coal.Transform3s(image[0], image[1])
+    else:
+        bvh_j = _deformed_bvh(model, j, disp[j])
+    dist = coal.distance(bvh_i, tf_i, bvh_j, tf_j, req, res)
     return dist, np.array(res.getNearestPoint1()), np.array(res.getNearestPoint2()), True, 0.0
 
 
