@@ -68,7 +68,7 @@ def test_symmetry_copies_are_lower_bounds_within_the_measured_asymmetry(flexible
     model, full, cg = flexible
     rng = np.random.default_rng(2)
     q = 0.02 * rng.standard_normal(48)
-    for eps in (0.0, 3e-10):
+    for eps in (0.0, 3e-10, 2e-9):
         R, p, Q = _symmetric_state(cg, lift, out, tilt, q, rng, eps)
         delta = model.symmetry.asymmetry(R, p, np.zeros(3), None, Q)
         a = distances_detailed(model, R, p, np.zeros(3), modal_amplitudes=Q, far_tol=model.tol)

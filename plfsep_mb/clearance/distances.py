@@ -351,7 +351,7 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
                 image=image)
             if image is not None and exact[k]:
                 d[k] -= image[2]
-                exact[k] = image[2] <= 1e-3 * model.tol
+                exact[k] = image[2] <= sym.sym_tol
             model.counters["ss"] += 1
     if delta is not None:
         sym.fill(d, ws, wb, exact, margin, delta, [k for k in range(npairs) if sym.rep[k] in todo], model.tol)
@@ -413,13 +413,15 @@ class _Symmetry:
     about a parallel axis). A distance is 1-Lipschitz in each point, so
       d(S_k, body) ≥ d(S_0, body) - δ_k,   d(S_i, S_j) ≥ d(S_0, S_1) - 2 (δ_1 + δ_2)
     (the pair (i, j) is the G image of (0, 1) with each end off by at most δ_i + δ_j ≤ δ_1 + δ_2,
-    counting the chain |x_2 - G x_1| ≤ δ_2 + δ_1). The representative S1–S2 pair's last tier (the
+    counting the chain |x_2 - G x_1| ≤ δ_2 + δ_1), whatever δ: the copies are lower bounds. The representative S1–S2 pair's last tier (the
     deformed meshes) measures S1 against its own image G S1, within δ_1 of S2, and subtracts δ_1: one
-    u = Φ Q and one BVH refit instead of two. Used only where every δ ≤ sym_tol (1e-9 m, a
-    thousandth of the kernel tolerance; the built-in symmetric cases measure ~5e-11 m), so a copy of
-    an exact value stays exact to the model tol."""
+    u = Φ Q and one BVH refit instead of two. Used only where every δ ≤ sym_tol (1e-8 m, a
+    hundredth of the kernel tolerance: the built-in symmetric cases measure 1e-10 m (titan4-flight,
+    -flight-env, -force-margin) and 3e-9 m (titan4-single-detonator, whose charges fire from the
+    base only)); a copy of an exact value is flagged exact: within tol + 2δ ≤ 1.02 tol of the
+    distance (the flag steers the accuracy of reported minima; every value is a lower bound)."""
 
-    sym_tol = 1e-9
+    sym_tol = 1e-8
 
     def __init__(self, G, eps_x, eps_phi, rep, shift, swap):
         self.G, self.eps_x, self.eps_phi = G, eps_x, eps_phi
@@ -499,7 +501,7 @@ class _Symmetry:
             if r == k:
                 continue
             dk = 2.0 * (delta[1] + delta[2]) if r == self.ss_rep else delta[s]
-            d[k], margin[k], exact[k] = d[r] - dk, margin[r], exact[r] and dk <= 1e-3 * tol
+            d[k], margin[k], exact[k] = d[r] - dk, margin[r], exact[r] and dk <= 2 * self.sym_tol
             a, b = self.G[s] @ ws[r], self.G[s] @ wb[r]
             ws[k], wb[k] = (b, a) if self.swap[k] else (a, b)
 
