@@ -33,7 +33,9 @@ Lazy midpoints: a bisection midpoint m of [a, b] is evaluated only for the pairs
 refinement, or are still attached (their opening is read off their samples); every other pair gets
 the tent  max(d_a, d_b) - V (b - a)/2, a lower bound of D(m), flagged not exact and not evaluated.
 It is no worse than not refining that pair: the children's tents from it are at least the parent's,
-so no decision changes; tent fills count in no min statistic and start no watch.
+so the pair needs no refinement there and no threshold decision of it changes. Tent fills count in
+no min statistic and start no watch, so the sampled times can differ from evaluating every pair
+(more times, less work: tests/test_clearance_shortcuts.py).
 
 Min statistics: a pair open at t0 is watched from t0; an attached pair from the sample before its
 clearance, exactly evaluated, first falls more than d_tol below its running peak since opening (the
