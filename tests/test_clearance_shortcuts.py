@@ -198,5 +198,5 @@ def test_coal_path_brackets_the_exact_field_on_every_builtin_case(name):
         assert np.all(b.d[pos] <= a.d[pos] + 1e-6)
         worst = max(worst, float((a.d[pos] - b.d[pos]).max()))
         assert np.all(b.d[~pos] <= 1e-6)
-    # achieved: the coal value is below the exact one by at most the 0.04 mm sagitta (GJK ~1e-8 m)
+    # achieved: the coal value is below the exact one by at most 0.0425 mm, the sagitta is 0.048 mm
     assert worst <= sag + 1e-6

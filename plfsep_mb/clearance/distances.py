@@ -363,7 +363,7 @@ class _CoalVehicle:
     shapes): two coal.Convex polyhedra of n_sides per meridian vertex, circumscribed (apothem ρ: each
     cross-section is the n-gon around the circle, so the hull contains the solid) and inscribed
     (corners on the circles: contained in the convex solid). The distance to the solid is between
-    the two, which differ by at most the sagitta ρ_max (1/cos(π/n) - 1) (0.04 mm for the 2.54 m
+    the two, which differ by at most the sagitta ρ_max (1/cos(π/n) - 1) (0.048 mm for the 2.54 m
     radius at n = 512). coal's BVH–convex distance is ≥ 0 (0 once they intersect: no depth), so
     penetrations read 0: the exact field (the default) is the one that measures depth."""
 
