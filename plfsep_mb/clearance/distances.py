@@ -4,14 +4,25 @@ state, exact or a certified lower bound (DESIGN 2.6).
 
 * sector vs payload / booster: the exact signed distance field of plfsep_mb.clearance.geometry on the
   (deformed) vertices; exact to model.tol (1e-6 m) below the refine band, to far_tol (1 mm, a certified
-  lower bound) above it.
+  lower bound) above it. With more than N_LOW_MODES (32) modes, u = Φ Q is evaluated on every vertex
+  for the low modes only and in full only near the witness (`_partial_body_distance`): the same value.
 * sector vs sector: coal, in tiers, each only while the previous bound is below the refine band
   (refine_factor × required clearance): the two sectors' convex hulls (coal.Convex GJK, ~5 µs; hull ⊇
   sector) less the largest elastic displacements; the banded bound (meridional bands, rigid BVHs and
   hulls built once, less the largest displacement within each band); the exact BVHModelOBBRSS distance
-  of the deformed meshes (vertices replaced + refit, a few ms). coal's mesh–mesh distance is 0 once
+  of the deformed meshes (vertices replaced + refit, a few ms). The displacement bounds of the first
+  two tiers come from the low modes (`_Deformation`), so u = Φ Q in full is computed (and cached per
+  state) only for the last tier. coal's mesh–mesh distance is 0 once
   the meshes intersect (it measures no depth). A pin.GeometryModel is not used: its computeDistances
   would run the slow BVH-vs-shape queries for every pair and cannot express the tiered bound.
+* symmetry: when the three sectors are one mesh rotated by 120° about e_z (vertices, faces and mode
+  shapes to round-off) and a state is symmetric to round-off, only sector 0's pairs (S1-payload,
+  S1-booster, S1-S2) are computed, and every other pair gets its representative's value less the
+  state's measured asymmetry δ (`_Symmetry`), a rigorous lower bound because a distance is
+  1-Lipschitz in the positions of the points; states that are not symmetric are evaluated in full.
+* vehicle solids: the exact field (default, `vehicle="exact"`) or coal (`vehicle="coal"`: the sector
+  BVH against circumscribed and inscribed polygonal coal.Convex of each solid, `_CoalVehicle`),
+  selectable; the coal path is slower and brackets the exact value by the polygon sagitta.
 
 Frames: world = vehicle frame at t = 0, e_z from the fairing base to the nose; a sector point x (body
 frame, origin at the c.g.) with elastic displacement u (body frame) is at p + R (x + u).
@@ -25,8 +36,9 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from plfsep_mb.clearance.bounds import mode_shape_max, modal_displacement
-from plfsep_mb.clearance.geometry import RevolutionBody, booster_body, mesh_revolution_distance, payload_body
+from plfsep_mb.clearance.bounds import elastic_bound, mode_shape_max, modal_displacement
+from plfsep_mb.clearance.geometry import (RevolutionBody, booster_body, mesh_revolution_distance, payload_body,
+                                          revolution_sd)
 
 # ----------------------------------------------------------------------------------------------
 # Model
@@ -53,7 +65,7 @@ class ClearanceModel:
                  faces: Sequence[np.ndarray], bodies: Sequence[RevolutionBody], required_clearance: float,
                  modes: Sequence[np.ndarray] | None = None, refine_factor: float = 3.0,
                  sector_pairs: bool = True, tol: float = 1e-6, far_tol: float = 1e-3, skip_pairs=(),
-                 n_bands: int = 8):
+                 n_bands: int = 8, symmetry: bool = True, vehicle: str = "exact", n_sides: int = 512):
         import coal
 
         if not (len(sector_names) == len(sector_vertices) == len(faces)):
@@ -102,9 +114,24 @@ class ClearanceModel:
         #: meridional bands of the sectors in a pair, for the banded bound (banded_bound)
         self._bands = tuple(_mesh_bands(v, f, n_bands) if i in in_pair else ()
                             for i, (v, f) in enumerate(zip(self.vertices, self.faces)))
+        self._band_phi = tuple(_band_phi(b, m) if b else None for b, m in zip(self._bands, modes)) \
+            if modes is not None else (None,) * ns
         # workspace (Pinocchio's Data): BVHs whose vertices are replaced by the deformed ones
         self._scratch = [None] * ns
+        self._modal_cache = [dict() for _ in range(ns)]
+        #: per sector: the mode split of the partial evaluation (_partial_body_distance), or None
+        self._split = tuple(_mode_split(m) for m in modes) if modes is not None else (None,) * ns
         self._coal = coal
+        if vehicle not in ("exact", "coal"):
+            raise ValueError(f"vehicle must be 'exact' or 'coal', got {vehicle!r}")
+        #: sector–body distances: the exact field ('exact') or coal polygons ('coal', _CoalVehicle)
+        self.vehicle = vehicle
+        self._coal_vehicle = {b.name: _CoalVehicle(b, n_sides) for b in self.bodies} if vehicle == "coal" else None
+        #: the 3-fold symmetry of the sectors if the meshes have it (None: every pair is evaluated)
+        self.symmetry = _Symmetry.of(self) if symmetry else None
+        #: work counters (load-independent cost): 'modal' evaluations u = Φ Q of one sector,
+        #: 'body' sector–body kernel calls, 'refit' deformed-BVH refits, 'ss' sector–sector pairs
+        self.counters = {"modal": 0, "body": 0, "refit": 0, "ss": 0}
 
     @property
     def pair_names(self) -> list[str]:
@@ -216,8 +243,10 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
     displacement in each band) — and from the deformed meshes (BVH refit) below it. 'exact': deformed
     geometry wherever a distance is computed (like 'auto': sector–sector pairs above the band still
     get the bounds unless exact_pairs); 'bound': margins only (sector–body: rigid distance less
-    max |u|, sector–sector: the banded bound; explicit vertex_displacement is still used as given
-    for sector–body pairs); 'off': flexibility ignored.
+    max |u|, sector–sector: the banded bound; an explicit vertex_displacement is still used as given
+    for sector–body pairs); 'amplitude': as 'bound' with margins from the modal amplitudes alone, no
+    evaluation of u (max |u| over a vertex set ≤ Σ_k |Q_k| max_set |φ_k|, _ModalBound); 'off':
+    flexibility ignored.
     far_tol (m) overrides model.far_tol, the accuracy of sector–body distances above the band.
     exact_pairs: sector–sector distances below every bound, i.e. from the (deformed) meshes unless
     elastic = 'bound'. only: indices of the pairs to evaluate (the others are NaN, not exact).
@@ -228,13 +257,26 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
     sector_p = np.asarray(sector_p, dtype=float).reshape(ns, 3)
     vehicle_p = np.asarray(vehicle_p, dtype=float).reshape(3)
     Rv = np.eye(3) if vehicle_R is None else np.asarray(vehicle_R, dtype=float)
-    if elastic not in ("auto", "exact", "bound", "off"):
-        raise ValueError(f"elastic must be 'auto', 'exact', 'bound' or 'off', got {elastic!r}")
+    if elastic not in ("auto", "exact", "bound", "amplitude", "off"):
+        raise ValueError(f"elastic must be 'auto', 'exact', 'bound', 'amplitude' or 'off', got {elastic!r}")
+    amplitude = elastic == "amplitude"
+    if amplitude:
+        elastic = "bound"
     todo = range(len(model.pairs)) if only is None else sorted(set(int(k) for k in only))
+    sym = model.symmetry
+    delta = None
+    if sym is not None and vehicle_R is None:
+        delta = sym.asymmetry(sector_R, sector_p, vehicle_p, vertex_displacement,
+                              None if elastic == "off" else modal_amplitudes)
+        if delta is not None:
+            wanted = todo
+            todo = sorted({sym.rep[k] for k in wanted})
     used = {s for k in todo for s in (model.pairs[k].sector, model.pairs[k].other) if s >= 0}
 
-    # per sector: the elastic displacement of the vertices (body frame), None if rigid
+    # per sector: the elastic displacement of the vertices (body frame), None if rigid; or, for a
+    # sector in sector–body pairs only, its amplitudes for the partial evaluation (_partial_body_distance)
     disp: list[np.ndarray | None] = [None] * ns
+    partial: dict[int, np.ndarray] = {}
     if vertex_displacement is not None:
         for i in range(ns):
             if vertex_displacement[i] is not None:
@@ -247,7 +289,18 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
         if model.modes is None:
             raise ValueError("modal_amplitudes given but the ClearanceModel has no mode shapes")
         for i in used:
-            disp[i] = modal_displacement(model.modes[i], modal_amplitudes[i])
+            if amplitude:
+                # margins from the amplitudes only, without evaluating u = Φ Q (_ModalBound)
+                disp[i] = _ModalBound(model.phi_max[i], model._band_phi[i], np.asarray(modal_amplitudes[i], dtype=float))
+            elif model._split[i] is not None:
+                # u = Φ Q only as far as a query needs it: the partial evaluation for sector–body
+                # pairs, low-mode bounds then the full u for sector–sector pairs (_Deformation)
+                q = np.asarray(modal_amplitudes[i], dtype=float)
+                if elastic != "bound":
+                    partial[i] = q
+                disp[i] = _Deformation(model, i, q)
+            else:
+                disp[i] = _modal_displacement_cached(model, i, modal_amplitudes[i])
     bounded = elastic == "bound" and vertex_displacement is None
 
     def to_vehicle(i, u):
@@ -265,27 +318,199 @@ def distances_detailed(model: ClearanceModel, sector_R, sector_p, vehicle_p, ver
     margin = np.zeros(npairs)
     band = model.refine_band
     # sector–body pairs see the deformed vertices, unless only bounded (then the rigid ones less max|u|)
-    umax = [_umax(u) for u in disp]
-    Xv = {i: to_vehicle(i, None if bounded else disp[i]) for i in used}
+    Xv = {i: to_vehicle(i, None if bounded else disp[i]) for i in used if i not in partial}
 
     for k in todo:
         pair = model.pairs[k]
         i = pair.sector
         if pair.other < 0:
             body = model.bodies[model._body_index[pair.body]]
-            lo, hi, w_m, w_b = mesh_revolution_distance(body, Xv[i], model.faces[i], model.tol, far, band)
-            m = umax[i] if bounded else 0.0
+            if model.vehicle == "coal":
+                u = disp[i].full() if isinstance(disp[i], _Deformation) else disp[i]
+                if i in partial:
+                    u = _modal_displacement_cached(model, i, partial[i])
+                lo, hi, w_m, w_b = model._coal_vehicle[body.name].distance(
+                    model, _deformed_bvh(model, i, None if bounded else u), Rv.T @ sector_R[i],
+                    (sector_p[i] - vehicle_p) @ Rv)
+            elif i in partial:
+                lo, hi, w_m, w_b = _partial_body_distance(model, i, body, partial[i], lambda x, i=i: (x @ sector_R[i].T + sector_p[i] - vehicle_p) @ Rv, far)
+            else:
+                lo, hi, w_m, w_b = mesh_revolution_distance(body, Xv[i], model.faces[i], model.tol, far, band)
+            model.counters["body"] += 1
+            m = _umax(disp[i]) if bounded else 0.0
             d[k], margin[k], exact[k] = lo - m, m, m == 0.0 and lo >= hi - model.tol
             ws[k], wb[k] = to_world(w_m), to_world(w_b)
         else:
+            image = None
+            if delta is not None and (i, pair.other) == (0, 1):
+                # a symmetric state: S2 is within δ_2 of the image G S1, whose deformed mesh is S1's
+                # (one u = Φ Q and one refit instead of two for the last tier)
+                image = (sym.G[1] @ sector_R[0], sym.G[1] @ sector_p[0], float(delta[1]))
             d[k], ws[k], wb[k], exact[k], margin[k] = _sector_sector(
-                model, i, pair.other, sector_R, sector_p, disp, math.inf if exact_pairs else band, elastic)
+                model, i, pair.other, sector_R, sector_p, disp, math.inf if exact_pairs else band, elastic,
+                image=image)
+            if image is not None and exact[k]:
+                d[k] -= image[2]
+                exact[k] = image[2] <= sym.sym_tol
+            model.counters["ss"] += 1
+    if delta is not None:
+        sym.fill(d, ws, wb, exact, margin, delta, [k for k in range(npairs) if sym.rep[k] in todo], model.tol)
     return PairDistances(d, ws, wb, exact, margin)
 
 
-def _sector_sector(model, i, j, sector_R, sector_p, disp, band, elastic):
+class _CoalVehicle:
+    """The coal path of a vehicle solid of revolution (DESIGN 2.6: the sector BVH against coal
+    shapes): two coal.Convex polyhedra of n_sides per meridian vertex, circumscribed (apothem ρ: each
+    cross-section is the n-gon around the circle, so the hull contains the solid) and inscribed
+    (corners on the circles: contained in the convex solid). The distance to the solid is between
+    the two, which differ by at most the sagitta ρ_max (1/cos(π/n) - 1) (0.048 mm for the 2.54 m
+    radius at n = 512). coal's BVH–convex distance is ≥ 0 (0 once they intersect: no depth), so
+    penetrations read 0: the exact field (the default) is the one that measures depth."""
+
+    def __init__(self, body: RevolutionBody, n_sides: int):
+        from plfsep_mb.physics.geometry import coal_convex
+
+        ang = 2.0 * math.pi * (np.arange(n_sides) + 0.5) / n_sides
+        ring = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+
+        def solid(scale):
+            pts = [np.column_stack([rho * scale * ring, np.full(n_sides, z)]) if rho > 0 else np.array([[0.0, 0.0, z]])
+                   for rho, z in body.chain]
+            return coal_convex(np.vstack(pts))
+
+        self.sagitta = body.max_radius * (1.0 / math.cos(math.pi / n_sides) - 1.0)
+        self.outer = solid(1.0 / math.cos(math.pi / n_sides))
+        self.inner = solid(1.0)
+
+    def distance(self, model, bvh, R, p):
+        """(lo, hi, witness on the sector, witness on the body), vehicle frame (m): the sector BVH at
+        pose (R, p) in the vehicle frame against the circumscribed (lo) and inscribed (hi) polyhedra."""
+        coal = model._coal
+        req = coal.DistanceRequest()
+        tf = coal.Transform3s(np.asarray(R), np.asarray(p))
+        one = coal.Transform3s()
+        res_o, res_i = coal.DistanceResult(), coal.DistanceResult()
+        lo = coal.distance(bvh, tf, self.outer, one, req, res_o)
+        hi = coal.distance(bvh, tf, self.inner, one, req, res_i)
+        model.counters["body"] += 1
+        return (max(lo, 0.0), max(hi, 0.0), np.array(res_i.getNearestPoint1()), np.array(res_i.getNearestPoint2()))
+
+
+def _rz(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+class _Symmetry:
+    """3-fold symmetry of a model: sector k is sector 0 rotated by G_k = R_z(2πk/3 · sense) (body-frame
+    vertices ε_X and mode shapes ε_Φ,j per mode off by round-off, faces identical), the vehicle solids
+    are of revolution about e_z, and the pairs are the full set (3 per body, the 3 sector–sector pairs).
+
+    At a state, δ_k bounds |x_k - G_k x_0| over corresponding (deformed) points x = p + R (X + u):
+      δ_k = |p_k - G_k p_0| + ‖R_k - G_k R_0 G_kᵀ‖_F (r_max + |u_k|) + ε_X + |u_k - G_k u_0|_max,
+      |u_k - G_k u_0| ≤ Σ_j φmax_j |Q_k,j - Q_0,j| + Σ_j ε_Φ,j |Q_0,j|  (modal),  |u_k| ≤ Σ_j φmax_j |Q_k,j|,
+    and the vehicle reference point off the axis adds 2 |p_veh,⊥| (the solids are then G_k-rotated
+    about a parallel axis). A distance is 1-Lipschitz in each point, so
+      d(S_k, body) ≥ d(S_0, body) - δ_k,   d(S_i, S_j) ≥ d(S_0, S_1) - 2 (δ_1 + δ_2)
+    (the pair (i, j) is the G image of (0, 1) with each end off by at most δ_i + δ_j ≤ δ_1 + δ_2,
+    counting the chain |x_2 - G x_1| ≤ δ_2 + δ_1), whatever δ: the copies are lower bounds. The representative S1–S2 pair's last tier (the
+    deformed meshes) measures S1 against its own image G S1, within δ_1 of S2, and subtracts δ_1: one
+    u = Φ Q and one BVH refit instead of two. Used only where every δ ≤ sym_tol (1e-8 m, a
+    hundredth of the kernel tolerance: the built-in symmetric cases measure 1e-10 m (titan4-flight,
+    -flight-env, -force-margin) and 3e-9 m (titan4-single-detonator, whose charges fire from the
+    base only)); a copy of an exact value is flagged exact: within tol + 2δ ≤ 1.02 tol of the
+    distance (the flag steers the accuracy of reported minima; every value is a lower bound)."""
+
+    sym_tol = 1e-8
+
+    def __init__(self, G, eps_x, eps_phi, rep, shift, swap):
+        self.G, self.eps_x, self.eps_phi = G, eps_x, eps_phi
+        self.rep, self.shift, self.swap = rep, shift, swap
+        self.phi_max = None
+        self.r_max = None
+
+    @classmethod
+    def of(cls, model) -> "_Symmetry | None":
+        if len(model.sector_names) != 3 or any(len(f) != len(model.faces[0]) or np.any(f != model.faces[0])
+                                               for f in model.faces[1:]):
+            return None
+        ns = 3
+        full = {(p.sector, p.body if p.other < 0 else p.other) for p in model.pairs}
+        want = {(i, b.name) for i in range(ns) for b in model.bodies}
+        ss = {(i, j) for i in range(ns) for j in range(i + 1, ns)}
+        if full != want | ss and full != want:
+            return None
+        X0 = model.vertices[0]
+        for sense in (1.0, -1.0):
+            G = [_rz(sense * 2.0 * math.pi * k / 3.0) for k in range(ns)]
+            eps_x = np.array([float(np.abs(model.vertices[k] - X0 @ G[k].T).max()) for k in range(ns)])
+            if eps_x.max() <= 1e-3 * cls.sym_tol:
+                break
+        else:
+            return None
+        eps_phi = None
+        if model.modes is not None:
+            if any(m.shape != model.modes[0].shape for m in model.modes):
+                return None
+            eps_phi = np.array([np.sqrt(((model.modes[k] - np.einsum("ij,vjm->vim", G[k], model.modes[0])) ** 2)
+                                        .sum(axis=1)).max(axis=0) for k in range(ns)])
+        index = {(p.sector, p.body if p.other < 0 else p.other): k for k, p in enumerate(model.pairs)}
+        rep, shift, swap = [], [], []
+        for p in model.pairs:
+            if p.other < 0:
+                rep.append(index[(0, p.body)]), shift.append(p.sector), swap.append(False)
+            else:
+                # (i, i+1 mod 3) is G_i (0, 1); (0, 2) is G_2 (0, 1) with the ends swapped
+                i, j = p.sector, p.other
+                fwd = (j - i) % 3 == 1
+                rep.append(index[(0, 1)]), shift.append(i if fwd else j), swap.append(not fwd)
+        sym = cls(np.array(G), eps_x, eps_phi, np.array(rep), np.array(shift), np.array(swap))
+        sym.phi_max = model.phi_max
+        sym.r_max = model.r_max
+        sym.ss_rep = index.get((0, 1), -1)
+        return sym
+
+    def asymmetry(self, sector_R, sector_p, vehicle_p, vertex_displacement, modal_amplitudes):
+        """δ (3,) per sector (m, class docstring), or None if any δ exceeds sym_tol."""
+        G = self.G
+        delta = np.zeros(3)
+        off_axis = 2.0 * math.hypot(vehicle_p[0], vehicle_p[1])
+        for k in (1, 2):
+            dp = float(np.linalg.norm(sector_p[k] - G[k] @ sector_p[0]))
+            dR = float(np.linalg.norm(sector_R[k] - G[k] @ sector_R[0] @ G[k].T))
+            if vertex_displacement is not None and (vertex_displacement[0] is not None
+                                                    or vertex_displacement[k] is not None):
+                if vertex_displacement[0] is None or vertex_displacement[k] is None:
+                    return None
+                u0, uk = np.asarray(vertex_displacement[0]), np.asarray(vertex_displacement[k])
+                du = float(np.sqrt(((uk - u0 @ G[k].T) ** 2).sum(1)).max())
+                uk_max = float(np.sqrt((uk * uk).sum(1)).max())
+            elif modal_amplitudes is not None and self.phi_max is not None:
+                Q0, Qk = np.abs(modal_amplitudes[0]), np.asarray(modal_amplitudes[k])
+                du = float(self.phi_max[k] @ np.abs(Qk - modal_amplitudes[0]) + self.eps_phi[k] @ Q0)
+                uk_max = float(self.phi_max[k] @ np.abs(Qk))
+            else:
+                du, uk_max = 0.0, 0.0
+            delta[k] = dp + dR * (self.r_max[k] + uk_max) + self.eps_x[k] + du + off_axis
+        return delta if delta.max() <= self.sym_tol else None
+
+    def fill(self, d, ws, wb, exact, margin, delta, ks, tol) -> None:
+        """Pairs ks from their representatives (already computed), less δ; witnesses rotated by G."""
+        for k in ks:
+            r, s = self.rep[k], self.shift[k]
+            if r == k:
+                continue
+            dk = 2.0 * (delta[1] + delta[2]) if r == self.ss_rep else delta[s]
+            d[k], margin[k], exact[k] = d[r] - dk, margin[r], exact[r] and dk <= 2 * self.sym_tol
+            a, b = self.G[s] @ ws[r], self.G[s] @ wb[r]
+            ws[k], wb[k] = (b, a) if self.swap[k] else (a, b)
+
+
+def _sector_sector(model, i, j, sector_R, sector_p, disp, band, elastic, image=None):
     """Sector i vs sector j (deformed by disp[i], disp[j] or rigid): the convex-hull bound, the banded
     bound, and the exact (deformed) BVH distance, each only while the previous one is below the band.
+    image = (R, p, δ): the last tier measures sector i against its own deformed mesh at pose (R, p)
+    (the symmetry image standing in for j, within δ of it; the caller subtracts δ).
     Returns (d, witness i, witness j, exact, margin subtracted)."""
     coal = model._coal
     req = coal.DistanceRequest()
@@ -307,7 +532,12 @@ def _sector_sector(model, i, j, sector_R, sector_p, disp, band, elastic):
         if elastic == "bound" or d_b >= band:
             return d_b, w_i, w_j, not flexible, m
     res.clear()
-    dist = coal.distance(_deformed_bvh(model, i, disp[i]), tf_i, _deformed_bvh(model, j, disp[j]), tf_j, req, res)
+    bvh_i = _deformed_bvh(model, i, disp[i])
+    if image is not None:
+        bvh_j, tf_j = bvh_i, coal.Transform3s(image[0], image[1])
+    else:
+        bvh_j = _deformed_bvh(model, j, disp[j])
+    dist = coal.distance(bvh_i, tf_i, bvh_j, tf_j, req, res)
     return dist, np.array(res.getNearestPoint1()), np.array(res.getNearestPoint2()), True, 0.0
 
 
@@ -370,21 +600,159 @@ def _mesh_bands(vertices: np.ndarray, faces: np.ndarray, n_bands: int) -> tuple:
     return tuple(bands)
 
 
+class _ModalBound(NamedTuple):
+    """The elastic state of a sector known only by its modal amplitudes q (elastic='bound'): the
+    displacement of any point of a vertex set is at most Σ_k |q_k| max_(v in set) |φ_k(v)| (triangle
+    inequality; one mode: exactly max |u|). phi_max (nmodes,) over the sector, band_phi (nbands, nmodes)."""
+
+    phi_max: np.ndarray
+    band_phi: np.ndarray
+    q: np.ndarray
+
+
+def _band_phi(bands, modes) -> np.ndarray:
+    """max over each band's vertices of |φ_k(v)| (nbands, nmodes)."""
+    n = np.sqrt((modes * modes).sum(axis=1))
+    return _frozen(np.array([n[b.vertices].max(axis=0) for b in bands]).reshape(len(bands), modes.shape[-1]))
+
+
 def _band_margins(bands, u) -> np.ndarray:
     if u is None:
         return np.zeros(len(bands))
+    if isinstance(u, _ModalBound):
+        return u.band_phi @ np.abs(u.q)
+    if isinstance(u, _Deformation):
+        n = u.norms()
+        return np.array([float(n[b.vertices].max()) for b in bands])
     n = np.sqrt((u * u).sum(1))
     return np.array([float(n[b.vertices].max()) for b in bands])
 
 
 def _umax(u) -> float:
+    if isinstance(u, _ModalBound):
+        return elastic_bound(u.phi_max, u.q)
+    if isinstance(u, _Deformation):
+        return float(u.norms().max())
     return 0.0 if u is None else float(np.sqrt((u * u).sum(1)).max())
+
+
+#: modes evaluated on every vertex by the partial evaluation (_partial_body_distance)
+N_LOW_MODES = 32
+
+
+def _mode_split(modes: np.ndarray | None):
+    """(low mode shapes (V, 3, m0), c_H (V,) = √(Σ_(k ≥ m0) |φ_k(v)|²)) for the partial evaluation, or None."""
+    if modes is None or modes.shape[-1] <= N_LOW_MODES:
+        return None
+    low = _frozen(np.ascontiguousarray(modes[:, :, :N_LOW_MODES]))
+    return low, _frozen(np.sqrt((modes[:, :, N_LOW_MODES:] ** 2).sum(axis=(1, 2))))
+
+
+def _low_displacement(model: ClearanceModel, i: int, q: np.ndarray):
+    """(u_L (V, 3) = Φ_L q_L of the first N_LOW_MODES modes, r (V,) = c_H |q_H| bounding the rest)."""
+    low, c_h = model._split[i]
+    key = ("low", q.tobytes())
+    cache = model._modal_cache[i]
+    u_low = cache.get(key)
+    if u_low is None:
+        u_low = (low.reshape(-1, low.shape[-1]) @ q[:N_LOW_MODES]).reshape(low.shape[:-1])
+        u_low.setflags(write=False)
+        model.counters["modal"] += N_LOW_MODES / len(q)
+        _cache_put(cache, key, u_low)
+    return u_low, c_h * float(np.linalg.norm(q[N_LOW_MODES:]))
+
+
+class _Deformation:
+    """The elastic displacement u = Φ q of sector i at one state, evaluated only as far as a query
+    needs it: bounds of |u| per vertex from the low modes, |u(v)| ≤ |u_L(v)| + c_H(v) |q_H| (the split of
+    _partial_body_distance), for the hull and banded bounds; the full u (cached) for a deformed BVH,
+    after which the bounds are the exact |u(v)|."""
+
+    def __init__(self, model: ClearanceModel, i: int, q: np.ndarray):
+        self.model, self.i, self.q = model, i, q
+        self._u = None
+
+    def full(self) -> np.ndarray:
+        if self._u is None:
+            self._u = _modal_displacement_cached(self.model, self.i, self.q)
+        return self._u
+
+    def norms(self) -> np.ndarray:
+        """Bound (m) of |u| at every vertex (V,)."""
+        if self._u is not None:
+            return np.sqrt((self._u * self._u).sum(1))
+        u_low, r = _low_displacement(self.model, self.i, self.q)
+        return np.sqrt((u_low * u_low).sum(1)) + r
+
+
+def _partial_body_distance(model: ClearanceModel, i: int, body: RevolutionBody, q: np.ndarray, to_vehicle, far_tol):
+    """mesh_revolution_distance of the deformed sector i (amplitudes q) without u = Φ q on every vertex.
+
+    Split u = Φ_L q_L + Φ_H q_H (the first N_LOW_MODES modes, the rest): at vertex v the high part is
+    at most r_v = c_H(v) |q_H| (Cauchy–Schwarz over the modes), so a deformed triangle lies within
+    r_T = max of its corners' r_v of the triangle of the vertices x̃ = x + Φ_L q_L, and sd ≥ min over
+    its corners of sd(x̃) - (longest edge of x̃) - r_T on it (|∇sd| ≤ 1). The exact vertices (all
+    modes, rows of Φ) are computed only for the triangles whose bound is below the best exact value
+    less the tolerance (the tolerance rule of mesh_revolution_distance), and mesh_revolution_distance
+    runs on them; the culled triangles' smallest bound joins its lower bound. Same contract (lo, hi,
+    witnesses) and tolerance as mesh_revolution_distance on the fully deformed mesh.
+    to_vehicle: body-frame points (V', 3) → vehicle frame."""
+    F = model.faces[i]
+    u_low, r = _low_displacement(model, i, q)
+    X0 = model.vertices[i]
+    Xt = to_vehicle(X0 + u_low)
+    f, _, _ = revolution_sd(body, Xt)
+    # an upper bound from exact vertices: the 16 of smallest sd(x̃) - r_v
+    seed = np.argpartition(f - r, min(16, len(f) - 1))[:16]
+    exact_rows = lambda rows: to_vehicle(X0[rows] + model.modes[i][rows] @ q)
+    Xs = exact_rows(seed)
+    fs, _, ns_ = revolution_sd(body, Xs)
+    j = int(np.argmin(fs))
+    hi, w_seed = float(fs[j]), (Xs[j], ns_[j])
+    Pa, Pb, Pc = Xt[F[:, 0]], Xt[F[:, 1]], Xt[F[:, 2]]
+    edge = np.sqrt(np.maximum(np.maximum(((Pb - Pa) ** 2).sum(1), ((Pc - Pa) ** 2).sum(1)), ((Pc - Pb) ** 2).sum(1)))
+    lip = (np.minimum(np.minimum(f[F[:, 0]], f[F[:, 1]]), f[F[:, 2]]) - edge
+           - np.maximum(np.maximum(r[F[:, 0]], r[F[:, 1]]), r[F[:, 2]]))
+    band = model.refine_band
+    tol = model.tol
+    far_tol = max(far_tol, tol)
+    cand = lip < hi - (far_tol if hi - far_tol >= band else tol)
+    lo_culled = float(lip[~cand].min()) if not cand.all() else math.inf
+    rows, local = np.unique(F[cand], return_inverse=True)
+    model.counters["modal"] += len(rows) / len(X0) * (1.0 - N_LOW_MODES / len(q))
+    lo, hi_sub, w_m, w_b = mesh_revolution_distance(body, exact_rows(rows), local.reshape(-1, 3), tol, far_tol, band)
+    if hi < hi_sub:
+        hi_sub, (w_m, w_b) = hi, w_seed
+    return min(lo, lo_culled), hi_sub, w_m, w_b
+
+
+def _modal_displacement_cached(model: ClearanceModel, i: int, q) -> np.ndarray:
+    """u = Φ_i Q (V, 3) for the amplitudes q of sector i, from a small cache keyed by the bytes of q:
+    the certifier asks again at the same state (exact replacements, polish), and the same array
+    object also lets _deformed_bvh skip the refit. Read-only, so a caller cannot alter the cache."""
+    key = np.asarray(q, dtype=float).tobytes()
+    cache = model._modal_cache[i]
+    u = cache.get(key)
+    if u is None:
+        u = modal_displacement(model.modes[i], q)
+        u.setflags(write=False)
+        model.counters["modal"] += 1
+        _cache_put(cache, key, u)
+    return u
+
+
+def _cache_put(cache: dict, key, value, size: int = 16) -> None:
+    if len(cache) >= size:
+        cache.pop(next(iter(cache)))      # oldest first (dicts keep insertion order)
+    cache[key] = value
 
 
 def _deformed_bvh(model: ClearanceModel, i: int, u):
     """The BVH of sector i with vertices x + u (replaced in a scratch copy, then refit)."""
     if u is None:
         return model._bvh[i]
+    if isinstance(u, _Deformation):
+        u = u.full()
     coal = model._coal
     entry = model._scratch[i]
     if entry is not None and entry[0] is u:
@@ -395,6 +763,7 @@ def _deformed_bvh(model: ClearanceModel, i: int, u):
     bvh.beginReplaceModel()
     bvh.replaceSubModel(vec)
     bvh.endReplaceModel(True, True)  # refit the bounding volumes bottom-up
+    model.counters["refit"] += 1
     model._scratch[i] = (u, bvh)
     return bvh
 
