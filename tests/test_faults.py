@@ -61,8 +61,10 @@ def test_nan_in_a_cell_energy_is_located(tmp_path, monkeypatch, modal):
     # step 300 starts at t = 299 dt = 0.598 ms
     assert "J2" in msg and "cell 57" in msg and "internal energy" in msg and "0.000598" in msg, msg
     summary, ds = assert_failed_outputs(tmp_path, msg, 600e-6)
-    assert "rivet_failure_time" not in ds  # the push state stays inside run_push: not invented
-    assert all(s["release_time_s"] is None for s in summary["sectors"]) and summary["released"] is None
+    # the push state at the fault comes with the error: rivet failures up to then, none released yet
+    failed_at = ds["rivet_failure_time"].values
+    assert np.all(np.isnan(failed_at) | (failed_at <= 0.000598 + 1e-12))
+    assert all(s["release_time_s"] is None for s in summary["sectors"]) and summary["released"] is False
     assert summary["t_reached_s"] > 0  # the samples before the fault are kept
 
 

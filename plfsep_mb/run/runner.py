@@ -276,9 +276,11 @@ def _run(case, out_dir, progress, elastic, free_flight, clearance, modal, sector
                 groups = [[SECTORS.index(s) for s in g] for g in ff["groups"]]
                 clearance_summary, clearance_ds = checker.finish(groups, t_run=np.asarray(rec.t))
     except SimulationError as exc:
+        st = st if st is not None else getattr(exc, "push_state", None)
         _save_partial(cm, case, rec, st, push_index, e_push, solver, out_dir, t_start, "failed", error=str(exc))
         raise
     except results.Interrupted as exc:
+        st = st if st is not None else getattr(exc, "push_state", None)
         _save_partial(cm, case, rec, st, push_index, e_push, solver, out_dir, t_start, "interrupted",
                       signal=signal.Signals(exc.signum).name)
         raise

@@ -536,23 +536,34 @@ def run_push(cm: CoupledModel, rec: Recorder | None = None, progress=None,
         rec.sample(cm, st.t, 0, st.q, st.v, st.Q, st.V, station_pressures(cm, st), energies(cm, data, st))
     released = False
     work = _Work(cm)
-    if on_step is not None:
-        on_step(st.t, st.q, st.Q, st.V)
-    for n in range(1, n_max + 1):
-        push_step(cm, data, st, work)
+    try:
         if on_step is not None:
             on_step(st.t, st.q, st.Q, st.V)
-        released = push_finished(cm, st)
-        if rec is not None and (n % every == 0 or released or n == n_max):
-            e = energies(cm, data, st)
-            rec.sample(cm, st.t, 0, st.q, st.v, st.Q, st.V, station_pressures(cm, st), e)
-            if not np.isfinite(e["closure_error"]):
-                raise SimulationError(f"t = {st.t:.6f} s: non-finite energy ledger")
-        if progress is not None and n % every == 0:
-            progress(st.t, cm.push_t_max)
-        if released:
-            break
+        for n in range(1, n_max + 1):
+            released = _push_one(cm, data, st, work, rec, progress, on_step, every, n, n_max)
+            if released:
+                break
+    except BaseException as exc:
+        # what was computed stays with the error (the runner writes it as a failed/interrupted run)
+        exc.push_state = st
+        raise
     return st, data, {"steps": st.steps, "wall_s": time.perf_counter() - t0, "released": released}
+
+
+def _push_one(cm, data, st, work, rec, progress, on_step, every, n, n_max) -> bool:
+    """Step n of run_push: the step, the observer, the record, the progress; True once released."""
+    push_step(cm, data, st, work)
+    if on_step is not None:
+        on_step(st.t, st.q, st.Q, st.V)
+    released = push_finished(cm, st)
+    if rec is not None and (n % every == 0 or released or n == n_max):
+        e = energies(cm, data, st)
+        rec.sample(cm, st.t, 0, st.q, st.v, st.Q, st.V, station_pressures(cm, st), e)
+        if not np.isfinite(e["closure_error"]):
+            raise SimulationError(f"t = {st.t:.6f} s: non-finite energy ledger")
+    if progress is not None and n % every == 0:
+        progress(st.t, cm.push_t_max)
+    return released
 
 
 def joined_groups(cm: CoupledModel, st: PushState) -> list[list[int]]:
