@@ -177,10 +177,10 @@ def test_latched_bellows_does_not_re_engage():
     delta = np.array([[0.0101, 0.0021]])
     engaged = np.ones((1, 2), dtype=bool)
     f_b = np.array([[100.0, 50.0]])
-    d_gas, d_gas_prev = delta_prev.copy(), np.zeros((1, 2))
+    d_gas = delta_prev.copy()
     d0, rate, ledger = np.zeros(2), np.zeros(2), np.zeros(3)
     core.bellows_gas_opening(core.BELLOWS_LATCHED, 1, dt, 2, delta, delta_prev, engaged, f_b, limit, -0.01,
-                             d_gas, d_gas_prev, d0, rate, ledger)
+                             d_gas, d0, rate, ledger)
     assert engaged.tolist() == [[False, True]]
     np.testing.assert_allclose(d0 + rate * dt, delta[0], rtol=1e-12)   # the gas followed the rails
     assert ledger[core.L_BELLOWS_WORK] == pytest.approx(100.0 * 0.0006 + 50.0 * 0.0001)
@@ -188,7 +188,7 @@ def test_latched_bellows_does_not_re_engage():
     delta_prev, delta = delta.copy(), np.array([[0.009, 0.0022]])
     ledger[:] = 0.0
     core.bellows_gas_opening(core.BELLOWS_LATCHED, 2, dt, 2, delta, delta_prev, engaged, f_b, limit, -0.01,
-                             d_gas, d_gas_prev, d0, rate, ledger)
+                             d_gas, d0, rate, ledger)
     assert engaged.tolist() == [[False, True]]
     assert rate[0] == 0.0 and d_gas[0, 0] == pytest.approx(0.0101)
     assert ledger[core.L_BELLOWS_WORK] == pytest.approx(50.0 * 0.0001)

@@ -173,28 +173,37 @@ def _exp_neg(x):
 
 
 @njit(cache=True, error_model="numpy")
+def _first_nonfinite(x):
+    """Index of the first NaN/inf in x, or -1."""
+    for k in range(x.size):
+        if not math.isfinite(x[k]):
+            return k
+    return -1
+
+
+@njit(cache=True, error_model="numpy")
+def _most_negative(x):
+    """Index of the most negative entry of x, or -1 when none is negative."""
+    worst, kw = 0.0, -1
+    for k in range(x.size):
+        if x[k] < worst:
+            worst, kw = x[k], k
+    return kw
+
+
+@njit(cache=True, error_model="numpy")
 def _check(m, U, t, info):
     """Status of the state: a NaN/inf or a negative mass or internal energy, located in `info`."""
-    for k in range(m.size):
-        if not math.isfinite(m[k]):
-            info[0], info[1], info[2] = t, k, m[k]
-            return S.GAS_NONFINITE_MASS
-        if not math.isfinite(U[k]):
-            info[0], info[1], info[2] = t, k, U[k]
-            return S.GAS_NONFINITE_ENERGY
-    worst, kw = 0.0, -1
-    for k in range(m.size):
-        if m[k] < worst:
-            worst, kw = m[k], k
-    if kw >= 0:
-        info[0], info[1], info[2] = t, kw, worst
-        return S.GAS_NEGATIVE_MASS
-    for k in range(U.size):
-        if U[k] < worst:
-            worst, kw = U[k], k
-    if kw >= 0:
-        info[0], info[1], info[2] = t, kw, worst
-        return S.GAS_NEGATIVE_ENERGY
+    for x, nonfinite in ((m, S.GAS_NONFINITE_MASS), (U, S.GAS_NONFINITE_ENERGY)):
+        k = _first_nonfinite(x)
+        if k >= 0:
+            info[0], info[1], info[2] = t, k, x[k]
+            return nonfinite
+    for x, negative in ((m, S.GAS_NEGATIVE_MASS), (U, S.GAS_NEGATIVE_ENERGY)):
+        k = _most_negative(x)
+        if k >= 0:
+            info[0], info[1], info[2] = t, k, x[k]
+            return negative
     return S.OK
 
 
@@ -219,6 +228,50 @@ def _isentropic_C(par, cells, U, delta_old, delta_new, ledger, t, info):
     return S.OK
 
 
+@njit(cache=True, error_model="numpy")
+def _ignite(cells, m, U, ignited, ledger, t_end):
+    """Deposit the charge gas in subcell A of every cell whose ignition time is before t_end (paper:
+    t_i = x_i / V); book it and the next ignition time in the ledger."""
+    nxt = math.inf
+    for c in range(ignited.size):
+        if not ignited[c]:
+            if cells[T_IGN, c] < t_end:
+                m[3 * c] += cells[CHARGE_M, c]
+                U[3 * c] += cells[CHARGE_U, c]
+                ignited[c] = True
+                ledger[CHG_M] += cells[CHARGE_M, c]
+                ledger[CHG_U] += cells[CHARGE_U, c]
+                ledger[CHG_CHEM] += cells[CHEM, c]
+            else:
+                nxt = min(nxt, cells[T_IGN, c])
+    ledger[NEXT_IGN] = nxt
+
+
+@njit(cache=True, fastmath=FAST, error_model="numpy")
+def _substep_count(par, link_ab, m, U, wk, lw, t, dt, info):
+    """(k, status): k = ceil(dt sigma_max / cfl) substeps, sigma_max = c(T_max) max_k sum Cd A / V_k
+    (the fastest orifice filling rate); the state is checked on the way."""
+    N = m.size
+    k = 1
+    if par[CFL] > 0.0:
+        T_max = 0.0
+        bad = False
+        for q in range(N):
+            T_max = max(T_max, U[q] / (m[q] * par[CV] + TINY))
+            if not (m[q] >= 0.0 and U[q] >= 0.0):
+                bad = True
+        if bad or not (T_max < math.inf):
+            st = _check(m, U, t, info)
+            if st != S.OK:
+                return 1, st
+            info[0], info[1], info[2] = t, -1, T_max
+            return 1, S.GAS_NONFINITE_TEMPERATURE
+        T_max = max(T_max, par[T_AMB])
+        sigma = math.sqrt(par[GAMMA] * par[R_] * T_max) * _g_max(link_ab, wk, lw, N)
+        k = max(1, int(math.ceil(dt * sigma / par[CFL] - 1e-9)))
+    return k, S.OK
+
+
 @njit(cache=True, fastmath=FAST, error_model="numpy")
 def gas_step(par, ipar, cells, link_ab, link_cda, m, U, opening, ignited, ledger, wk, lw,
              t, dt, delta0, rate, info):
@@ -233,19 +286,7 @@ def gas_step(par, ipar, cells, link_ab, link_cda, m, U, opening, ignited, ledger
     nc = opening.size
     N = 3 * nc
     if t + dt > ledger[NEXT_IGN]:
-        nxt = math.inf
-        for c in range(nc):
-            if not ignited[c]:
-                if cells[T_IGN, c] < t + dt:
-                    m[3 * c] += cells[CHARGE_M, c]
-                    U[3 * c] += cells[CHARGE_U, c]
-                    ignited[c] = True
-                    ledger[CHG_M] += cells[CHARGE_M, c]
-                    ledger[CHG_U] += cells[CHARGE_U, c]
-                    ledger[CHG_CHEM] += cells[CHEM, c]
-                else:
-                    nxt = min(nxt, cells[T_IGN, c])
-        ledger[NEXT_IGN] = nxt
+        _ignite(cells, m, U, ignited, ledger, t + dt)
     jump = False
     moving = False
     for c in range(nc):
@@ -258,23 +299,9 @@ def gas_step(par, ipar, cells, link_ab, link_cda, m, U, opening, ignited, ledger
         if st != S.OK:
             return st
     _refresh(par, ipar, cells, link_ab, link_cda, delta0, dt, wk, lw)
-    k = 1
-    if par[CFL] > 0.0:
-        T_max = 0.0
-        bad = False
-        for q in range(N):
-            T_max = max(T_max, U[q] / (m[q] * par[CV] + TINY))
-            if not (m[q] >= 0.0 and U[q] >= 0.0):
-                bad = True
-        if bad or not (T_max < math.inf):
-            st = _check(m, U, t, info)
-            if st != S.OK:
-                return st
-            info[0], info[1], info[2] = t, -1, T_max
-            return S.GAS_NONFINITE_TEMPERATURE
-        T_max = max(T_max, par[T_AMB])
-        sigma = math.sqrt(par[GAMMA] * par[R_] * T_max) * _g_max(link_ab, wk, lw, N)
-        k = max(1, int(math.ceil(dt * sigma / par[CFL] - 1e-9)))
+    k, st = _substep_count(par, link_ab, m, U, wk, lw, t, dt, info)
+    if st != S.OK:
+        return st
     h = dt / k
     if k > 1 and not moving:
         _refresh(par, ipar, cells, link_ab, link_cda, delta0, h, wk, lw)

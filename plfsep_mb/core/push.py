@@ -105,7 +105,7 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
                      rv_d, rv_F, rv_W, rv_k, rv_d1, rv_F1, rv_df, rv_open, rv_plastic, rv_max, rv_failed,
                      rv_work, rv_scale, rivets_on, failure_time,
                      R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0,
-                     bands, B, B_start, q_index, q_weight, p, R, Y, nbs,
+                     bands, B, B_start, q_index, q_weight, R, Y, nbs,
                      f_bellows, f_rivet, F, M, f_local, m_local, f_modal, impulse, angular_impulse, ledger, info):
     """Joint forces at t_n from the openings and pressures, and their loads on the sectors.
 
@@ -265,7 +265,7 @@ def rigid_increment(R, v, a, dt, v_w, w, dq):
 
 @njit(cache=True, error_model="numpy")
 def bellows_gas_opening(rule, steps, dt, n_cells, delta, delta_prev, engaged, f_bellows, engage_limit,
-                        min_gas_opening, d_gas, d_gas_prev, d0, rate, ledger):
+                        min_gas_opening, d_gas, d0, rate, ledger):
     """The opening path the gas sees over step n (d0 at t_n, rate), the bellows latch and the rail work
     of the bellows, by the bellows rule (module docstring). delta: openings at t_n+1, delta_prev at t_n."""
     for j in range(delta.shape[0]):
@@ -281,14 +281,12 @@ def bellows_gas_opening(rule, steps, dt, n_cells, delta, delta_prev, engaged, f_
                         engaged[j, i] = False
                 d0[c] = d_gas[j, i]
                 rate[c] = (d_next - d_gas[j, i]) / dt
-                d_gas_prev[j, i] = d_gas[j, i]
                 d_gas[j, i] = d_next
             else:
                 # v1: the opening of t_n clipped at the engage limit, previous step's rate
                 dg = min(max(delta_prev[j, i], min_gas_opening), engage_limit)
                 d0[c] = dg
                 rate[c] = (dg - d_gas[j, i]) / dt if steps > 0 else 0.0
-                d_gas_prev[j, i] = d_gas[j, i]
                 d_gas[j, i] = dg
 
 
@@ -296,7 +294,7 @@ def bellows_gas_opening(rule, steps, dt, n_cells, delta, delta_prev, engaged, f_
 def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, twozw,
             Qf, Vf, f_modal, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0,
             bands, B, B_start, q_index, q_weight, p, R, Y, nbs, delta, delta_prev, engaged, f_bellows,
-            engage_limit, min_gas_opening, d_gas, d_gas_prev,
+            engage_limit, min_gas_opening, d_gas,
             gpar, gipar, gcells, link_ab, link_cda, gm, gU, gopening, gignited, gledger, wk, lw,
             ledger, info):
     """Everything after the rigid step: v_n+1, the modes, the openings at t_n+1, the gas from t_n to
@@ -353,6 +351,6 @@ def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, 
     d0 = np.empty(nj * n_cells)
     rate = np.empty(nj * n_cells)
     bellows_gas_opening(rule, steps, dt, n_cells, delta, delta_prev, engaged, f_bellows, engage_limit,
-                        min_gas_opening, d_gas, d_gas_prev, d0, rate, ledger)
+                        min_gas_opening, d_gas, d0, rate, ledger)
     return gas_step(gpar, gipar, gcells, link_ab, link_cda, gm, gU, gopening, gignited, gledger, wk, lw,
                     t, dt, d0, rate, info)

@@ -235,7 +235,6 @@ class PushState:
     delta_prev: np.ndarray           # (3, n_cells + n_rivets) the openings of the step before
     engaged: np.ndarray              # (3, n_cells) bool: the bellows still pushes
     d_gas: np.ndarray                # (3, n_cells) the opening the gas network is at (m)
-    d_gas_prev: np.ndarray           # (3, n_cells)
     rivet_failure_time: np.ndarray   # (3, n_rivets) s, NaN while intact
     p: np.ndarray                    # (3, 3) c.g. positions at t
     R: np.ndarray                    # (3, 3, 3) orientations at t
@@ -290,7 +289,7 @@ def initial_push_state(cm: CoupledModel) -> PushState:
         t=0.0, q=initial_configuration(cm.pin_model, cm.cg0), v=np.zeros(cm.pin_model.nv),
         Q=np.zeros(n_modes), V=np.zeros(n_modes), gas=gasnet.initial_state(cm.gas.model, zeros_c),
         rivets=RivetState.zeros(3 * n_r), delta=np.zeros((3, n + n_r)), delta_prev=np.zeros((3, n + n_r)),
-        engaged=np.ones((3, n), dtype=bool), d_gas=zeros_c.copy(), d_gas_prev=zeros_c.copy(),
+        engaged=np.ones((3, n), dtype=bool), d_gas=zeros_c.copy(),
         rivet_failure_time=np.full((3, n_r), np.nan), p=np.zeros((3, 3)), R=np.zeros((3, 3, 3)),
         Y=np.zeros((2, cm.Phi.shape[1], 3)), nbs=np.zeros((6, 3)),
         f_bellows=np.zeros((3, n)), f_rivet=np.zeros((3, n_r)))
@@ -359,7 +358,7 @@ def step_forces(cm: CoupledModel, st: PushState, w: _Work) -> None:
         cm.contact_stiffness, cm.min_gas_opening, *curve_arrays(cm.rivet_curve), r.opening, r.plastic,
         r.max_opening, r.failed, r.work, cm.rivet_scale, cm.rivets_enabled, st.rivet_failure_time,
         cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign, cm.normals, cm.side_X0,
-        *cm.spline, st.p, st.R, st.Y, st.nbs, st.f_bellows, st.f_rivet, w.F, w.M, w.f_local, w.m_local,
+        *cm.spline, st.R, st.Y, st.nbs, st.f_bellows, st.f_rivet, w.F, w.M, w.f_local, w.m_local,
         w.f_modal, st.impulse, st.angular_impulse, st.ledger, w.info)
     _raise(cm, status, w.info)
 
@@ -384,7 +383,7 @@ def step_advance(cm: CoupledModel, st: PushState, w: _Work) -> None:
         st.t, dt, cm.bellows_rule, st.steps, cm.n_cells, st.q, st.v, w.v_w, w.w, cm.masses, cm.gravity,
         cm.coef_push, w.twozw, st.Q, st.V, w.f_modal, cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge,
         cm.side_sign, cm.normals, cm.side_X0, *cm.spline, st.p, st.R, st.Y, st.nbs, st.delta, st.delta_prev,
-        st.engaged, st.f_bellows, cm.engage_limit, cm.min_gas_opening, st.d_gas, st.d_gas_prev,
+        st.engaged, st.f_bellows, cm.engage_limit, cm.min_gas_opening, st.d_gas,
         par, ipar, cells, link_ab, link_cda, gs.m.reshape(-1), gs.U.reshape(-1), gs.opening.reshape(-1),
         gs.ignited.reshape(-1), gs.ledger, *gasnet.work_arrays(gm, gs), st.ledger, w.info)
     _raise(cm, status, w.info)
