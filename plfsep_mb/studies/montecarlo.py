@@ -646,6 +646,120 @@ def _progress_bar(enabled: bool, total: int, done: int, description: str):
     return bar, task
 
 
+def _check_study_args(n: int, workers: int | None, scheduler: str | None) -> None:
+    if n < 1:
+        raise StudyError(f"-n: expected a number of runs >= 1; given {n}")
+    if workers is not None and scheduler:
+        raise StudyError("--workers / --scheduler: expected one of them; given both")
+    if workers is not None and workers < 1:
+        raise StudyError(f"--workers: expected >= 1; given {workers}")
+
+
+def _prepare_out(out: Path, ident: dict, n: int, base: Case) -> Path:
+    """Check `out` belongs to this study, write study.json and the base-case snapshot; return the
+    snapshot's path (every run starts from it)."""
+    _check_identity(out, ident)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    (out / "study.json").write_text(json.dumps({**ident, "n": int(n)}, indent=2) + "\n")
+    snapshot = out / "case.toml"
+    snapshot.write_text(case_snapshot_toml(base))
+    if load_case(snapshot) != base:  # defensive: the runs must start from exactly the base case
+        raise StudyError(f"{snapshot}: expected the snapshot to read back as case {base.name!r}; it does not")
+    return snapshot
+
+
+def _pending_runs(out: Path, schema, n: int, retry_failed: bool) -> list[int]:
+    """Indices < n without a finished run file (failed ones too when retry_failed)."""
+    existing = read_runs(out, schema)
+    done = {i for i, s in zip(existing["index"].to_pylist(), existing["status"].to_pylist())
+            if not (retry_failed and s == "failed")}
+    return [i for i in range(n) if i not in done]
+
+
+@dataclass
+class _Batch:
+    """The pending runs of one session on a dask client: submits at most `in_flight` at a time,
+    writes each row as it arrives (one parquet file per run) and counts into `outcome`."""
+
+    client: Any
+    base: Case
+    disp: Dispersions
+    snapshot: Path
+    seed: int
+    tag: str
+    schema: Any
+    run_fn: RunFn
+    outcome: StudyOutcome
+    bar: Any
+    task: Any
+    on_row: Callable[[dict], None] | None
+    modal_f: Any = None
+    futures: dict = field(default_factory=dict)
+    samples: dict = field(default_factory=dict)
+
+    def record(self, i: int, sample, summary, error, wall, worker, cpu=None) -> None:
+        import pyarrow as pa
+
+        row = summary_row(i, sample, summary, error, wall, worker, cpu)
+        _write_atomic(pa.Table.from_pylist([row], schema=self.schema), run_file(self.outcome.out, i))
+        self.outcome.ran += 1
+        self.outcome.failed += error is not None
+        self.bar.update(self.task, advance=1, failed=self.outcome.failed)
+        if self.on_row is not None:
+            self.on_row(row)
+
+    def submit_next(self, todo, ac) -> bool:
+        """Submit the next valid sample of `todo` (a sample outside the schema's ranges is recorded as
+        a failed run); False when none is left."""
+        for i in todo:
+            sample = self.disp.sample(self.base, self.seed, i)
+            try:
+                case_i = load_case(self.snapshot, sample.overrides)
+            except CaseError as exc:
+                self.record(i, sample, None, f"CaseError: {exc}", 0.0, "", 0.0)
+                continue
+            self.samples[i] = sample
+            fut = self.client.submit(_run_task, i, case_i, self.modal_f, sample.sector_mass_scale,
+                                     sample.sector_cg_offset, self.run_fn,
+                                     key=f"plfsep-run-{self.tag}-s{self.seed}-{i}", pure=False)
+            self.futures[fut.key] = fut
+            ac.add(fut)
+            return True
+        return False
+
+    def collect(self, fut) -> None:
+        """Write the row of a finished (or lost) future."""
+        self.futures.pop(fut.key, None)
+        i = int(fut.key.rsplit("-", 1)[1])
+        if fut.status == "finished":
+            res = fut.result()
+            self.record(i, self.samples.pop(i), res["summary"], res["error"], res["wall_s"], res["worker"],
+                        res["cpu_s"])
+            return
+        try:  # the worker died (e.g. out of memory) or the task was lost
+            fut.result()
+            err = f"task {fut.status}"
+        except BaseException as exc:
+            err = f"{type(exc).__name__}: {exc}"
+        self.record(i, self.samples.pop(i), None, err[:2000], None, "")
+
+    def run(self, pending: list[int], modal, window: int | None) -> None:
+        from distributed import as_completed
+
+        self.outcome.workers = len(self.client.nthreads())
+        self.modal_f = self.client.scatter(modal, broadcast=True, hash=False) if modal is not None else None
+        todo = iter(pending)
+        in_flight = window or max(4, 2 * sum(self.client.nthreads().values()))
+        ac = as_completed()
+        with self.bar:
+            for _ in range(in_flight):
+                if not self.submit_next(todo, ac):
+                    break
+            for fut in ac:
+                self.collect(fut)
+                self.submit_next(todo, ac)
+
+
 def run_study(case: str | Path, n: int, out: str | Path, *, seed: int = 0, workers: int | None = None,
               scheduler: str | None = None, dispersions: str | Path | None = None,
               overrides: tuple[str, ...] | list[str] = (), run_fn: RunFn | None = None, modal: Any = None,
@@ -660,12 +774,7 @@ def run_study(case: str | Path, n: int, out: str | Path, *, seed: int = 0, worke
     each row is written. KeyboardInterrupt: the finished rows are kept, results.parquet is rewritten,
     the cluster is closed, and the interrupt is re-raised.
     """
-    if n < 1:
-        raise StudyError(f"-n: expected a number of runs >= 1; given {n}")
-    if workers is not None and scheduler:
-        raise StudyError("--workers / --scheduler: expected one of them; given both")
-    if workers is not None and workers < 1:
-        raise StudyError(f"--workers: expected >= 1; given {workers}")
+    _check_study_args(n, workers, scheduler)
     overrides = tuple(overrides)
     t_start = time.perf_counter()
     base = load_case(case, overrides)
@@ -673,20 +782,9 @@ def run_study(case: str | Path, n: int, out: str | Path, *, seed: int = 0, worke
     disp = load_dispersions(disp_path, base)
     out = Path(out)
     ident = _identity(str(case), overrides, base, disp_path, seed)
-    _check_identity(out, ident)
-    (out / "runs").mkdir(parents=True, exist_ok=True)
-    (out / "study.json").write_text(json.dumps({**ident, "n": int(n)}, indent=2) + "\n")
-    snapshot = out / "case.toml"
-    snapshot.write_text(case_snapshot_toml(base))
-    if load_case(snapshot) != base:  # defensive: the runs must start from exactly the base case
-        raise StudyError(f"{snapshot}: expected the snapshot to read back as case {base.name!r}; it does not")
+    snapshot = _prepare_out(out, ident, n, base)
     schema = _schema(disp)
-    import pyarrow as pa
-
-    existing = read_runs(out, schema)
-    done = {i for i, s in zip(existing["index"].to_pylist(), existing["status"].to_pylist())
-            if not (retry_failed and s == "failed")}
-    pending = [i for i in range(n) if i not in done]
+    pending = _pending_runs(out, schema, n, retry_failed)
     outcome = StudyOutcome(out=out, table=None, stats={}, skipped=n - len(pending))
     run_fn = run_fn or coupled_summary
     interrupted = False
@@ -698,69 +796,16 @@ def run_study(case: str | Path, n: int, out: str | Path, *, seed: int = 0, worke
         client, cluster = _open_client(workers if workers is not None else (os.cpu_count() or 1),
                                        scheduler, processes)
         bar, task = _progress_bar(progress, n, n - len(pending), f"{base.name} Monte Carlo")
-        futures = {}
+        batch = _Batch(client, base, disp, snapshot, seed, ident["case_sha256"][:8], schema, run_fn, outcome,
+                       bar, task, on_row)
         try:
-            from distributed import as_completed
-
-            outcome.workers = len(client.nthreads())
-            modal_f = client.scatter(modal, broadcast=True, hash=False) if modal is not None else None
-            samples: dict[int, Sample] = {}
-            todo = iter(pending)
-            tag = ident["case_sha256"][:8]
-
-            def submit_next(ac) -> bool:
-                for i in todo:
-                    sample = disp.sample(base, seed, i)
-                    try:
-                        case_i = load_case(snapshot, sample.overrides)
-                    except CaseError as exc:  # a sample outside the schema's ranges is a failed run
-                        _record(i, sample, None, f"CaseError: {exc}", 0.0, "", 0.0)
-                        continue
-                    samples[i] = sample
-                    fut = client.submit(_run_task, i, case_i, modal_f, sample.sector_mass_scale,
-                                        sample.sector_cg_offset, run_fn, key=f"plfsep-run-{tag}-s{seed}-{i}",
-                                        pure=False)
-                    futures[fut.key] = fut
-                    ac.add(fut)
-                    return True
-                return False
-
-            def _record(i, sample, summary, error, wall, worker, cpu=None):
-                row = summary_row(i, sample, summary, error, wall, worker, cpu)
-                _write_atomic(pa.Table.from_pylist([row], schema=schema), run_file(out, i))
-                outcome.ran += 1
-                outcome.failed += error is not None
-                bar.update(task, advance=1, failed=outcome.failed)
-                if on_row is not None:
-                    on_row(row)
-
-            in_flight = window or max(4, 2 * sum(client.nthreads().values()))
-            ac = as_completed()
-            with bar:
-                for _ in range(in_flight):
-                    if not submit_next(ac):
-                        break
-                for fut in ac:
-                    futures.pop(fut.key, None)
-                    i = int(fut.key.rsplit("-", 1)[1])
-                    if fut.status == "finished":
-                        res = fut.result()
-                        _record(i, samples.pop(i), res["summary"], res["error"], res["wall_s"], res["worker"],
-                                res["cpu_s"])
-                    else:  # the worker died (e.g. out of memory) or the task was lost
-                        try:
-                            fut.result()
-                            err = f"task {fut.status}"
-                        except BaseException as exc:
-                            err = f"{type(exc).__name__}: {exc}"
-                        _record(i, samples.pop(i), None, err[:2000], None, "")
-                    submit_next(ac)
+            batch.run(pending, modal, window)
         except KeyboardInterrupt:
             interrupted = True
         finally:
             # a second Ctrl-C must not cut the shutdown short (it would leave worker processes behind)
             with _sigint_ignored():
-                for fut in futures.values():
+                for fut in batch.futures.values():
                     fut.cancel()
                 client.close(timeout=30)
                 if cluster is not None:
