@@ -11,8 +11,8 @@
   bellows rule; it guards the default against unnoticed change (benchmarks/record_push_regression.py
   writes both).
 * Both record the physics as it was before issue 14 (one constant wall heat-transfer coefficient,
-  isothermal walls, no bellows-fold work, the 24x60 mesh and the least-squares calibration of that
-  time). Each fixture lists in its "overrides" the case settings that reproduce it; the cases run
+  isothermal walls, no bellows-fold work, the 24x60 mesh with a free nose edge and the least-squares
+  calibration of that time). Each fixture lists in its "overrides" the case settings that reproduce it; the cases run
   with them, so the fixtures check that the rest of the push phase is unchanged.
 
 Tolerances by how sensitive a case is to round-off (measured on the code before the core: moving

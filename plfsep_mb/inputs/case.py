@@ -392,6 +392,9 @@ class Structure(_Section):
     frame_inertia: SecondMoment
     cutoff: Frequency
     damping_ratio: float = Field(ge=0.0, lt=1.0)
+    # built-in model: the nose cap lune closes the top row rigidly ("rigid"), or the top row is a
+    # free edge with its frame ("free", the model before session 5); see fe.cap_ring
+    nose_cap: Literal["rigid", "free"] = "rigid"
     # validity limit of the linear modal model: the run stops (exit 3) once the elastic displacement
     # of any mesh vertex exceeds it (core.modal.elastic_displacement_check)
     max_elastic_displacement: Length

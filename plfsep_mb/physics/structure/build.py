@@ -13,7 +13,8 @@ is built for S1 (theta in [0, 120 deg]) and used by S2, S3 turned about e_z.
 Built-in mesh: meridian rows from the base to the spherical cap's tangency, with rows at
 every ring frame and profile break; element length ~ Profile.length/elements_meridional
 (so the case's element count is the base-to-tip count); the cap above the tangency is lumped
-as non-structural mass on the top row (see fe.sector_mesh).
+as non-structural mass on the top row (see fe.sector_mesh) and, with ``structure.nose_cap =
+"rigid"`` (the default), closes that row rigidly (fe.cap_ring).
 """
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ import numpy as np
 from plfsep_mb.physics.geometry import SECTOR_SPANS, frame_heights, profile_from_case
 from . import cache as _cache
 from .external import load_external
-from .fe import SectorFEParams, build_sector_fe
+from .fe import RIGID_CAP_FACTOR, SectorFEParams, build_sector_fe
 from .modes import RigidModeError, modal_model
 from .nastran import NastranError, NastranSpec, load_nastran
 
@@ -90,7 +91,8 @@ def fe_params_from_case(case, sector="S1") -> SectorFEParams:
         rail_line_mass=f.rail_line_mass, frame_area=st.frame_area,
         frame_inertia=st.frame_inertia, frame_line_mass=f.frame_line_mass,
         frame_rows=frame_rows, nsm_top=float(nsm),
-        base_frame_line_mass=getattr(f, "base_frame_line_mass", None))
+        base_frame_line_mass=getattr(f, "base_frame_line_mass", None),
+        cap_factor=RIGID_CAP_FACTOR if st.nose_cap == "rigid" else 0.0)
 
 
 def nastran_spec_from_case(case) -> NastranSpec:
@@ -127,7 +129,10 @@ def _inputs(case):
     if st.model == "builtin":
         p = fe_params_from_case(case)
         import pyfe3d
-        return {"builtin": dataclasses.asdict(p), "pyfe3d": pyfe3d.__version__, **common}, p
+        fields = dataclasses.asdict(p)
+        if not fields["cap_factor"]:      # the free cap keeps the key it had before the field
+            del fields["cap_factor"]
+        return {"builtin": fields, "pyfe3d": pyfe3d.__version__, **common}, p
     path = Path(st.model)
     if not (path.is_file() or (path / "model.npz").is_file()):
         from plfsep_mb.inputs.case import CaseError

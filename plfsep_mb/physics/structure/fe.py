@@ -12,7 +12,9 @@ Elements come from pyfe3d 0.11 (Cython):
 * rails and ring frames: ``BeamC`` (Timoshenko beam, consistent mass), axis on the skin
   mid-surface (no offset), line mass from the case;
 * non-structural mass (e.g. the nose cap, see :func:`sector_mesh`): lumped translational
-  masses on nodes.
+  masses on nodes;
+* the nose cap's stiffness (optional, see :data:`RIGID_CAP_FACTOR`): a massless penalty
+  "cap ring" of ``BeamC`` along the top node row that makes the row move rigidly.
 
 Each node has 6 DOF ``(u_x, u_y, u_z, r_x, r_y, r_z)``; DOF ``6*i + k`` is component ``k`` of
 node ``i`` (the *DOF map*). Coordinates are vehicle axes: a point is
@@ -34,6 +36,11 @@ from pyfe3d.beamprop import BeamProp
 from pyfe3d.shellprop_utils import isotropic_plate
 
 DOF = 6
+
+#: section stiffness (EA, EI, GJ) of the rigid cap ring over the rail's (see :func:`cap_ring`).
+#: Penalty convergence (tests/test_structure_fe.py): x10 moves the lowest elastic frequencies
+#: and the joint-node static flexibility by < 1e-4 relative.
+RIGID_CAP_FACTOR = 1.0e3
 
 
 # --------------------------------------------------------------------------- sections
@@ -162,6 +169,9 @@ class SectorFEParams:
     lumped on the top row (the cap), spread by tributary arc length.
     ``base_frame_line_mass`` (kg/m): line mass of a frame on row 0 (the base ring; default:
     ``frame_line_mass``); its section stiffness is the frames' one.
+    ``cap_factor``: section stiffness of the massless cap ring on the top row over the rail's
+    (:func:`cap_ring`; :data:`RIGID_CAP_FACTOR` for a rigid cap); 0: no cap ring, the top
+    row is a free edge with its regular frame.
     """
     s: tuple
     r: tuple
@@ -183,6 +193,7 @@ class SectorFEParams:
     frame_rows: tuple
     nsm_top: float = 0.0
     base_frame_line_mass: float | None = None
+    cap_factor: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -235,6 +246,36 @@ def sector_mesh(s, r, z, theta_start, theta_end, n_circ):
     a = (ii * nc + jj).ravel()
     quads = np.column_stack([a, a + 1, a + 1 + nc, a + nc])
     return coords, quads, th
+
+
+def cap_ring(p: SectorFEParams, top_nodes, theta, tangent):
+    """Massless penalty beams that make the top node row (the nose cap's rim) move rigidly.
+
+    ``theta`` (rad): the columns' angles; ``tangent``: (dr, dz) of the meridian at the row.
+    Returns (beams (nc, 2), vxy (nc, 3), BeamProp): one ``BeamC`` between each pair of
+    neighbouring top-row nodes, with EA, EI (both axes) and GJ ``p.cap_factor`` times the
+    rail's and no mass. A chain of rigid beams joined in all six DOFs is one rigid body, so
+    the ring alone makes the row rigid (no spokes needed); mass properties are unchanged.
+
+    Why a rigid cap (first principles, titan4 values). The lune above the tangency closes the
+    sector's top edge: its two rails (A_r = 12 cm^2, 0.51 m each) run from the top-row corners
+    to the apex, where they meet, and its doubly curved skin (R_c = 0.45 m) carries rim loads
+    in membrane action. Corners pulled apart in the separation direction are then held by the
+    rails' axial stiffness, E A_r / L ~ 72 GPa * 12 cm^2 / 0.51 m = 1.7e8 N/m, and the skin's
+    membrane stiffness E t_m ~ 2.5e8 N/m. Without the lune they are held only by in-plane
+    bending of the 120-deg top frame (r_t = 0.41 m, I_f = 60 cm^4),
+    E I_f / r_t^3 ~ 6e5 N/m, and by bending of the cone's edge: 2-3 orders of magnitude
+    less. The lune's own deformation is therefore negligible against the free edge's, and
+    it is modelled as rigid; its elastic modes lie far above the cutoff.
+    """
+    beams = np.column_stack([top_nodes[:-1], top_nodes[1:]])
+    tm = 0.5 * (theta[:-1] + theta[1:])
+    # local xy plane: the beam (along e_theta) and the meridian tangent at the tangency
+    vxy = np.column_stack([tangent[0] * np.cos(tm), tangent[0] * np.sin(tm),
+                           np.full(len(tm), tangent[1])])
+    f = p.cap_factor
+    prop = beam_prop(p.E, p.nu, f * p.rail_area, f * p.rail_inertia, 0.0)
+    return beams, vxy, prop
 
 
 def build_sector_fe(p: SectorFEParams) -> FEModel:
@@ -296,6 +337,13 @@ def build_sector_fe(p: SectorFEParams) -> FEModel:
             bpi.append(pid)
     beams = np.array(beams, int)
     bvxy = np.array(bvxy, float)
+    bpi = np.array(bpi, int)
+    if p.cap_factor > 0:
+        top = (nrow - 1) * ncol + np.arange(ncol)
+        cb, cv, cprop = cap_ring(p, top, th, (r[-1] - r[-2], z[-1] - z[-2]))
+        bprops.append(cprop)
+        beams, bvxy = np.vstack([beams, cb]), np.vstack([bvxy, cv])
+        bpi = np.r_[bpi, np.full(len(cb), len(bprops) - 1)]
 
     nsm_nodes = nsm_mass = None
     if p.nsm_top > 0:
@@ -304,7 +352,7 @@ def build_sector_fe(p: SectorFEParams) -> FEModel:
         w[0] = w[-1] = 0.5  # tributary arc length of each top-row node
         nsm_nodes, nsm_mass = top, p.nsm_top * w / w.sum()
 
-    K, M = assemble(coords, quads, quad_prop_index, shell_props, beams, np.array(bpi),
+    K, M = assemble(coords, quads, quad_prop_index, shell_props, beams, bpi,
                     bprops, bvxy, nsm_nodes, nsm_mass)
     e0 = np.arange(nrow) * ncol
     e1 = np.arange(nrow) * ncol + nc
