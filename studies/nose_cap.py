@@ -49,12 +49,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("cases", nargs="*", default=["titan4-flight", "titan4-force-margin"])
     ap.add_argument("--meshes", default="60,90,120", help="meridional element counts (24 across)")
+    ap.add_argument("--caps", default="free,rigid", help="structure.nose_cap values to run")
     args = ap.parse_args()
     out = Path(__file__).resolve().parent / "out" / "nose_cap"
     out.mkdir(parents=True, exist_ok=True)
     meshes = [int(m) for m in args.meshes.split(",")]
     rows = {c: [] for c in args.cases}
-    for cap in ("free", "rigid"):
+    for cap in args.caps.split(","):
         for nm in meshes:                 # both cases share each modal model: build it once
             for name in args.cases:
                 rows[name].append(run_one(name, cap, nm))

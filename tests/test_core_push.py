@@ -12,6 +12,8 @@ from scipy.interpolate import CubicSpline
 from plfsep_mb.core import push as core
 from plfsep_mb.core.spline import build_spline_map, spline_adjoint, spline_forward, spline_matrix_from_map
 from plfsep_mb.inputs.case import load_case
+from plfsep_mb.physics.geometry import profile_from_case
+from plfsep_mb.physics.structure.interp import rigid_extension
 from plfsep_mb.physics.topology import JOINT_ANGLES, joint_normal
 from plfsep_mb.run.simulate import build_coupled, initial_push_state
 
@@ -124,20 +126,56 @@ def test_kinematics_against_dense_world_positions(model):
     for s in range(6):
         j, k, e = s // 2, cm.side_sector[s], cm.side_edge[s]
         nn = cm.n_nodes[e]
-        s_nodes = np.asarray(cm.modal.joint_s[e])
+        s_nodes = np.asarray(cm.joint_s[e])                   # FE joint nodes, then the rigid cap's
         cs = CubicSpline(s_nodes, np.eye(nn), axis=0, bc_type="not-a-knot")
         s_in = np.clip(s_q, s_nodes[0], s_nodes[-1])
         S = cs(s_in) + (s_q - s_in)[:, None] * cs(s_in, 1)   # linear continuation beyond the end nodes
-        U = np.asarray(cm.modal.joint_shapes[e]) @ Q[k]       # (nn, 3): the modal model's own shapes
+        U = cm.Phi[e, : 3 * nn].reshape(nn, 3, m) @ Q[k]     # (nn, 3): the coupled model's node shapes
         R = pin.Quaternion(q[7 * k + 3: 7 * k + 7]).toRotationMatrix()
         x = q[7 * k: 7 * k + 3] + (cm.side_X0[s] + (S @ U) @ cm.R0[k].T) @ R.T
         ref[j] += cm.side_sign[s] * (x @ joint_normal(JOINT_ANGLES[j]))
     assert np.abs(st.delta - ref).max() < 1.5e-14      # m; achieved 1.2e-15
 
 
+def test_cap_queries_move_with_the_rigid_cap(model):
+    # Default case (structure.nose_cap = "rigid"): the joint points beyond the last FE row (6 cells and
+    # 20 rivets) follow the top row's rigid motion, u = u_top + θ_top × (x - x_top), through the cap
+    # nodes the spline runs on (~one FE spacing apart). Spline against that motion at each point:
+    # * static deflection under the joint's own load (unit separation forces at every joint node):
+    #   achieved 2.0e-4 of the largest cap displacement;
+    # * each mode below the cutoff: achieved 8.7e-3 of the mode's largest joint-node displacement
+    #   (the spline's C2 junction with the FE nodes; four times as many cap nodes move the push
+    #   result by 3e-6 in v and 2e-5 in pitch).
+    cm, mm = model, model.modal
+    profile = profile_from_case(load_case("titan4-flight"))
+    s_q = np.concatenate([cm.cell_s, cm.rivet_s])
+    rim = np.flatnonzero(mm.vertices[:, 2] >= mm.vertices[:, 2].max() - 1e-9)
+    rim_shapes = np.asarray(mm.vertex_shapes[rim]).reshape(3 * rim.size, -1)
+    f = sum(np.einsum("jcm,jc->m", mm.joint_shapes[k], mm.joint_dirs[k]) for k in range(2))
+    static = f / mm.omega ** 2
+    low = mm.final_frequencies_hz < mm.cutoff_hz
+    for e, th in enumerate(mm.ref_theta):
+        assert cm.n_nodes[e] > len(mm.joint_s[e])
+        cap = s_q > mm.joint_s[e][-1]
+        r, z = profile.rz(s_q[cap])
+        pts = (np.stack([r * math.cos(th), r * math.sin(th), z], axis=1) - mm.cg_vehicle) @ mm.body_rotation
+        exact = rigid_extension(mm.vertices[rim], mm.vertices[mm.joint_nodes[e][-1]], pts) @ rim_shapes
+        nn = cm.n_nodes[e]
+        shapes = cm.Phi[e, : 3 * nn].reshape(nn, 3, -1)
+        S = spline_matrix_from_map(build_spline_map(cm.joint_s[e], s_q[cap]))
+        spline = np.einsum("qn,ncm->qcm", S, shapes).reshape(exact.shape)
+        err_static = np.abs((spline - exact) @ static).max() / np.abs(exact @ static).max()
+        err_modes = (np.abs(spline - exact).max(axis=0) / np.abs(shapes).max(axis=(0, 1)))[low].max()
+        print(f"\nedge {e}: {cap.sum()} cap points; spline vs rigid cap: static {err_static:.2e}, "
+              f"modes below cutoff {err_modes:.2e}")
+        assert err_static < 2e-3 and err_modes < 5e-2
+
+
 def test_loads_do_the_virtual_work_of_the_point_forces(model):
-    # P = Σ f_q dδ_q/dt = Σ_k F_k . v_k + M_k . ω_k + f_modal_k . dQ_k/dt for any virtual motion
+    # P = Σ f_q dδ_q/dt = Σ_k F_k . v_k + M_k . ω_k + f_modal_k . dQ_k/dt for any virtual motion; on the
+    # default case the joint nodes include the rigid cap's (virtual work through the cap nodes too)
     cm = model
+    assert cm.n_nodes[0] > len(cm.modal.joint_s[0])
     rng = np.random.default_rng(5)
     m = cm.Phi.shape[2]
     q0 = initial_push_state(cm).q.copy()

@@ -9,6 +9,7 @@ from plfsep_mb.inputs.case import load_case
 from plfsep_mb.physics.structure import modes as md
 from plfsep_mb.physics.structure.build import _inputs, fe_params_from_case
 from plfsep_mb.physics.structure.fe import RIGID_CAP_FACTOR, build_sector_fe
+from plfsep_mb.physics.structure.interp import rigid_extension
 
 COARSE = ("structure.elements_circumferential=8", "structure.elements_meridional=20")
 
@@ -105,3 +106,22 @@ def test_nose_cap_key_selects_the_cap_and_free_keeps_its_cache_key():
     # the free cap's modal-cache key is the one it had before the key existed
     assert "cap_factor" not in _inputs(free)[0]["builtin"]
     assert _inputs(rigid)[0]["builtin"]["cap_factor"] == RIGID_CAP_FACTOR
+
+
+def test_cap_joint_line_moves_with_the_top_rail_node(models):
+    # The joint on the cap (s > s_top) follows the rigid cap, u(x) = u_top + theta_top x (x - x_top)
+    # with the top rail node's own translation and rotation DOFs from a static FE solve; the
+    # coupled model gets it from the top row's vertex translations alone (interp.rigid_extension,
+    # as run.simulate.joint_node_fields does): they agree to the row's rigidity (achieved 3.0e-5 of
+    # the cap points' largest displacement).
+    fe = models[RIGID_CAP_FACTOR]
+    U = _relieved(fe, _opening_load(fe))[:, 0].reshape(-1, 6)
+    top, node = _top_nodes(fe), fe.joint_nodes[0][-1]
+    x_top = fe.coords[node]
+    th = np.linspace(0.0, 1.0, 5)[1:]                         # cap points on the edge-0 meridian
+    cap = x_top + np.column_stack([-0.4 * th, np.zeros(4), 0.5 * th])
+    exact = U[node, :3] + np.cross(U[node, 3:], cap - x_top)
+    fitted = (rigid_extension(fe.coords[top], x_top, cap) @ U[top, :3].ravel()).reshape(-1, 3)
+    err = np.abs(fitted - exact).max() / np.abs(exact).max()
+    print(f"\ncap joint line: rim fit against the top node's rotation {err:.2e}")
+    assert err < 3e-4

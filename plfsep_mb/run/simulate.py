@@ -62,6 +62,7 @@ from plfsep_mb.physics.joint.rivets import RivetCurve, RivetState, curve_arrays,
 from plfsep_mb.physics.multibody.flexible import ModalRecurrence, modal_recurrence, modal_step, recurrence_coefficients
 from plfsep_mb.physics.multibody.model import (VehicleMotion, build_sector_model, environment_gravity,
                                                initial_configuration, sector_joint_ids, sector_poses)
+from plfsep_mb.physics.structure.interp import rigid_extension
 from plfsep_mb.physics.structure.modes import ModalModel
 from plfsep_mb.physics.topology import JOINT_ANGLES, JOINT_SIDES, JOINTS as JOINTS_NAMES, SECTORS, joint_normal, side_table
 
@@ -100,6 +101,7 @@ class CoupledModel:
     side_X0: np.ndarray              # (6, n_cells + n_rivets, 3) material points, body frame (m)
     Phi: np.ndarray                  # (2 edges, 3 n_nodes, m) joint-node mode shapes, structural frame
     n_nodes: np.ndarray              # (2,) joint nodes per edge
+    joint_s: tuple                   # (2 edges,) arc lengths of the joint nodes (m): FE nodes, then cap nodes
     spline: tuple                    # (bands, B, B_start, q_index, q_weight), stacked per edge
     cell_s: np.ndarray               # (n_cells,) m
     rivet_s: np.ndarray              # (n_rivets,) m
@@ -129,6 +131,36 @@ class CoupledModel:
     @property
     def n_cells(self) -> int:
         return self.cell_s.size
+
+
+def joint_node_fields(mm: ModalModel, profile, rigid_cap: bool):
+    """Per edge, the nodes the joint spline runs through: (arc lengths (n,) m, shapes (n, 3, m)).
+
+    The modal model's joint nodes end at the last FE row (the cap tangency). With ``rigid_cap``
+    (fe.cap_ring) the joint on the cap, up to the tip, moves with the cap: nodes are added on the
+    cap's joint line, about one last-row spacing apart, whose shapes are the rigid motion of the
+    top row, u(x) = u_top + theta_top x (x - x_top) (interp.rigid_extension of the row's vertex
+    translations). The spline and its transpose then carry the cap nodes like the others (exact
+    virtual work); without a rigid cap the spline continues linearly beyond the last node.
+    Four times as many cap nodes move the titan4-flight push result by 3e-6 (v) and 2e-5 (pitch).
+    """
+    s = [np.asarray(x, dtype=float) for x in mm.joint_s]
+    shapes = [np.asarray(a, dtype=float) for a in mm.joint_shapes]
+    s_top = s[0][-1]
+    if not rigid_cap or profile.length <= s_top + 1e-9:
+        return tuple(s), tuple(shapes)
+    n_cap = max(2, math.ceil((profile.length - s_top) / (s_top - s[0][-2])))
+    s_cap = s_top + (profile.length - s_top) * np.arange(1, n_cap + 1) / n_cap
+    r_cap, z_cap = profile.rz(s_cap)
+    rim = np.flatnonzero(mm.vertices[:, 2] >= mm.vertices[:, 2].max() - 1e-9)
+    rim_shapes = np.asarray(mm.vertex_shapes[rim], dtype=float).reshape(3 * rim.size, -1)
+    for e, th in enumerate(mm.ref_theta):
+        cap = (np.stack([r_cap * math.cos(th), r_cap * math.sin(th), z_cap], axis=1)
+               - mm.cg_vehicle) @ mm.body_rotation
+        E = rigid_extension(mm.vertices[rim], mm.vertices[mm.joint_nodes[e][-1]], cap)
+        shapes[e] = np.concatenate([shapes[e], (E @ rim_shapes).reshape(n_cap, 3, -1)])
+        s[e] = np.r_[s[e], s_cap]
+    return tuple(s), tuple(shapes)
 
 
 def build_coupled(case, *, modal: ModalModel | None = None, elastic: bool = True,
@@ -177,13 +209,15 @@ def build_coupled(case, *, modal: ModalModel | None = None, elastic: bool = True
         th = JOINT_ANGLES[s // 2]
         X0.append(np.stack([r_q * math.cos(th), r_q * math.sin(th), z_q], axis=1) - cg0[side_sector[s]])
     n_modes = mm.omega.size if elastic else 0
-    nn = np.array([len(mm.joint_s[e]) for e in range(2)], dtype=np.int64)
+    rigid_cap = case.structure.model == "builtin" and case.structure.nose_cap == "rigid"
+    joint_s, joint_shapes = joint_node_fields(mm, profile, rigid_cap)
+    nn = np.array([len(s) for s in joint_s], dtype=np.int64)
     Phi = np.zeros((2, 3 * nn.max(), n_modes))
     maps = []
     for e in range(2):
         if elastic:
-            Phi[e, : 3 * nn[e]] = np.asarray(mm.joint_shapes[e], dtype=float).reshape(3 * nn[e], n_modes)
-        maps.append(build_spline_map(np.asarray(mm.joint_s[e], dtype=float), s_query))
+            Phi[e, : 3 * nn[e]] = joint_shapes[e].reshape(3 * nn[e], n_modes)
+        maps.append(build_spline_map(joint_s[e], s_query))
     nmax = int(nn.max())
 
     def stack(attr, width=None):
@@ -209,7 +243,7 @@ def build_coupled(case, *, modal: ModalModel | None = None, elastic: bool = True
         gravity=g, vehicle=vehicle, masses=masses, cg0=cg0, inertia_world=inertia, R0=np.ascontiguousarray(R0),
         normals=np.stack([joint_normal(th) for th in JOINT_ANGLES]),
         side_sector=side_sector, side_edge=side_edge, side_sign=side_sign,
-        side_X0=np.ascontiguousarray(np.stack(X0)), Phi=Phi, n_nodes=nn, spline=spline,
+        side_X0=np.ascontiguousarray(np.stack(X0)), Phi=Phi, n_nodes=nn, joint_s=joint_s, spline=spline,
         cell_s=cell_s, rivet_s=rivet_s,
         cell_length=float(gas.model.cell_length[0]), bellows_width=case.joint.bellows.width,
         engage_limit=case.joint.bellows.stroke + case.joint.bellows.vent_ramp,

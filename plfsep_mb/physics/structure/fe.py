@@ -233,7 +233,9 @@ def sector_mesh(s, r, z, theta_start, theta_end, n_circ):
     Apex treatment: r -> 0 at the nose tip would degenerate the quads; the caller ends the
     mesh at the spherical cap's tangency (r about 0.4 m) and lumps the cap (skin + rail
     lengths) on the top row as non-structural mass. The cap is a small, stiff dome
-    (~0.6 % of the sector mass) whose own flexibility is far above the cutoff.
+    (~0.6 % of the sector mass) whose own flexibility is far above the cutoff: with
+    ``cap_factor`` > 0 it closes the top row rigidly (:func:`cap_ring`); otherwise the top
+    row is a free edge with its frame.
     """
     r = np.asarray(r, float)
     z = np.asarray(z, float)

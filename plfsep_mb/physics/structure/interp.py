@@ -19,8 +19,9 @@ def spline_matrix(s_nodes, s_query):
 
     Column j is the spline of the j-th unit vector, built by the banded kernel the time loop uses
     (`core.spline`), so S reproduces any cubic polynomial exactly inside [s_0, s_end] (not-a-knot
-    end conditions, de Boor 1978). Outside the node range (e.g. the nose cap above the top
-    structural row) the spline is continued *linearly* with its end value and slope.
+    end conditions, de Boor 1978). Outside the node range the spline is continued *linearly*
+    with its end value and slope (the nose cap above the top structural row when the cap is
+    free; a rigid cap adds nodes that move with it, run.simulate.joint_node_fields).
     """
     return spline_matrix_from_map(build_spline_map(s_nodes, s_query))
 
@@ -33,3 +34,22 @@ def interpolate(S, u_nodes):
 def lump(S, f_cells):
     """f_nodes = S^T f_cells (same virtual work); ``f_cells`` (n_query, ...) -> (n_nodes, ...)."""
     return np.tensordot(S.T, f_cells, axes=(1, 0))
+
+
+def rigid_extension(rim_points, origin, points):
+    """(3 n_p, 3 n_rim) matrix E: translations at ``points`` (n_p, 3; m) of the rigid motion
+    u(x) = t + theta x (x - origin) that best fits (least squares) the translations of the
+    ``rim_points`` (n_rim, 3; m), i.e. u_points = E u_rim with u stacked per point (x, y, z).
+
+    For a rim that moves rigidly (the rigid nose cap's top row, fe.cap_ring) the fit is exact and
+    (t, theta) are the rim's translation at ``origin`` and its rotation.
+    """
+    def rows(x):                      # u = [I, -[x - origin]_x] (t, theta) per point
+        d = np.asarray(x, float) - np.asarray(origin, float)
+        A = np.zeros((len(d), 3, 6))
+        A[:, :, :3] = np.eye(3)
+        A[:, 0, 4], A[:, 0, 5] = d[:, 2], -d[:, 1]
+        A[:, 1, 3], A[:, 1, 5] = -d[:, 2], d[:, 0]
+        A[:, 2, 3], A[:, 2, 4] = d[:, 1], -d[:, 0]
+        return A.reshape(-1, 6)
+    return rows(points) @ np.linalg.pinv(rows(rim_points))
