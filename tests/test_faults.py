@@ -197,21 +197,23 @@ def test_elastic_limit_kernel_is_exact(modal):
 
 
 def test_elastic_limit_stops_the_push(tmp_path, modal):
-    # titan4-flight's largest elastic displacement passes 0.2 mm at 1.91 ms and is 0.43 mm at 2 ms (exact |u|
-    # over the mesh every 10 us): a 0.2 mm limit is passed late in the 2 ms push
+    # titan4-flight's largest elastic displacement (rigid nose cap) passes 1 mm at 2.76 ms and is 1.9 mm at 3 ms
+    # (exact |u| over the mesh every 10 us); the first rivet fails at 2.43 ms: a 1 mm limit is passed late in
+    # a 3 ms push, after rivets failed
     with pytest.raises(SimulationError) as err:
-        run_case(load_case("titan4-flight", SHORT + ["structure.max_elastic_displacement=0.2 mm"]), tmp_path,
+        run_case(load_case("titan4-flight", SHORT + ["solver.push_t_max=3 ms",
+                                                     "structure.max_elastic_displacement=1 mm"]), tmp_path,
                  modal=modal, clearance=False)
     msg = str(err.value)
     st = err.value.push_state
     assert "elastic displacement past the linear modal model's validity limit" in msg and "(push)" in msg, msg
-    assert "structure.max_elastic_displacement is 0.0002 m" in msg and f"t = {st.t:.6f} s" in msg, msg
+    assert "structure.max_elastic_displacement is 0.001 m" in msg and f"t = {st.t:.6f} s" in msg, msg
     # the value named is |u| at the node named, by NumPy from the state at the fault
     value, sector, node = re.search(r"= (\S+) at sector (S\d), node (\d+) ", msg).groups()
     Q = st.Q.reshape(3, -1)[["S1", "S2", "S3"].index(sector)]
     u = np.linalg.norm(np.asarray(modal.vertex_shapes)[int(node)] @ Q)
     # rel: the message prints repr(|u|), so the kernel's sum and NumPy's matmul differ by rounding only
-    assert float(value) == pytest.approx(u, rel=1e-14) and u > 2e-4 and st.t < 2e-3, (u, st.t)  # achieved 0 to 1e-15
+    assert float(value) == pytest.approx(u, rel=1e-14) and u > 1e-3 and st.t < 3e-3, (u, st.t)  # achieved 0 to 1e-15
     summary, ds = assert_failed_outputs(tmp_path, msg, st.t)
     # the failed summary carries the push state at the fault: its step count and rivet failure times
     assert summary["solver"]["steps"] == st.steps == round(st.t / 2e-6)
@@ -220,13 +222,12 @@ def test_elastic_limit_stops_the_push(tmp_path, modal):
 
 
 def test_elastic_limit_stops_the_free_flight(tmp_path, modal):
-    # below 2 mm in the 2 ms push (it passes 1.5 mm at 1.87 ms), past it in the free flight (2.14 mm at
-    # its first step, 3 ms)
+    # below 0.2 mm in the 2 ms push (0.10 mm at its end, rigid nose cap), past it in the free flight
     with pytest.raises(SimulationError) as err:
-        run_case(load_case("titan4-flight", SHORT + ["structure.max_elastic_displacement=2 mm"]), tmp_path,
+        run_case(load_case("titan4-flight", SHORT + ["structure.max_elastic_displacement=0.2 mm"]), tmp_path,
                  modal=modal, clearance=False)
     msg = str(err.value)
-    assert "validity limit" in msg and "(free flight)" in msg and "is 0.002 m" in msg, msg
+    assert "validity limit" in msg and "(free flight)" in msg and "is 0.0002 m" in msg, msg
     summary, ds = assert_failed_outputs(tmp_path, msg, 10e-3)
     assert summary["push_end_s"] == pytest.approx(2e-3) and "rivet_failure_time" in ds
 

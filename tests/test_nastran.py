@@ -17,7 +17,11 @@ from plfsep_mb.physics.structure.build import (fe_params_from_case,  # noqa: E40
 from plfsep_mb.physics.structure.fe import build_sector_fe  # noqa: E402
 from plfsep_mb.physics.structure.modes import modal_model  # noqa: E402
 
-COARSE = ("structure.elements_circumferential=8", "structure.elements_meridional=20")
+# the free nose edge: the rigid cap's penalty ring (fe.cap_ring) lifts the round-off of the exported
+# matrices' eigen solution, 2.5e-12 -> 2.5e-10 in the round trip's frequencies, which would hide a
+# format error behind the penalty's conditioning
+COARSE = ("structure.elements_circumferential=8", "structure.elements_meridional=20",
+          "structure.nose_cap=free")
 IN, LBF = 0.0254, 4.4482216152605          # SI value of the inch and the pound-force
 WTMASS = 1.0 / 386.08858                   # lbf s^2/in per lb (weight units -> mass)
 GID0 = 101                                 # GRID IDs: 101, 102, ... (not the node indices)
