@@ -38,8 +38,9 @@ from pyfe3d.shellprop_utils import isotropic_plate
 DOF = 6
 
 #: section stiffness (EA, EI, GJ) of the rigid cap ring over the rail's (see :func:`cap_ring`).
-#: Penalty convergence (tests/test_structure_fe.py): x10 moves the lowest elastic frequencies
-#: and the joint-node static flexibility by < 1e-4 relative.
+#: Penalty convergence (tests/test_structure_cap.py): x10 moves the lowest elastic frequencies
+#: and the joint-node static flexibility by < 2e-4 relative (24x90: 3.6e-5 and 1.1e-4); x100
+#: (1e5) breaks the eigen solution (the penalty's round-off lifts the rigid modes), so no more.
 RIGID_CAP_FACTOR = 1.0e3
 
 
