@@ -4,6 +4,7 @@ three-strand case against the AEDC test."""
 import json
 import math
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -303,3 +304,50 @@ def test_modes_at_case_puts_the_runs_modal_model_at_the_case_masses():
     default = modes_base(spec)
     assert default.fairing.base_frame_line_mass == spec.base.fairing.base_frame_line_mass
     assert default.fairing.base_frame_line_mass != case.fairing.base_frame_line_mass
+
+
+_ORPHAN_PARENT = r"""
+import multiprocessing, os, time
+from concurrent.futures import ProcessPoolExecutor
+from plfsep_mb.studies.calibration import _init_worker
+if __name__ == "__main__":
+    pool = ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
+                               initargs=(None, os.getpid()))
+    futures = [pool.submit(time.sleep, 120) for _ in range(2)]
+    while len(multiprocessing.active_children()) < 2:
+        time.sleep(0.1)
+    time.sleep(2.0)
+    print(" ".join(str(p.pid) for p in multiprocessing.active_children()), flush=True)
+    time.sleep(120)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/status").read_text().split("State:")[1].split()[0]
+    except (FileNotFoundError, IndexError):
+        return False
+    return state != "Z"
+
+
+def test_design_workers_end_when_the_calibration_is_killed(tmp_path):
+    # SIGKILL (or SIGTERM) of `plfsep calibrate` runs no clean-up: its design-run workers must still end,
+    # not go on computing runs nobody collects (found when a killed calibration left two workers behind)
+    import signal
+    import subprocess
+    import sys
+
+    script = tmp_path / "parent.py"
+    script.write_text(_ORPHAN_PARENT)
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        pids = [int(p) for p in parent.stdout.readline().split()]
+    finally:
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+    assert len(pids) >= 2
+    deadline = time.monotonic() + 10.0
+    while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    # achieved: gone within the watchdog period (0.5 s) plus process exit
+    assert not any(_alive(p) for p in pids)

@@ -37,6 +37,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import threading
 import time
 import tomllib
 from dataclasses import dataclass
@@ -510,9 +512,20 @@ def _run_record(model: ModelFn, plan: RunPlan, observables: list[str]) -> dict:
 _WORKER_MODEL: ModelFn | None = None
 
 
-def _init_worker(model: ModelFn) -> None:
+def _exit_with_parent(parent_pid: int, period_s: float = 0.5) -> None:
+    """End this worker process once its parent is gone (killed by SIGTERM or SIGKILL, which run no
+    clean-up): an orphaned worker would otherwise go on computing design runs nobody collects."""
+    while os.getppid() == parent_pid:
+        time.sleep(period_s)
+    os._exit(1)
+
+
+def _init_worker(model: ModelFn, parent_pid: int) -> None:
+    """Worker set-up: the model, and a watchdog that ends the worker with its parent (`parent_pid`
+    from the parent itself: the worker may be orphaned before this runs)."""
     global _WORKER_MODEL
     _WORKER_MODEL = model
+    threading.Thread(target=_exit_with_parent, args=(parent_pid,), daemon=True).start()
 
 
 def _worker_record(plan: RunPlan, observables: list[str]) -> dict:
@@ -530,7 +543,7 @@ def _records_as_completed(model: ModelFn, plans: list[RunPlan], observables: lis
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=_init_worker, initargs=(model,)) as pool:
+                             initializer=_init_worker, initargs=(model, os.getpid())) as pool:
         futures = {pool.submit(_worker_record, plan, observables): i for i, plan in enumerate(plans)}
         for fut in as_completed(futures):
             yield futures[fut], fut.result()
