@@ -1,26 +1,252 @@
-"""Benchmark (not a test): 30 ms of the three-joint titan4-flight gas network at 2 us.
+"""Benchmark (not a test) of the compiled gas step, `core.gas.gas_step`.
 
-Times `gas.network.step` alone for the blocked rails (opening 0) and for moving rails (every cell
-opening at 1 m/s, the coupled simulator's situation: volumes, areas and limiter terms are refreshed
-every step), then prints the cProfile top entries of a short moving-rail run. Target: <= 5 s on the
-2-core build machine.
+    python benchmarks/bench_gas.py kernel [CASE] [--at 1500 4000] [--repeat 300]
+    python benchmarks/bench_gas.py network [--ms 30] [--method euler|heun] [--repeat 2]
+    python benchmarks/bench_gas.py end-state FILE [--save]
 
-    python benchmarks/bench_gas.py [--ms 30] [--method euler|heun] [--repeat 2]
+* kernel: gas_step alone on the states the coupled push of CASE (default titan4-flight) hands it at
+  the given steps: the inputs are captured in situ (`capture`), checked to reproduce the push's own
+  step bit for bit, then the call is repeated from a restored copy. Thread CPU time per call, median
+  and minimum, and the same for each of the kernel's parts (each run `--repeat` times in a compiled
+  loop on the same inputs; the parts that update the state in place are run on a scratch copy).
+* network: 30 ms of the stand-alone three-joint network (`physics.gas.network.step`), blocked and
+  moving rails, and the cProfile top entries.
+* end-state: the push phase of titan4-flight and titan4-late-detonator (and titan4-flight with the
+  regression fixture's old heat model); --save writes the final gas state (m, U, opening, ledger,
+  wall) and the rigid state (q, v) to FILE (.npz), without it they are compared with FILE: equal bit
+  for bit, or the largest difference in ulp of each array.
 """
 from __future__ import annotations
 
 import argparse
 import cProfile
 import io
+import json
 import pstats
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
+from numba import njit
 
+from plfsep_mb.core import gas as G
+from plfsep_mb.core import heat as H
+from plfsep_mb.core import push as core_push
 from plfsep_mb.inputs.case import load_case
 from plfsep_mb.physics.gas import network as nw
 from plfsep_mb.physics.gas.params import setup_from_case
 
+ROOT = Path(__file__).resolve().parent.parent
+GAS_ARRAYS = ("m", "U", "opening", "ignited", "ledger", "wall")
+END_CASES = {"titan4-flight": [], "titan4-late-detonator": [],
+             "titan4-flight-old-heat": json.loads(
+                 (ROOT / "tests" / "data" / "push_regression_latched.json").read_text())["overrides"]}
+
+
+# --- kernel: gas_step on captured push states ---------------------------------------------------
+
+def _gas_args(cm, gas, wk, lw):
+    par, ipar, cells, link_ab, link_cda = cm.gas.model.packed
+    return (par, ipar, cells, link_ab, link_cda, gas.m.reshape(-1), gas.U.reshape(-1), gas.opening.reshape(-1),
+            gas.ignited.reshape(-1), gas.ledger, gas.wall, wk, lw)
+
+
+def capture(case_name: str, at: list[int]):
+    """The inputs gas_step receives in step n of the push of `case_name`, for n in `at`: a list of
+    (n, gas state before, (wk, lw) before, t, dt, delta0, rate, gas state after), and the model."""
+    from plfsep_mb.run import simulate as S
+
+    cm = S.build_coupled(load_case(case_name))
+    st = S.initial_push_state(cm)
+    data = cm.pin_model.createData()
+    w = S._Work(cm)
+    out = []
+    for n in range(1, max(at) + 1):
+        if n not in at:
+            S.push_step(cm, data, st, w)
+            continue
+        before = st.gas.copy()
+        scratch = tuple(a.copy() for a in nw.work_arrays(cm.gas.model, st.gas))
+        engaged, d_gas, steps, t = st.engaged.copy(), st.d_gas.copy(), st.steps, st.t
+        S.push_step(cm, data, st, w)
+        # the opening path of this step exactly as core.push.advance hands it to gas_step
+        nc = cm.gas.model.n_joints * cm.n_cells
+        d0, rate = np.empty(nc), np.empty(nc)
+        core_push.bellows_gas_opening(cm.bellows_rule, steps, cm.dt, cm.n_cells, st.delta, st.delta_prev, engaged,
+                                      st.f_bellows, cm.engage_limit, cm.min_gas_opening, d_gas, d0, rate, np.zeros(8))
+        out.append((n, before, scratch, t, cm.dt, d0, rate, st.gas.copy()))
+    return cm, out
+
+
+def _restore(dst, src):
+    for k in GAS_ARRAYS:
+        np.copyto(getattr(dst, k), getattr(src, k))
+
+
+@njit
+def _loop_refresh(n, par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
+    for _ in range(n):
+        G._refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full)
+
+
+@njit
+def _loop_count(n, par, link_ab, m, U, wk, lw, t, dt, info):
+    k = 0
+    for _ in range(n):
+        k += G._substep_count(par, link_ab, m, U, wk, lw, t, dt, info)[0]
+    return k
+
+
+@njit
+def _loop_isentropic(n, par, cells, U, d_old, d_new, ledger, t, info):
+    for _ in range(n):
+        G._isentropic_C(par, cells, U, d_old, d_new, ledger, t, info)
+
+
+@njit
+def _loop_rates(n, par, link_ab, m, U, wk, lw, dm, dU):
+    for _ in range(n):
+        G._rates(par, link_ab, m, U, wk, lw, dm, dU)
+
+
+@njit
+def _loop_conductance(n, hp, T, wall, V_A, mdot, delta, hA):
+    for _ in range(n):
+        H.wall_conductance(hp, T, wall, V_A, mdot, delta, hA)
+
+
+@njit
+def _loop_surface(n, hp, wall, T_w0, out):
+    for _ in range(n):
+        H.surface_temperatures(hp, wall, T_w0, out)
+
+
+@njit
+def _loop_update(n, par, m, U, dm, dU, h, heat, warm, wk):
+    for _ in range(n):
+        G._update_with_wall_heat(par, m, U, dm, dU, h, heat, warm, wk)
+
+
+@njit
+def _loop_absorb(n, wall, coef, flux):
+    for _ in range(n):
+        H.wall_absorb(wall, coef, flux)
+
+
+def _per_call_us(fn, n, *args):
+    fn(1, *args)  # compile outside the timing
+    t0 = time.thread_time()
+    fn(n, *args)
+    return (time.thread_time() - t0) / n * 1e6
+
+
+def parts(cm, before, scratch, t, dt, d0, rate, n):
+    """µs (thread CPU) per call of each part of one gas_step (a substep k = 1 with moving rails), each
+    run n times in a compiled loop on the step's own inputs (the in-place parts on scratch copies)."""
+    par, ipar, cells, link_ab, link_cda = cm.gas.model.packed
+    gas = before.copy()
+    wk, lw = (a.copy() for a in scratch)
+    m, U = gas.m.reshape(-1), gas.U.reshape(-1)
+    info = np.zeros(4)
+    d1 = d0 + rate * dt
+    hp = par[G.HEAT0:]
+    out = {}
+    out["refresh (areas, volumes) at t"] = _per_call_us(_loop_refresh, n, par, ipar, cells, link_ab, link_cda, d0, dt,
+                                                        wk, lw, False)
+    out["substep count (T max, g_max)"] = _per_call_us(_loop_count, n, par, link_ab, m, U, wk, lw, t, dt, info)
+    out["refresh (full: + limiter, walls)"] = _per_call_us(_loop_refresh, n, par, ipar, cells, link_ab, link_cda, d1,
+                                                           dt, wk, lw, True)
+    out["isentropic C"] = _per_call_us(_loop_isentropic, n, par, cells, U.copy(), gas.opening.reshape(-1), d1,
+                                       np.zeros(9), t, info)
+    dm, dU = wk[G.WDM], wk[G.WDU]
+    out["rates (orifice flows)"] = _per_call_us(_loop_rates, n, par, link_ab, m, U, wk, lw, dm, dU)
+    out["wall conductance"] = _per_call_us(_loop_conductance, n, hp, wk[G.WT], wk[G.WWALL], cells[G.V_A], lw[2], d1,
+                                           wk[G.WHA])
+    out["surface temperatures"] = _per_call_us(_loop_surface, n, hp, gas.wall, par[G.T_WALL], wk[G.WTS])
+    heat = hp[H.MULT] > 0.0
+    warm = heat and hp[H.INV_EFFUSIVITY] > 0.0
+    out["update with wall heat"] = _per_call_us(_loop_update, n, par, m.copy(), U.copy(), dm * 0.0, dU * 0.0, dt,
+                                                heat, warm, wk)
+    coef = np.empty((2, H.N_WALL))
+    H.wall_coefficients(dt, coef)
+    out["wall absorb"] = _per_call_us(_loop_absorb, n, gas.wall.copy(), coef, wk[G.WFLUX])
+    return out
+
+
+def kernel(case_name: str, at: list[int], repeat: int) -> None:
+    cm, snaps = capture(case_name, at)
+    print(f"{case_name}: gas_step alone on the push's own inputs; thread CPU time, {repeat} calls each")
+    for n, before, scratch, t, dt, d0, rate, after in snaps:
+        gas = before.copy()
+        wk, lw = (a.copy() for a in scratch)
+        args = _gas_args(cm, gas, wk, lw)
+        info = np.zeros(4)
+        st = G.gas_step(*args, t, dt, d0, rate, info)
+        same = all(np.array_equal(getattr(gas, k), getattr(after, k)) for k in GAS_ARRAYS)
+        if st != 0 or not same:
+            sys.exit(f"step {n}: the captured inputs do not reproduce the push's step (status {st}, equal {same})")
+        times = []
+        for _ in range(repeat):
+            _restore(gas, before)
+            t0 = time.thread_time_ns()
+            G.gas_step(*args, t, dt, d0, rate, info)
+            times.append(time.thread_time_ns() - t0)
+        times = np.array(times) * 1e-3
+        moving = bool(np.any(rate != 0.0))
+        print(f"step {n} (t = {t * 1e3:.3f} ms, k = {int(after.ledger[G.SUBSTEPS] - before.ledger[G.SUBSTEPS])}, "
+              f"moving {moving}): gas_step median {np.median(times):.1f} us, min {times.min():.1f} us "
+              f"(reproduces the push's step bit for bit)")
+        for name, us in parts(cm, before, scratch, t, dt, d0, rate, repeat).items():
+            print(f"  {name:34s} {us:7.1f} us")
+
+
+# --- end-state: the whole push, saved or compared ----------------------------------------------------
+
+def _end_state(name: str, overrides: list[str]) -> dict:
+    from plfsep_mb.run import simulate as S
+
+    case = load_case(name.replace("-old-heat", ""), overrides)
+    st, _, info = S.run_push(S.build_coupled(case))
+    return {k: getattr(st.gas, k).copy() for k in GAS_ARRAYS} | {"q": st.q.copy(), "v": st.v.copy(),
+                                                                "steps": np.array(info["steps"])}
+
+
+def _ulp(a, b) -> float:
+    if a.dtype == bool or a.dtype.kind in "iu":
+        return 0.0 if np.array_equal(a, b) else np.inf
+    d = np.abs(a - b)
+    scale = np.spacing(np.maximum(np.abs(a), np.abs(b)))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = np.where(d == 0, 0.0, d / scale)
+    return float(np.nanmax(r)) if r.size else 0.0
+
+
+def end_state(path: str, save: bool, cases: list[str]) -> None:
+    res = {}
+    for name in cases:
+        ov = END_CASES[name]
+        t0 = time.process_time()
+        for k, v in _end_state(name, ov).items():
+            res[f"{name}/{k}"] = v
+        print(f"{name}: push {time.process_time() - t0:.2f} s CPU, {int(res[f'{name}/steps'])} steps")
+    if save:
+        np.savez(path, **res)
+        print(f"saved {path}")
+        return
+    ref = np.load(path)
+    worst = 0.0
+    for k, v in res.items():
+        if k not in ref:
+            continue
+        same = v.shape == ref[k].shape and np.array_equal(v, ref[k])
+        u = 0.0 if same else (_ulp(v, ref[k]) if v.shape == ref[k].shape else np.inf)
+        worst = max(worst, u)
+        print(f"  {k:36s} {'identical' if same else f'differs, max {u:.3g} ulp'}")
+    print("ALL IDENTICAL" if worst == 0.0 else f"max difference {worst:.3g} ulp")
+
+
+# --- network: the stand-alone network -----------------------------------------------------------------
 
 def _run(model, t_end, dt, rate):
     st = nw.initial_state(model)
@@ -37,22 +263,17 @@ def _run(model, t_end, dt, rate):
     return time.perf_counter() - t0, steps, st, time.process_time() - c0
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--ms", type=float, default=30.0)
-    ap.add_argument("--method", default="euler")
-    ap.add_argument("--repeat", type=int, default=2)
-    a = ap.parse_args()
-    setup = setup_from_case(load_case("titan4-flight"), method=a.method)
+def network(ms: float, method: str, repeat: int) -> None:
+    setup = setup_from_case(load_case("titan4-flight"), method=method)
     m = setup.model
     dt = 2e-6
     print(f"network: {m.n_joints} joints x {m.n_cells} cells x 3 subcells = {m.n_subcells} subcells, "
-          f"{m.link_a.size} links, method {m.method}, dt {dt * 1e6:g} us, {a.ms:g} ms")
+          f"{m.link_a.size} links, method {m.method}, dt {dt * 1e6:g} us, {ms:g} ms")
     for label, rate in (("blocked rails", 0.0), ("moving rails (1 m/s)", 1.0)):
         # best of `repeat`: the machine is shared, the minimum is the least disturbed run
-        runs = [_run(m, a.ms * 1e-3, dt, rate) for _ in range(a.repeat)]
+        runs = [_run(m, ms * 1e-3, dt, rate) for _ in range(repeat)]
         wall, steps, st, cpu = min(runs, key=lambda r: r[0])
-        print(f"{label:22s}: {wall:6.2f} s wall, {cpu:6.2f} s CPU (best of {a.repeat}; walls "
+        print(f"{label:22s}: {wall:6.2f} s wall, {cpu:6.2f} s CPU (best of {repeat}; walls "
               f"{', '.join(f'{r[0]:.2f}' for r in runs)}), {steps} steps, {st.substeps} substeps, "
               f"{wall / steps * 1e6:6.1f} us/step")
     prof = cProfile.Profile()
@@ -65,5 +286,29 @@ def main():
     print("\n".join(line for line in s.getvalue().splitlines() if line.strip())[-1800:])
 
 
+def main(argv):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="mode", required=True)
+    k = sub.add_parser("kernel")
+    k.add_argument("case", nargs="?", default="titan4-flight")
+    k.add_argument("--at", type=int, nargs="+", default=[1500, 4000])
+    k.add_argument("--repeat", type=int, default=300)
+    nw_ = sub.add_parser("network")
+    nw_.add_argument("--ms", type=float, default=30.0)
+    nw_.add_argument("--method", default="euler")
+    nw_.add_argument("--repeat", type=int, default=2)
+    e = sub.add_parser("end-state")
+    e.add_argument("file")
+    e.add_argument("--save", action="store_true")
+    e.add_argument("--cases", nargs="+", default=list(END_CASES), choices=list(END_CASES))
+    a = ap.parse_args(argv)
+    if a.mode == "kernel":
+        kernel(a.case, a.at, a.repeat)
+    elif a.mode == "network":
+        network(a.ms, a.method, a.repeat)
+    else:
+        end_state(a.file, a.save, a.cases)
+
+
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

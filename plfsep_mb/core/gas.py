@@ -25,11 +25,15 @@ ambient is node N = 3 J n):
 * `cells` (13, J n): V_A, V_B, V_C0, dV_C/ddelta, vent_area_full, wall_A, wall_B, wall_C0,
   dwall_C/ddelta, charge mass, charge internal energy, chemical energy, ignition time
 * `link_ab` (2, L) int: the subcells each link joins (b may be the ambient N); `link_cda` (L,) Cd A
-  of the fixed links (the C-C and vent areas follow the opening)
+  of the fixed links (the C-C and vent areas follow the opening). Link order (`network._links`):
+  A-B vent holes [0, nc), B-C vent holes [nc, 2 nc), A-A and B-B [2 nc, cc_start) (fixed areas), C-C
+  [cc_start, cc_stop) and C-ambient [vent_start, vent_stop) (areas follow the opening)
 * `ledger` (9,): vented mass, vented energy, heat loss, p dV work, charge mass, charge internal
   energy, chemical energy, substeps taken, next ignition time
-* work arrays: `wk` (15, N + 1) and `lw` (3, L: Cd A, limiter, signed mass flow), owned by the state
-  (scratch, not state).
+* work arrays: `wk` (19, N + 1) and `lw` (3, L: Cd A, limiter, signed orifice flow of the vent-hole
+  links), owned by the state (scratch, not state). They also cache what does not change with the
+  opening (`_refresh`): A/B volumes and walls, the fixed links' areas and their share of the per-subcell
+  Cd A sums, and the limiter coefficients of the links between fixed volumes for the last substep h.
 """
 
 from __future__ import annotations
@@ -59,29 +63,68 @@ HEUN, CC_START, CC_STOP, VENT_START, VENT_STOP = range(5)
 V_A, V_B, V_C0, DVC, VENT_FULL, WALL_A, WALL_B, WALL_C0, DWALL_C, CHARGE_M, CHARGE_U, CHEM, T_IGN = range(13)
 # ledger entries
 VENT_M, VENT_E, HEAT, WORK, CHG_M, CHG_U, CHG_CHEM, SUBSTEPS, NEXT_IGN = range(9)
-# wk rows (WD0, WD1: the openings at the start / end of a substep; WACC: per-subcell sum of Cd A;
-# WHA, WTS, WFLUX: core.heat's conductance, surface temperature and flux)
-WP, WT, WVINV, WDM, WDU, WM2, WU2, WWALL, WRSQ, WD0, WD1, WACC, WHA, WTS, WFLUX = range(15)
+# wk rows (WD0, WD1: the openings at the start / end of a substep; WACC: per-subcell sum of Cd A, WACC0
+# the fixed links' share of it; WHA, WTS, WFLUX: core.heat's conductance, surface temperature and flux;
+# WDM1, WDU1: Heun's first rates; WKEY: what the cached parts of wk, lw were made for, `_refresh`)
+WP, WT, WVINV, WDM, WDU, WM2, WU2, WWALL, WRSQ, WD0, WD1, WACC, WHA, WTS, WFLUX, WACC0, WDM1, WDU1, WKEY = range(19)
+N_WK = 19
+# WKEY entries: opening-independent parts made (1.0), the substep h, limiter and gamma of the cached
+# limiter coefficients, the A and B subcells' max of sum Cd A / V (`_g_max`)
+KEY_FIXED, KEY_H, KEY_LIMITER, KEY_GAMMA, KEY_G_AB = range(5)
+
+
+@njit(cache=True, fastmath=FAST, error_model="numpy")
+def _refresh_fixed(ipar, cells, link_ab, link_cda, wk, lw):
+    """The parts of wk, lw that do not depend on the opening: A/B inverse volumes and wall areas, the
+    ambient, the fixed links' Cd A and their share of the per-subcell Cd A sums (links in order, as
+    `_g_max` adds them), and the A and B subcells' part of `_g_max` (only fixed links join them)."""
+    nc = cells.shape[1]
+    N = 3 * nc
+    for c in range(nc):
+        wk[WVINV, 3 * c] = 1.0 / cells[V_A, c]
+        wk[WVINV, 3 * c + 1] = 1.0 / cells[V_B, c]
+        wk[WWALL, 3 * c] = cells[WALL_A, c]
+        wk[WWALL, 3 * c + 1] = cells[WALL_B, c]
+    wk[WVINV, N] = 0.0  # the ambient is an infinite reservoir
+    cda = lw[0]
+    acc = wk[WACC0]
+    acc[:] = 0.0
+    for l in range(ipar[CC_START]):
+        cda[l] = link_cda[l]
+        acc[link_ab[0, l]] += cda[l]
+        acc[link_ab[1, l]] += cda[l]
+    g = 0.0
+    for k in range(N):
+        if k % 3 != 2:
+            g = max(g, acc[k] * wk[WVINV, k])
+    wk[WKEY, KEY_G_AB] = g
+    wk[WKEY, KEY_FIXED] = 1.0
+    wk[WKEY, KEY_H] = 0.0   # no limiter coefficients cached yet
+
+
+@njit(cache=True, fastmath=FAST, error_model="numpy")
+def _limiter_coefficients(par, link_ab, wk, lim, h, start, stop):
+    """lim of links start..stop-1: the dm that equalises p_a, p_b is |dp| / (gamma R T_up (1/V_a + 1/V_b)),
+    so lim = limiter / (h gamma (1/V_a + 1/V_b)), times 1 / (R T_up) in `_rates`."""
+    g = par[GAMMA]
+    for l in range(start, stop):
+        lim[l] = par[LIMITER] / (h * g * (wk[WVINV, link_ab[0, l]] + wk[WVINV, link_ab[1, l]]))
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
 def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
     """Opening-dependent link areas, C volumes, wall areas and limiter coefficients at `delta`
-    (`full` False: areas and volumes only, all the substep count needs)."""
+    (`full` False: areas and volumes only, all the substep count needs). Only what touches a bellows
+    (C) subcell depends on the opening: the rest is made once per work arrays (`_refresh_fixed`), and
+    the limiter coefficients of the links between fixed volumes once per substep length h."""
     nc = delta.size
-    N = 3 * nc
+    if wk[WKEY, KEY_FIXED] != 1.0:
+        _refresh_fixed(ipar, cells, link_ab, link_cda, wk, lw)
     cda, lim = lw[0], lw[1]
     for c in range(nc):
-        wk[WVINV, 3 * c] = 1.0 / cells[V_A, c]
-        wk[WVINV, 3 * c + 1] = 1.0 / cells[V_B, c]
         wk[WVINV, 3 * c + 2] = 1.0 / (cells[V_C0, c] + cells[DVC, c] * delta[c])  # DESIGN 2.3
         if full:
-            wk[WWALL, 3 * c] = cells[WALL_A, c]
-            wk[WWALL, 3 * c + 1] = cells[WALL_B, c]
             wk[WWALL, 3 * c + 2] = cells[WALL_C0, c] + cells[DWALL_C, c] * max(delta[c], 0.0)
-    wk[WVINV, N] = 0.0  # the ambient is an infinite reservoir
-    for l in range(ipar[CC_START]):
-        cda[l] = link_cda[l]
     for l in range(ipar[CC_START], ipar[CC_STOP]):
         # passage between two bellows cells: the mean of their free cross-sections A0 + w delta
         a = link_ab[0, l] // 3
@@ -95,23 +138,30 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
         cda[l] = par[CD_VENT] * cells[VENT_FULL, c] * frac
     if not full:
         return
-    g = par[GAMMA]
-    for l in range(cda.size):
-        # dm that equalises p_a, p_b: |dp| / (gamma R T_up (1/V_a + 1/V_b)), times limiter / h
-        lim[l] = par[LIMITER] / (h * g * (wk[WVINV, link_ab[0, l]] + wk[WVINV, link_ab[1, l]]))
+    key = wk[WKEY]
+    if key[KEY_H] != h or key[KEY_LIMITER] != par[LIMITER] or key[KEY_GAMMA] != par[GAMMA]:
+        # links between fixed volumes: A-B vent holes and A-A, B-B
+        _limiter_coefficients(par, link_ab, wk, lim, h, 0, nc)
+        _limiter_coefficients(par, link_ab, wk, lim, h, 2 * nc, ipar[CC_START])
+        key[KEY_H], key[KEY_LIMITER], key[KEY_GAMMA] = h, par[LIMITER], par[GAMMA]
+    # links with a C end: B-C vent holes, C-C, C-ambient
+    _limiter_coefficients(par, link_ab, wk, lim, h, nc, 2 * nc)
+    _limiter_coefficients(par, link_ab, wk, lim, h, ipar[CC_START], ipar[VENT_STOP])
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
-def _g_max(link_ab, wk, lw, nsub):
-    """max over subcells of sum over their links of Cd A / V (1/m): the fastest filling rate / c."""
+def _g_max(link_ab, wk, lw, nsub, start):
+    """max over subcells of sum over their links of Cd A / V (1/m): the fastest filling rate / c. The
+    fixed links (before `start`) are already summed in wk[WACC0], and the A and B subcells, which only
+    they join, already maxed in wk[WKEY, KEY_G_AB]; the rest are added in link order."""
     acc = wk[WACC]
-    acc[:] = 0.0
+    acc[:] = wk[WACC0]
     cda = lw[0]
-    for l in range(cda.size):
+    for l in range(start, cda.size):
         acc[link_ab[0, l]] += cda[l]
         acc[link_ab[1, l]] += cda[l]
-    g = 0.0
-    for k in range(nsub):
+    g = wk[WKEY, KEY_G_AB]
+    for k in range(2, nsub, 3):
         g = max(g, acc[k] * wk[WVINV, k])
     return g
 
@@ -267,7 +317,7 @@ def _ignite(cells, m, U, ignited, ledger, t_end):
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
-def _substep_count(par, link_ab, m, U, wk, lw, t, dt, info):
+def _substep_count(par, ipar, link_ab, m, U, wk, lw, t, dt, info):
     """(k, status): k = ceil(dt sigma_max / cfl) substeps, sigma_max = c(T_max) max_k sum Cd A / V_k
     (the fastest orifice filling rate); the state is checked on the way."""
     N = m.size
@@ -286,7 +336,7 @@ def _substep_count(par, link_ab, m, U, wk, lw, t, dt, info):
             info[0], info[1], info[2] = t, -1, T_max
             return 1, S.GAS_NONFINITE_TEMPERATURE
         T_max = max(T_max, par[T_AMB])
-        sigma = math.sqrt(par[GAMMA] * par[R_] * T_max) * _g_max(link_ab, wk, lw, N)
+        sigma = math.sqrt(par[GAMMA] * par[R_] * T_max) * _g_max(link_ab, wk, lw, N, ipar[CC_START])
         k = max(1, int(math.ceil(dt * sigma / par[CFL] - 1e-9)))
     return k, S.OK
 
@@ -295,8 +345,9 @@ def _substep_count(par, link_ab, m, U, wk, lw, t, dt, info):
 def _heun_average(par, link_ab, m, U, m2, U2, wk, lw, dm, dU, h):
     """Heun's rates: the mean of dm/dt, dU/dt at the state and at its Euler predictor (in dm, dU)."""
     N = m.size
-    dm1 = dm.copy()
-    dU1 = dU.copy()
+    dm1, dU1 = wk[WDM1], wk[WDU1]
+    dm1[:] = dm
+    dU1[:] = dU
     for q in range(N):
         m2[q] = m[q] + h * dm1[q]
         U2[q] = U[q] + h * dU1[q]
@@ -361,7 +412,7 @@ def gas_step(par, ipar, cells, link_ab, link_cda, m, U, opening, ignited, ledger
             return st
     # while the openings move, each substep refreshes at its own end: here only the count needs them
     _refresh(par, ipar, cells, link_ab, link_cda, delta0, dt, wk, lw, not moving)
-    k, st = _substep_count(par, link_ab, m, U, wk, lw, t, dt, info)
+    k, st = _substep_count(par, ipar, link_ab, m, U, wk, lw, t, dt, info)
     if st != S.OK:
         return st
     h = dt / k
@@ -416,5 +467,6 @@ def bellows_pressure(par, cells, U, opening, out):
 
 
 def new_work_arrays(n_subcells: int, n_links: int) -> tuple[np.ndarray, np.ndarray]:
-    """Scratch arrays (wk (15, N + 1), lw (3, L)) for `gas_step`."""
-    return np.zeros((15, n_subcells + 1)), np.zeros((3, n_links))
+    """Scratch arrays (wk (N_WK, N + 1), lw (3, L)) for `gas_step`; they belong to one network model
+    (they cache its opening-independent parts, `_refresh`)."""
+    return np.zeros((N_WK, n_subcells + 1)), np.zeros((3, n_links))
