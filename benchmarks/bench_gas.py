@@ -14,7 +14,13 @@
 * end-state: the push phase of titan4-flight and titan4-late-detonator (and titan4-flight with the
   regression fixture's old heat model); --save writes the final gas state (m, U, opening, ledger,
   wall) and the rigid state (q, v) to FILE (.npz), without it they are compared with FILE: equal bit
-  for bit, or the largest difference in ulp of each array.
+  for bit, or the largest difference in ulp of each array. Compare like with like: the same code gives
+  different round-off (v 8e-16, m 1e-14 relative on titan4-flight) in a process that compiles the
+  kernels and in one that loads them from numba's cache, so record and compare either both in a fresh
+  NUMBA_CACHE_DIR (cold) or both with that cache present (warm):
+
+      NUMBA_CACHE_DIR=/tmp/nb_old PYTHONPATH=<old tree> python benchmarks/bench_gas.py end-state old.npz --save
+      NUMBA_CACHE_DIR=/tmp/nb_new python benchmarks/bench_gas.py end-state old.npz     # cold vs cold
 """
 from __future__ import annotations
 
@@ -91,7 +97,16 @@ def _loop_refresh(n, par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full
 
 
 @njit
-def _loop_count(n, par, link_ab, m, U, wk, lw, t, dt, info):
+def _loop_count(n, par, ipar, link_ab, m, U, wk, lw, t, dt, info):
+    k = 0
+    for _ in range(n):
+        k += G._substep_count(par, ipar, link_ab, m, U, wk, lw, t, dt, info)[0]
+    return k
+
+
+@njit
+def _loop_count_before_5(n, par, ipar, link_ab, m, U, wk, lw, t, dt, info):
+    """The same for the code before session 5 (no ipar): for --old comparisons in its tree."""
     k = 0
     for _ in range(n):
         k += G._substep_count(par, link_ab, m, U, wk, lw, t, dt, info)[0]
@@ -154,7 +169,8 @@ def parts(cm, before, scratch, t, dt, d0, rate, n):
     out = {}
     out["refresh (areas, volumes) at t"] = _per_call_us(_loop_refresh, n, par, ipar, cells, link_ab, link_cda, d0, dt,
                                                         wk, lw, False)
-    out["substep count (T max, g_max)"] = _per_call_us(_loop_count, n, par, link_ab, m, U, wk, lw, t, dt, info)
+    count = _loop_count if "ipar" in G._substep_count.py_func.__code__.co_varnames else _loop_count_before_5
+    out["substep count (T max, g_max)"] = _per_call_us(count, n, par, ipar, link_ab, m, U, wk, lw, t, dt, info)
     out["refresh (full: + limiter, walls)"] = _per_call_us(_loop_refresh, n, par, ipar, cells, link_ab, link_cda, d1,
                                                            dt, wk, lw, True)
     out["isentropic C"] = _per_call_us(_loop_isentropic, n, par, cells, U.copy(), gas.opening.reshape(-1), d1,
