@@ -30,10 +30,11 @@ ambient is node N = 3 J n):
   [cc_start, cc_stop) and C-ambient [vent_start, vent_stop) (areas follow the opening)
 * `ledger` (9,): vented mass, vented energy, heat loss, p dV work, charge mass, charge internal
   energy, chemical energy, substeps taken, next ignition time
-* work arrays: `wk` (19, N + 1) and `lw` (3, L: Cd A, limiter, signed orifice flow of the vent-hole
-  links), owned by the state (scratch, not state). They also cache what does not change with the
-  opening (`_refresh`): A/B volumes and walls, the fixed links' areas and their share of the per-subcell
-  Cd A sums, and the limiter coefficients of the links between fixed volumes for the last substep h.
+* work arrays: `wk` (19, N + 1) and `lw` (3, L: Cd A, limiter, signed orifice flow before the
+  limiter), owned by the state (scratch, not state). They also cache what does not change with the
+  opening (`_refresh`): A/B volumes and walls, the fixed links' areas, their share of the per-subcell
+  Cd A sums and the A/B part of its max, and the limiter coefficients of the links between fixed
+  volumes for the last substep h (all bit for bit what recomputing them gives).
 """
 
 from __future__ import annotations
