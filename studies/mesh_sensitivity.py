@@ -32,7 +32,8 @@ from plfsep_mb.inputs.case import load_case
 from plfsep_mb.physics.structure.build import fe_params_from_case, modal_model_and_hit
 from plfsep_mb.physics.structure.fe import build_sector_fe
 from plfsep_mb.physics.structure.modes import modal_model
-from plfsep_mb.run.simulate import _Work, build_coupled, initial_push_state, push_finished, push_step, sector_rates
+from plfsep_mb.run.simulate import (_Work, build_coupled, initial_push_state, push_finished, push_step, rivet_openings,
+                                   sector_rates)
 
 
 def mesh(nc: int, nm: int) -> list[str]:
@@ -85,7 +86,8 @@ def run_push_profiled(cm):
         rivet_impulse += st.f_rivet * cm.dt
         disengaged[~st.engaged & np.isnan(disengaged)] = st.t
         if pending and st.t * 1e3 >= pending[0] - 1e-9:
-            snaps[f"{pending.pop(0):g} ms"] = [float(1e3 * st.delta_rivets[0, i]) for i in near]
+            openings = rivet_openings(cm, st)   # failed rivets included
+            snaps[f"{pending.pop(0):g} ms"] = [float(1e3 * openings[0, i]) for i in near]
         if push_finished(cm, st):
             break
     snaps["rivet_s_m"] = [float(cm.rivet_s[i]) for i in near]

@@ -13,7 +13,7 @@ from plfsep_mb.core import push as core
 from plfsep_mb.core.spline import build_spline_map, spline_adjoint, spline_forward, spline_matrix_from_map
 from plfsep_mb.inputs.case import load_case
 from plfsep_mb.physics.topology import JOINT_ANGLES, joint_normal
-from plfsep_mb.run.simulate import build_coupled, initial_push_state
+from plfsep_mb.run.simulate import build_coupled, initial_push_state, rivet_openings
 
 
 def _nodes(n=23, seed=4):
@@ -75,7 +75,8 @@ def _kin(cm, q, Q):
     st = initial_push_state(cm)
     st.q, st.Q = q, Q.ravel()
     core.kinematics(st.q, st.Q.reshape(3, -1), cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge,
-                    cm.side_sign, cm.normals, cm.side_X0, *cm.spline, st.p, st.R, st.Y, st.nbs, st.delta)
+                    cm.side_sign, cm.normals, cm.side_X0, *cm.spline, st.queries, st.n_queries, st.p, st.R, st.Y,
+                    st.nbs, st.delta)
     return st
 
 
@@ -149,7 +150,8 @@ def test_loads_do_the_virtual_work_of_the_point_forces(model):
     F, M, fl, ml, fm = (np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, m)))
     info = np.zeros(3)
     core.loads(0.0, 0.0, fpt, cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign, cm.normals,
-               cm.side_X0, *cm.spline, st.R, st.Y, st.nbs, F, M, fl, ml, fm, np.zeros((3, 3)), np.zeros((3, 3)), info)
+               cm.side_X0, *cm.spline, st.queries, st.n_queries, st.R, st.Y, st.nbs, F, M, fl, ml, fm,
+               np.zeros((3, 3)), np.zeros((3, 3)), info)
     v, w, dQ = rng.normal(size=(3, 3)), rng.normal(size=(3, 3)), rng.normal(size=(3, m))
     h = 1e-6
 
@@ -167,6 +169,49 @@ def test_loads_do_the_virtual_work_of_the_point_forces(model):
     assert power_loads == pytest.approx(power_points, rel=7e-10)     # achieved 7.5e-11 (central difference)
     # action = reaction: the internal forces carry no net force
     assert np.abs(F.sum(axis=0)).max() < 1e-15 * np.abs(F).max()   # achieved 0 (the same point force, opposite signs)
+
+
+def test_failed_rivets_are_skipped_exactly(model):
+    # a failed rivet carries exactly zero force, so leaving it out of the openings and the loads
+    # (core.push.live_queries) must give the same numbers bit for bit at the cells and intact rivets
+    cm = model
+    rng = np.random.default_rng(11)
+    m, n, n_r = cm.Phi.shape[2], cm.n_cells, cm.rivet_s.size
+    q = initial_push_state(cm).q.copy()
+    for k in range(3):
+        q[7 * k: 7 * k + 3] += rng.normal(scale=0.01, size=3)
+        q[7 * k + 3: 7 * k + 7] = pin.Quaternion(pin.exp3(rng.normal(scale=0.01, size=3))).coeffs()
+    Q = rng.normal(scale=1e-3, size=(3, m))
+    full = _kin(cm, q, Q)
+    failed = rng.random((3, n_r)) < 0.7
+    failed[2] = True                                       # a joint with every rivet failed
+    part = initial_push_state(cm)
+    part.q, part.Q = q, Q.ravel()
+    for j in range(3):
+        part.n_queries[j] = core.live_queries(n, failed[j], part.queries[j])
+    assert part.n_queries.tolist() == [n + int((~failed[j]).sum()) for j in range(3)]
+    part.delta[:] = np.nan                                 # the skipped openings are not written
+    core.kinematics(part.q, Q, cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign,
+                    cm.normals, cm.side_X0, *cm.spline, part.queries, part.n_queries, part.p, part.R, part.Y,
+                    part.nbs, part.delta)
+    live = np.concatenate([np.ones((3, n), dtype=bool), ~failed], axis=1)
+    assert np.array_equal(part.delta[live], full.delta[live])
+    assert np.isnan(part.delta[~live]).all()
+    assert np.array_equal(rivet_openings(cm, part), full.delta[:, n:])   # all of them, on request
+    fpt = rng.normal(scale=1e3, size=full.delta.shape)
+    fpt[:, n:][failed] = -0.0                              # what forces_and_loads writes for a failed rivet
+    fpt_skipped = fpt.copy()
+    fpt_skipped[:, n:][failed] = np.nan                    # must not be read
+    out = []
+    for st, f in ((full, fpt), (part, fpt_skipped)):
+        res = [np.zeros((3, 3)) for _ in range(4)] + [np.zeros((3, m)), np.zeros((3, 3)), np.zeros((3, 3))]
+        status = core.loads(0.0, 1e-6, f, cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign,
+                            cm.normals, cm.side_X0, *cm.spline, st.queries, st.n_queries, st.R, st.Y, st.nbs, *res,
+                            np.zeros(3))
+        assert status == 0
+        out.append(res)
+    for a, b in zip(*out):
+        assert np.array_equal(a, b)
 
 
 def test_latched_bellows_does_not_re_engage():

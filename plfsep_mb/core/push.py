@@ -18,6 +18,8 @@ normal n_j is sign (p_k . n_j + X0 . R_kᵀ n_j + u . R0_kᵀ R_kᵀ n_j): only 
 computed where only it is used. Forces at the points (±F n_j) give the modal forces
 Φ_eᵀ (Sᵀ F ⊗ R0ᵀ Rᵀ n_j), the resultant Σ F n_j and the moment about the c.g.
 (R_k (Σ F X0 + R0_k Σ_nodes (Sᵀ F)_node U_node)) × n_j (the deformed lever, by linearity of S).
+Only the live query points of each joint are evaluated (`live_queries`: the cells and the intact
+rivets): a failed rivet's force is exactly zero for good, so skipping it changes no number.
 
 Bellows rules (`BELLOWS_LATCHED`, the default since issue 13, and `BELLOWS_V1`, the earlier rule
 kept for the regression record):
@@ -44,7 +46,7 @@ from .gas import STROKE, VENT_RAMP, gas_step
 from .modal import modal_step
 from .rivets import rivet_step
 from .rotation import poses
-from .spline import spline_adjoint, spline_forward
+from .spline import spline_adjoint_at, spline_slopes, spline_value
 
 BELLOWS_LATCHED = 0
 BELLOWS_V1 = 1
@@ -64,19 +66,22 @@ def nodal_displacements(Phi, Q, Y):
 
 @njit(cache=True, error_model="numpy")
 def kinematics(q, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0,
-               bands, B, B_start, q_index, q_weight, p, R, Y, nbs, delta):
+               bands, B, B_start, q_index, q_weight, queries, n_queries, p, R, Y, nbs, delta):
     """Poses, joint-node displacements and openings delta (3 joints, queries) at configuration (q, Q).
 
+    Only the openings at the live query points queries[j, :n_queries[j]] of each joint j are evaluated
+    (`live_queries`: the cells and the intact rivets); the others keep their last value.
     nbs (6, 3): each side's joint normal in its sector's structural frame (R0ᵀ Rᵀ n), kept for the loads.
     """
     poses(q, p, R)
     elastic = Q.shape[1] > 0
     if elastic:
         nodal_displacements(Phi, Q, Y)
-    nq = X0.shape[1]
-    delta[:, :] = 0.0
-    un = np.zeros(nq)
+    for j in range(delta.shape[0]):
+        for t in range(n_queries[j]):
+            delta[j, queries[j, t]] = 0.0
     yn = np.zeros(Y.shape[1] // 3 + 1)
+    slopes = np.empty(Y.shape[1] // 3 + 1)
     nb = np.empty(3)
     for s in range(6):
         j = s // 2
@@ -91,13 +96,30 @@ def kinematics(q, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0
         if elastic:
             for i in range(nn[e]):
                 yn[i] = nbs[s, 0] * Y[e, 3 * i, k] + nbs[s, 1] * Y[e, 3 * i + 1, k] + nbs[s, 2] * Y[e, 3 * i + 2, k]
-            spline_forward(bands[e], B[e], B_start[e], q_index[e], q_weight[e], nn[e], yn, un)
+            spline_slopes(bands[e], B[e], B_start[e], nn[e], yn, slopes)
         sg = side_sign[s]
-        for qi in range(nq):
+        for t in range(n_queries[j]):
+            qi = queries[j, t]
             x = pn + X0[s, qi, 0] * nb[0] + X0[s, qi, 1] * nb[1] + X0[s, qi, 2] * nb[2]
             if elastic:
-                x += un[qi]
+                x += spline_value(q_index[e], q_weight[e], yn, slopes, qi)
             delta[j, qi] += sg * x
+
+
+@njit(cache=True, error_model="numpy")
+def live_queries(n_cells, failed, out):
+    """The query points of one joint whose forces can be non-zero, ascending, into out: its cells, then
+    its intact rivets (failed (n_rivets,) flags; a failed rivet's force is exactly zero for good).
+    Returns their number."""
+    n = 0
+    for i in range(n_cells):
+        out[n] = i
+        n += 1
+    for i in range(failed.size):
+        if not failed[i]:
+            out[n] = n_cells + i
+            n += 1
+    return n
 
 
 @njit(cache=True, error_model="numpy")
@@ -106,7 +128,7 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
                      rv_d, rv_F, rv_W, rv_k, rv_d1, rv_F1, rv_df, rv_open, rv_plastic, rv_max, rv_failed,
                      rv_work, rv_scale, rivets_on, failure_time,
                      R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0,
-                     bands, B, B_start, q_index, q_weight, R, Y, nbs,
+                     bands, B, B_start, q_index, q_weight, queries, n_queries, R, Y, nbs,
                      f_bellows, f_rivet, F, M, f_local, m_local, f_modal, impulse, angular_impulse, ledger, info,
                      fold_par, fold_plastic, f_fold):
     """Joint forces at t_n from the openings and pressures, and their loads on the sectors.
@@ -114,7 +136,9 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
     Bellows (p_C - p_amb) w l on engaged cells (DESIGN 2.5), rail contact -k min(delta, 0), the
     plastic unfolding of the bellows walls (core.bellows_fold; fold_par, fold_plastic, f_fold),
     rivets (core.rivets, failure times set to t); F, M (world, about each c.g.), f_local / m_local (the
-    same in each sector's frame, for pin.aba), f_modal (3, m). Returns a status.
+    same in each sector's frame, for pin.aba), f_modal (3, m). A rivet that fails leaves the live
+    query points (queries, n_queries: `live_queries`); a joint whose rivets have all failed skips the
+    rivet law (every force of it is zero). Returns a status.
     """
     n_j = delta.shape[0]
     nq = delta.shape[1]
@@ -147,6 +171,8 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
         force = np.empty(n_r)
         newly = np.empty(n_r, dtype=np.bool_)
         for j in range(n_j):
+            if n_queries[j] == n_cells:
+                continue      # all failed: f_rivet[j] is zero, the rivets are no longer live queries
             o = j * n_r
             for i in range(n_r):
                 d_r[i] = delta[j, n_cells + i]
@@ -157,26 +183,33 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
                 info[0] = t
                 info[1] += o
                 return st
+            failures = False
             for i in range(n_r):
                 f_rivet[j, i] = force[i]
                 fpt[j, n_cells + i] = -force[i]
                 if newly[i]:
                     failure_time[j, i] = t
+                    failures = True
+            if failures:
+                n_queries[j] = live_queries(n_cells, rv_failed[o:o + n_r], queries[j])
     else:
         for j in range(n_j):
             for i in range(n_r):
                 f_rivet[j, i] = 0.0
                 fpt[j, n_cells + i] = 0.0
     return loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0, bands, B, B_start,
-                 q_index, q_weight, R, Y, nbs, F, M, f_local, m_local, f_modal, impulse, angular_impulse, info)
+                 q_index, q_weight, queries, n_queries, R, Y, nbs, F, M, f_local, m_local, f_modal, impulse,
+                 angular_impulse, info)
 
 
 @njit(cache=True, error_model="numpy")
 def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0, bands, B, B_start,
-          q_index, q_weight, R, Y, nbs, F, M, f_local, m_local, f_modal, impulse, angular_impulse, info):
+          q_index, q_weight, queries, n_queries, R, Y, nbs, F, M, f_local, m_local, f_modal, impulse,
+          angular_impulse, info):
     """Loads of the net separating point forces fpt (3 joints, queries; N, positive apart), acting as
     +fpt n_j on the plus side and -fpt n_j on the minus side: F, M (world, about each c.g.),
-    f_local / m_local (sector frames), f_modal = Φᵀ Sᵀ f (3, m); impulses accumulated over dt."""
+    f_local / m_local (sector frames), f_modal = Φᵀ Sᵀ f (3, m); impulses accumulated over dt.
+    Only the live query points queries[j, :n_queries[j]] are read: the others carry no force."""
     nq = fpt.shape[1]
     F[:, :] = 0.0
     M[:, :] = 0.0
@@ -191,9 +224,12 @@ def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X
         e = side_edge[s]
         n = normals[j]
         sg = side_sign[s]
+        live = queries[j]
+        n_live = n_queries[j]
         total = 0.0
         lx, ly, lz = 0.0, 0.0, 0.0
-        for qi in range(nq):
+        for t_ in range(n_live):
+            qi = live[t_]
             f = sg * fpt[j, qi]
             fs[qi] = f
             total += f
@@ -201,12 +237,13 @@ def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X
             ly += f * X0[s, qi, 1]
             lz += f * X0[s, qi, 2]
         if not math.isfinite(total):
-            for qi in range(nq):
+            for t_ in range(n_live):
+                qi = live[t_]
                 if not math.isfinite(fs[qi]):
                     info[0], info[1], info[2] = t, j * nq + qi, fs[qi]
                     return S.NONFINITE_FORCE
         if elastic:
-            spline_adjoint(bands[e], B[e], B_start[e], q_index[e], q_weight[e], nn[e], fs, g)
+            spline_adjoint_at(bands[e], B[e], B_start[e], q_index[e], q_weight[e], nn[e], live, n_live, fs, g)
             ux, uy, uz = 0.0, 0.0, 0.0
             for i in range(nn[e]):
                 ux += g[i] * Y[e, 3 * i, k]
@@ -298,7 +335,8 @@ def bellows_gas_opening(rule, steps, dt, n_cells, delta, delta_prev, engaged, f_
 @njit(cache=True, error_model="numpy")
 def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, twozw,
             Qf, Vf, f_modal, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0,
-            bands, B, B_start, q_index, q_weight, p, R, Y, nbs, delta, delta_prev, engaged, f_bellows,
+            bands, B, B_start, q_index, q_weight, queries, n_queries, p, R, Y, nbs, delta, delta_prev, engaged,
+            f_bellows,
             engage_limit, min_gas_opening, d_gas,
             gpar, gipar, gcells, link_ab, link_cda, gm, gU, gopening, gignited, gledger, gwall, wk, lw,
             ledger, info):
@@ -325,7 +363,7 @@ def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, 
         for i in range(delta.shape[1]):
             delta_prev[j, i] = delta[j, i]
     kinematics(q1, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0,
-               bands, B, B_start, q_index, q_weight, p, R, Y, nbs, delta)
+               bands, B, B_start, q_index, q_weight, queries, n_queries, p, R, Y, nbs, delta)
     for k in range(n_sec):
         for i in range(3):
             v1[6 * k + i] = R[k, 0, i] * v_w[k, 0] + R[k, 1, i] * v_w[k, 1] + R[k, 2, i] * v_w[k, 2]
@@ -343,7 +381,8 @@ def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, 
                 return S.NONFINITE_RIGID
     nj = delta.shape[0]
     for j in range(nj):
-        for i in range(delta.shape[1]):
+        for t_ in range(n_queries[j]):
+            i = queries[j, t_]
             if not math.isfinite(delta[j, i]):
                 info[0], info[1], info[2] = t + dt, j * delta.shape[1] + i, delta[j, i]
                 return S.NONFINITE_OPENING

@@ -130,27 +130,41 @@ def _thomas(sub, cp, piv, rhs, out):
 
 
 @njit(cache=True, error_model="numpy")
-def spline_forward(bands, B, B_start, q_index, q_weight, n, y, out):
-    """u = S y: the spline of the nodal values y[:n] at the query points (into out)."""
+def spline_slopes(bands, B, B_start, n, y, m):
+    """m = A^-1 B y: the nodal slopes of the spline of the nodal values y[:n] (into m[:n])."""
     rhs = np.empty(n)
     for i in range(n):
         j = B_start[i]
         rhs[i] = B[i, 0] * y[j] + B[i, 1] * y[j + 1] + B[i, 2] * y[j + 2]
-    m = np.empty(n)
-    _thomas(bands[0, :n], bands[1, :n], bands[2, :n], rhs, m)
-    for q in range(q_index.size):
-        i = q_index[q]
-        w = q_weight[q]
-        out[q] = w[0] * y[i] + w[1] * y[i + 1] + w[2] * m[i] + w[3] * m[i + 1]
+    _thomas(bands[0, :n], bands[1, :n], bands[2, :n], rhs, m[:n])
 
 
 @njit(cache=True, error_model="numpy")
-def spline_adjoint(bands, B, B_start, q_index, q_weight, n, f, out):
-    """g = Sᵀ f: the point values f lumped to the n nodes (into out[:n]); same virtual work."""
+def spline_value(q_index, q_weight, y, m, q):
+    """u_q: the spline of the nodal values y with slopes m (spline_slopes) at query point q."""
+    i = q_index[q]
+    w = q_weight[q]
+    return w[0] * y[i] + w[1] * y[i + 1] + w[2] * m[i] + w[3] * m[i + 1]
+
+
+@njit(cache=True, error_model="numpy")
+def spline_forward(bands, B, B_start, q_index, q_weight, n, y, out):
+    """u = S y: the spline of the nodal values y[:n] at the query points (into out)."""
+    m = np.empty(n)
+    spline_slopes(bands, B, B_start, n, y, m)
+    for q in range(q_index.size):
+        out[q] = spline_value(q_index, q_weight, y, m, q)
+
+
+@njit(cache=True, error_model="numpy")
+def spline_adjoint_at(bands, B, B_start, q_index, q_weight, n, queries, n_queries, f, out):
+    """g = Sᵀ f for point values f that are zero except at the query points queries[:n_queries]
+    (ascending; f is read only there): lumped to the n nodes (into out[:n]); same virtual work."""
     gm = np.zeros(n)
     for i in range(n):
         out[i] = 0.0
-    for q in range(q_index.size):
+    for t in range(n_queries):
+        q = queries[t]
         i = q_index[q]
         w = q_weight[q]
         fq = f[q]
@@ -165,6 +179,12 @@ def spline_adjoint(bands, B, B_start, q_index, q_weight, n, f, out):
         out[j] += B[i, 0] * lam[i]
         out[j + 1] += B[i, 1] * lam[i]
         out[j + 2] += B[i, 2] * lam[i]
+
+
+@njit(cache=True, error_model="numpy")
+def spline_adjoint(bands, B, B_start, q_index, q_weight, n, f, out):
+    """g = Sᵀ f: the point values f lumped to the n nodes (into out[:n]); same virtual work."""
+    spline_adjoint_at(bands, B, B_start, q_index, q_weight, n, np.arange(q_index.size), q_index.size, f, out)
 
 
 def spline_matrix_from_map(sm: SplineMap) -> np.ndarray:

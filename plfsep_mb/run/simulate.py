@@ -244,7 +244,8 @@ class PushState:
     V: np.ndarray                    # (3 * n_modes,) modal velocities
     gas: gasnet.GasState
     rivets: RivetState               # 3 * n_rivets rivets, joint-major
-    delta: np.ndarray                # (3, n_cells + n_rivets) openings at t (m): cells, then rivets
+    delta: np.ndarray                # (3, n_cells + n_rivets) openings at t (m): cells, then rivets (a failed
+    #                                  rivet's is no longer evaluated: its last value; `rivet_openings`)
     delta_prev: np.ndarray           # (3, n_cells + n_rivets) the openings of the step before
     engaged: np.ndarray              # (3, n_cells) bool: the bellows still pushes
     d_gas: np.ndarray                # (3, n_cells) the opening the gas network is at (m)
@@ -253,6 +254,8 @@ class PushState:
     R: np.ndarray                    # (3, 3, 3) orientations at t
     Y: np.ndarray                    # (2 edges, 3 n_nodes, 3 sectors) joint-node displacements, structural frame
     nbs: np.ndarray                  # (6, 3) joint normals in the structural frames
+    queries: np.ndarray              # (3, n_cells + n_rivets) per joint its live query points (core.push.live_queries)
+    n_queries: np.ndarray            # (3,) how many: the cells and the intact rivets
     ledger: np.ndarray = field(default_factory=lambda: np.zeros(4))  # bellows, damping, gravity, fold work (J)
     impulse: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  # N s, Σ F_joint dt per sector
     angular_impulse: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  # N m s, Σ M_cg dt (world)
@@ -269,7 +272,8 @@ class PushState:
 
     @property
     def delta_rivets(self) -> np.ndarray:
-        """(3, n_rivets) openings at the rivets at t (m)."""
+        """(3, n_rivets) openings at the rivets (m): at t for the intact ones, a failed one's as last
+        evaluated (`rivet_openings` gives them all at t)."""
         return self.delta[:, self.engaged.shape[1]:]
 
     @property
@@ -295,9 +299,21 @@ class PushState:
 
 
 def _kinematics(cm: CoupledModel, st: PushState) -> None:
-    """Openings, poses and joint-node displacements of st at its configuration (core.push.kinematics)."""
+    """Openings (at the live query points), poses and joint-node displacements of st at its
+    configuration (core.push.kinematics)."""
     core.kinematics(st.q, st.Q.reshape(3, -1), cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge,
-                    cm.side_sign, cm.normals, cm.side_X0, *cm.spline, st.p, st.R, st.Y, st.nbs, st.delta)
+                    cm.side_sign, cm.normals, cm.side_X0, *cm.spline, st.queries, st.n_queries, st.p, st.R, st.Y,
+                    st.nbs, st.delta)
+
+
+def rivet_openings(cm: CoupledModel, st: PushState) -> np.ndarray:
+    """(3, n_rivets) openings at every rivet, failed ones included, at st's configuration (m)."""
+    nq = st.delta.shape[1]
+    scratch = (st.p.copy(), st.R.copy(), st.Y.copy(), st.nbs.copy(), st.delta.copy())
+    core.kinematics(st.q, st.Q.reshape(3, -1), cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge,
+                    cm.side_sign, cm.normals, cm.side_X0, *cm.spline, np.tile(np.arange(nq), (3, 1)),
+                    np.full(3, nq), *scratch)
+    return scratch[-1][:, cm.n_cells:]
 
 
 def initial_push_state(cm: CoupledModel) -> PushState:
@@ -313,6 +329,7 @@ def initial_push_state(cm: CoupledModel) -> PushState:
         engaged=np.ones((3, n), dtype=bool), d_gas=zeros_c.copy(),
         rivet_failure_time=np.full((3, n_r), np.nan), p=np.zeros((3, 3)), R=np.zeros((3, 3, 3)),
         Y=np.zeros((2, cm.Phi.shape[1], 3)), nbs=np.zeros((6, 3)),
+        queries=np.tile(np.arange(n + n_r), (3, 1)), n_queries=np.full(3, n + n_r),
         f_bellows=np.zeros((3, n)), f_rivet=np.zeros((3, n_r)), fold_plastic=zeros_c.copy(),
         f_fold=zeros_c.copy())
     _kinematics(cm, st)
@@ -389,7 +406,7 @@ def step_forces(cm: CoupledModel, st: PushState, w: _Work) -> None:
         cm.contact_stiffness, cm.min_gas_opening, *curve_arrays(cm.rivet_curve), r.opening, r.plastic,
         r.max_opening, r.failed, r.work, cm.rivet_scale, cm.rivets_enabled, st.rivet_failure_time,
         cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign, cm.normals, cm.side_X0,
-        *cm.spline, st.R, st.Y, st.nbs, st.f_bellows, st.f_rivet, w.F, w.M, w.f_local, w.m_local,
+        *cm.spline, st.queries, st.n_queries, st.R, st.Y, st.nbs, st.f_bellows, st.f_rivet, w.F, w.M, w.f_local, w.m_local,
         w.f_modal, st.impulse, st.angular_impulse, st.ledger, w.info,
         cm.fold_par, st.fold_plastic, st.f_fold)
     _raise(cm, status, w.info)
@@ -413,7 +430,8 @@ def step_advance(cm: CoupledModel, st: PushState, w: _Work) -> None:
     status = core.advance(
         st.t, dt, cm.bellows_rule, st.steps, cm.n_cells, st.q, st.v, w.v_w, w.w, cm.masses, cm.gravity,
         cm.coef_push, w.twozw, st.Q, st.V, w.f_modal, cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge,
-        cm.side_sign, cm.normals, cm.side_X0, *cm.spline, st.p, st.R, st.Y, st.nbs, st.delta, st.delta_prev,
+        cm.side_sign, cm.normals, cm.side_X0, *cm.spline, st.queries, st.n_queries, st.p, st.R, st.Y, st.nbs,
+        st.delta, st.delta_prev,
         st.engaged, st.f_bellows, cm.engage_limit, cm.min_gas_opening, st.d_gas,
         par, ipar, cells, link_ab, link_cda, gs.m.reshape(-1), gs.U.reshape(-1), gs.opening.reshape(-1),
         gs.ignited.reshape(-1), gs.ledger, gs.wall, *gasnet.work_arrays(gm, gs), st.ledger, w.info)
