@@ -48,6 +48,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import expm
+from threadpoolctl import threadpool_limits
 
 from plfsep_mb.core import modal as core_modal
 
@@ -93,7 +94,10 @@ def _augmented_exponentials(w: np.ndarray, zeta: np.ndarray) -> np.ndarray:
         M[:, 1, 1] = -2.0 * zs * ws
         M[:, 1, 2] = 1.0
         M[:, 2, 3] = 1.0
-        out[small] = expm(M)[:, 0:2, :]
+        # expm takes one 4x4 at a time: a threaded BLAS only adds a thread wake-up per matrix (up to ms
+        # on a loaded machine, 0.1-1.3 s for the 930 push-phase modes); one thread gives the same numbers
+        with threadpool_limits(limits=1, user_api="blas"):
+            out[small] = expm(M)[:, 0:2, :]
     big = ~small
     if np.any(big):
         wb, zb = w[big], zeta[big]
