@@ -59,7 +59,7 @@ from plfsep_mb.physics.gas.params import GasSetup, setup_from_case
 from plfsep_mb.physics.geometry import profile_from_case, sector_axes
 from plfsep_mb.physics.joint.bellows_fold import fold_parameters
 from plfsep_mb.physics.joint.rivets import RivetCurve, RivetState, curve_arrays, load_rivet_curve, rivet_stations
-from plfsep_mb.physics.multibody.flexible import ModalRecurrence, modal_recurrence, modal_step, recurrence_coefficients
+from plfsep_mb.physics.multibody.flexible import ModalRecurrence, modal_recurrence, recurrence_coefficients
 from plfsep_mb.physics.multibody.model import (VehicleMotion, build_sector_model, environment_gravity,
                                                initial_configuration, sector_joint_ids, sector_poses)
 from plfsep_mb.physics.structure.modes import ModalModel
@@ -498,11 +498,13 @@ def energies(cm: CoupledModel, data: pin.Data, st: PushState) -> dict:
             "gravity_work": st.gravity_work, "closure_error": closure}
 
 
-def free_flight_energies(cm: CoupledModel, data: pin.Data, e_push: dict, p_push, q, v, Q, V) -> dict:
+def free_flight_energies(cm: CoupledModel, data: pin.Data, e_push: dict, p_push, q, v, Q, V, p=None) -> dict:
     """Ledger in the free flight: the gas terms are frozen at the end of the push; gravity does work
-    on the falling sectors; modal damping dissipates the vibration energy."""
+    on the falling sectors; modal damping dissipates the vibration energy. p: the c.g. positions of q
+    when already at hand."""
     e = dict(e_push)
-    p, _ = sector_poses(q)
+    if p is None:
+        p, _ = sector_poses(q)
     e["gravity_work"] = e_push["gravity_work"] + float(np.sum(cm.masses[:, None] * cm.gravity[None, :] * (p - p_push)))
     e["kinetic"] = float(pin.computeKineticEnergy(cm.pin_model, data, q, v))
     e["strain"] = 0.5 * float(np.sum((cm.rec_push.omega * Q) ** 2))
@@ -520,6 +522,11 @@ def sector_rates(cm: CoupledModel, q, v, t: float) -> dict:
     |v_rel|, v_rel · e_r, pitch = ω · e_t, yaw = ω · e_r, roll = ω · e_z (rad/s), with the sector axes
     of t = 0."""
     _, R = sector_poses(q)
+    return _rates_at(cm, R, v, t)
+
+
+def _rates_at(cm: CoupledModel, R, v, t: float) -> dict:
+    """sector_rates with the sector rotations R (3, 3, 3) at hand."""
     vb = np.asarray(v).reshape(-1, 6)
     v_w = np.einsum("kij,kj->ki", R, vb[:, :3]) - cm.vehicle.velocity(t)[None, :]
     w_w = np.einsum("kij,kj->ki", R, vb[:, 3:])
@@ -557,9 +564,10 @@ class Recorder:
     Q: list = field(default_factory=list)             # modal coordinates (3, m)
     V: list = field(default_factory=list)             # modal velocities (3, m)
 
-    def sample(self, cm: CoupledModel, t: float, phase: int, q, v, Q, V, pressures, energy: dict) -> None:
-        p, _ = sector_poses(q)
-        r = sector_rates(cm, q, v, t)
+    def sample(self, cm: CoupledModel, t: float, phase: int, q, v, Q, V, pressures, energy: dict, poses=None) -> None:
+        """Append the state at t; poses: (p, R) of q (sector_poses) when already at hand."""
+        p, R = sector_poses(q) if poses is None else poses
+        r = _rates_at(cm, R, v, t)
         self.t.append(t)
         self.phase.append(phase)
         self.pressure.append(pressures)
@@ -567,7 +575,7 @@ class Recorder:
         self.quaternion.append(np.asarray(q).reshape(3, 7)[:, 3:].copy())
         self.velocity.append(r["velocity"])
         self.omega.append(r["omega"])
-        self.rates.append(np.stack([r[k] for k in ("cg_velocity", "radial_velocity", "pitch_rate",
+        self.rates.append(np.array([r[k] for k in ("cg_velocity", "radial_velocity", "pitch_rate",
                                                     "yaw_rate", "roll_rate")]))
         self.vehicle.append(cm.vehicle.position(t))
         self.energy.append([energy.get(k, np.nan) for k in ENERGY_TERMS])
@@ -703,6 +711,14 @@ def _apply_group(group: RigidGroup, q: np.ndarray, v: np.ndarray) -> None:
         v[6 * k + 3: 6 * k + 6] = Rk.T @ wg
 
 
+def _free_modal_step(coef, Q, V, f):
+    """(Q, V) after one free-flight step of the recurrence packed as coef (core.modal; the same
+    numbers as physics.multibody.flexible.modal_step, without repacking the coefficients each step)."""
+    Qn, Vn = np.empty_like(Q), np.empty_like(V)
+    core_modal.modal_step(coef, Q, V, f, f, Qn, Vn)
+    return Qn, Vn
+
+
 def run_free_flight(cm: CoupledModel, st: PushState, rec: Recorder | None = None, progress=None,
                     on_sample=None) -> dict:
     """Fly the sectors on from the end of the push phase to t_end: rigid (gravity only, Lie-group
@@ -715,7 +731,6 @@ def run_free_flight(cm: CoupledModel, st: PushState, rec: Recorder | None = None
     data = cm.pin_model.createData()
     fext = zero_fext(cm.pin_model)
     h = cm.free_dt
-    rec_free = modal_recurrence(cm.rec_push.omega, cm.rec_push.zeta, h) if cm.elastic else None
     q, v, Q, V = st.q.copy(), st.v.copy(), st.Q.copy(), st.V.copy()
     e_push = energies(cm, data, st)
     groups = [g for g in joined_groups(cm, st) if len(g) > 1]
@@ -732,25 +747,28 @@ def run_free_flight(cm: CoupledModel, st: PushState, rec: Recorder | None = None
     p_push, _ = sector_poses(q)
     t, steps, t0 = st.t, 0, time.perf_counter()
     zero_f = np.zeros_like(Q)
+    coef = recurrence_coefficients(modal_recurrence(cm.rec_push.omega, cm.rec_push.zeta, h)) if cm.elastic else None
     p_final = station_pressures(cm, st)
     info = core_status.new_info()
     while t < cm.t_end - 1e-12:
         step = min(h, cm.t_end - t)
         if step < h and cm.elastic:
-            rec_free = modal_recurrence(cm.rec_push.omega, cm.rec_push.zeta, step)
+            coef = recurrence_coefficients(modal_recurrence(cm.rec_push.omega, cm.rec_push.zeta, step))
         q, v = rigid_step(cm.pin_model, data, q, v, fext, step)
         for group in locked:
             group.q, group.v = rigid_step(group.model, group.data, group.q, group.v, zero_fext(group.model), step)
             _apply_group(group, q, v)
         if cm.elastic:
-            Q, V = modal_step(rec_free, Q, V, zero_f)
+            Q, V = _free_modal_step(coef, Q, V, zero_f)
         t += step
         steps += 1
         check_elastic_limit(cm, t, Q, info, "free flight")
         if on_sample is not None:
             on_sample(t, q, v, Q, V)
         if rec is not None:
-            rec.sample(cm, t, 1, q, v, Q, V, p_final, free_flight_energies(cm, data, e_push, p_push, q, v, Q, V))
+            poses = sector_poses(q)
+            rec.sample(cm, t, 1, q, v, Q, V, p_final,
+                       free_flight_energies(cm, data, e_push, p_push, q, v, Q, V, p=poses[0]), poses=poses)
         if progress is not None:
             progress(t, cm.t_end)
     st.q, st.v, st.Q, st.V, st.t = q, v, Q, V, t

@@ -84,13 +84,16 @@ class VehicleMotion:
     def position(self, t) -> np.ndarray:
         """Vehicle reference-point position(s) [m], shape (..., 3)."""
         t = np.asarray(t, dtype=float)
-        z = self.z0 + 0.5 * self.acceleration * t * t
-        return np.stack([np.zeros_like(t), np.zeros_like(t), z], axis=-1)
+        out = np.zeros(t.shape + (3,))
+        out[..., 2] = self.z0 + 0.5 * self.acceleration * t * t
+        return out
 
     def velocity(self, t) -> np.ndarray:
         """Vehicle velocity [m/s], shape (..., 3)."""
         t = np.asarray(t, dtype=float)
-        return np.stack([np.zeros_like(t), np.zeros_like(t), self.acceleration * t], axis=-1)
+        out = np.zeros(t.shape + (3,))
+        out[..., 2] = self.acceleration * t
+        return out
 
     def displacement(self, t) -> float:
         """Axial displacement of the vehicle since t = 0 [m] (translate the vehicle/payload envelope by it)."""
