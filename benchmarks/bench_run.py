@@ -12,7 +12,8 @@ processes, per phase and per step, and the code before the compiled core side by
   clearance (run_case without files);
 * per step (warm, CPU time of the thread): `simulate.step_forces` (core.push.forces_and_loads),
   `step_rigid` (pin.aba + rigid_increment + pin.integrate), `step_advance` (modes, kinematics, gas,
-  ledger) and the rest;
+  ledger) and the rest, over steps 1500-2500 (on titan4-flight the rivets fail until step ~1965) and
+  3000-4000 (every rivet failed, so their openings and loads are no longer evaluated);
 * --old REF: the push phase of commit REF (a git worktree in a temporary folder, its own
   benchmarks/bench_run.py), e.g. 33b94be, the last commit before the compiled core.
 """
@@ -136,6 +137,7 @@ def main(argv: list[str]) -> None:
     t_whole = time.perf_counter() - t0
     solver = result.summary["solver"]
     steps = per_step(args.case)
+    steps_late = per_step(args.case, n_skip=3000)
     old = old_push(args.old, args.case) if args.old else None
 
     print(f"case {args.case}: {warm['steps']} push steps")
@@ -151,6 +153,10 @@ def main(argv: list[str]) -> None:
     print("|---|---|---|")
     for k, v in steps.items():
         print(f"| {k} | {v:.0f} | |")
+    print("\n| per step over steps 3000-4000 (warm, CPU time), us | new |")
+    print("|---|---|")
+    for k, v in steps_late.items():
+        print(f"| {k} | {v:.0f} |")
     if old:
         for k, v in old["parts"].items():
             print(f"| (old) {k} | | {v:.0f} |")
