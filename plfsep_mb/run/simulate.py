@@ -59,7 +59,7 @@ from plfsep_mb.physics.gas.params import GasSetup, setup_from_case
 from plfsep_mb.physics.geometry import profile_from_case, sector_axes
 from plfsep_mb.physics.joint.bellows_fold import fold_parameters
 from plfsep_mb.physics.joint.rivets import RivetCurve, RivetState, curve_arrays, load_rivet_curve, rivet_stations
-from plfsep_mb.physics.multibody.flexible import ModalRecurrence, modal_recurrence, modal_step, recurrence_coefficients
+from plfsep_mb.physics.multibody.flexible import ModalRecurrence, modal_recurrence, recurrence_coefficients
 from plfsep_mb.physics.multibody.model import (VehicleMotion, build_sector_model, environment_gravity,
                                                initial_configuration, sector_joint_ids, sector_poses)
 from plfsep_mb.physics.structure.interp import rigid_extension
@@ -278,7 +278,8 @@ class PushState:
     V: np.ndarray                    # (3 * n_modes,) modal velocities
     gas: gasnet.GasState
     rivets: RivetState               # 3 * n_rivets rivets, joint-major
-    delta: np.ndarray                # (3, n_cells + n_rivets) openings at t (m): cells, then rivets
+    delta: np.ndarray                # (3, n_cells + n_rivets) openings at t (m): cells, then rivets (a failed
+    #                                  rivet's is no longer evaluated: its last value; `rivet_openings`)
     delta_prev: np.ndarray           # (3, n_cells + n_rivets) the openings of the step before
     engaged: np.ndarray              # (3, n_cells) bool: the bellows still pushes
     d_gas: np.ndarray                # (3, n_cells) the opening the gas network is at (m)
@@ -287,6 +288,8 @@ class PushState:
     R: np.ndarray                    # (3, 3, 3) orientations at t
     Y: np.ndarray                    # (2 edges, 3 n_nodes, 3 sectors) joint-node displacements, structural frame
     nbs: np.ndarray                  # (6, 3) joint normals in the structural frames
+    queries: np.ndarray              # (3, n_cells + n_rivets) per joint its live query points (core.push.live_queries)
+    n_queries: np.ndarray            # (3,) how many: the cells and the intact rivets
     ledger: np.ndarray = field(default_factory=lambda: np.zeros(4))  # bellows, damping, gravity, fold work (J)
     impulse: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  # N s, Σ F_joint dt per sector
     angular_impulse: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  # N m s, Σ M_cg dt (world)
@@ -303,7 +306,8 @@ class PushState:
 
     @property
     def delta_rivets(self) -> np.ndarray:
-        """(3, n_rivets) openings at the rivets at t (m)."""
+        """(3, n_rivets) openings at the rivets (m): at t for the intact ones, a failed one's as last
+        evaluated (`rivet_openings` gives them all at t)."""
         return self.delta[:, self.engaged.shape[1]:]
 
     @property
@@ -329,9 +333,21 @@ class PushState:
 
 
 def _kinematics(cm: CoupledModel, st: PushState) -> None:
-    """Openings, poses and joint-node displacements of st at its configuration (core.push.kinematics)."""
+    """Openings (at the live query points), poses and joint-node displacements of st at its
+    configuration (core.push.kinematics)."""
     core.kinematics(st.q, st.Q.reshape(3, -1), cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge,
-                    cm.side_sign, cm.normals, cm.side_X0, *cm.spline, st.p, st.R, st.Y, st.nbs, st.delta)
+                    cm.side_sign, cm.normals, cm.side_X0, *cm.spline, st.queries, st.n_queries, st.p, st.R, st.Y,
+                    st.nbs, st.delta)
+
+
+def rivet_openings(cm: CoupledModel, st: PushState) -> np.ndarray:
+    """(3, n_rivets) openings at every rivet, failed ones included, at st's configuration (m)."""
+    nq = st.delta.shape[1]
+    scratch = (st.p.copy(), st.R.copy(), st.Y.copy(), st.nbs.copy(), st.delta.copy())
+    core.kinematics(st.q, st.Q.reshape(3, -1), cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge,
+                    cm.side_sign, cm.normals, cm.side_X0, *cm.spline, np.tile(np.arange(nq), (3, 1)),
+                    np.full(3, nq), *scratch)
+    return scratch[-1][:, cm.n_cells:]
 
 
 def initial_push_state(cm: CoupledModel) -> PushState:
@@ -347,6 +363,7 @@ def initial_push_state(cm: CoupledModel) -> PushState:
         engaged=np.ones((3, n), dtype=bool), d_gas=zeros_c.copy(),
         rivet_failure_time=np.full((3, n_r), np.nan), p=np.zeros((3, 3)), R=np.zeros((3, 3, 3)),
         Y=np.zeros((2, cm.Phi.shape[1], 3)), nbs=np.zeros((6, 3)),
+        queries=np.tile(np.arange(n + n_r), (3, 1)), n_queries=np.full(3, n + n_r),
         f_bellows=np.zeros((3, n)), f_rivet=np.zeros((3, n_r)), fold_plastic=zeros_c.copy(),
         f_fold=zeros_c.copy())
     _kinematics(cm, st)
@@ -423,7 +440,7 @@ def step_forces(cm: CoupledModel, st: PushState, w: _Work) -> None:
         cm.contact_stiffness, cm.min_gas_opening, *curve_arrays(cm.rivet_curve), r.opening, r.plastic,
         r.max_opening, r.failed, r.work, cm.rivet_scale, cm.rivets_enabled, st.rivet_failure_time,
         cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign, cm.normals, cm.side_X0,
-        *cm.spline, st.R, st.Y, st.nbs, st.f_bellows, st.f_rivet, w.F, w.M, w.f_local, w.m_local,
+        *cm.spline, st.queries, st.n_queries, st.R, st.Y, st.nbs, st.f_bellows, st.f_rivet, w.F, w.M, w.f_local, w.m_local,
         w.f_modal, st.impulse, st.angular_impulse, st.ledger, w.info,
         cm.fold_par, st.fold_plastic, st.f_fold)
     _raise(cm, status, w.info)
@@ -447,7 +464,8 @@ def step_advance(cm: CoupledModel, st: PushState, w: _Work) -> None:
     status = core.advance(
         st.t, dt, cm.bellows_rule, st.steps, cm.n_cells, st.q, st.v, w.v_w, w.w, cm.masses, cm.gravity,
         cm.coef_push, w.twozw, st.Q, st.V, w.f_modal, cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge,
-        cm.side_sign, cm.normals, cm.side_X0, *cm.spline, st.p, st.R, st.Y, st.nbs, st.delta, st.delta_prev,
+        cm.side_sign, cm.normals, cm.side_X0, *cm.spline, st.queries, st.n_queries, st.p, st.R, st.Y, st.nbs,
+        st.delta, st.delta_prev,
         st.engaged, st.f_bellows, cm.engage_limit, cm.min_gas_opening, st.d_gas,
         par, ipar, cells, link_ab, link_cda, gs.m.reshape(-1), gs.U.reshape(-1), gs.opening.reshape(-1),
         gs.ignited.reshape(-1), gs.ledger, gs.wall, *gasnet.work_arrays(gm, gs), st.ledger, w.info)
@@ -514,11 +532,13 @@ def energies(cm: CoupledModel, data: pin.Data, st: PushState) -> dict:
             "gravity_work": st.gravity_work, "closure_error": closure}
 
 
-def free_flight_energies(cm: CoupledModel, data: pin.Data, e_push: dict, p_push, q, v, Q, V) -> dict:
+def free_flight_energies(cm: CoupledModel, data: pin.Data, e_push: dict, p_push, q, v, Q, V, p=None) -> dict:
     """Ledger in the free flight: the gas terms are frozen at the end of the push; gravity does work
-    on the falling sectors; modal damping dissipates the vibration energy."""
+    on the falling sectors; modal damping dissipates the vibration energy. p: the c.g. positions of q
+    when already at hand."""
     e = dict(e_push)
-    p, _ = sector_poses(q)
+    if p is None:
+        p, _ = sector_poses(q)
     e["gravity_work"] = e_push["gravity_work"] + float(np.sum(cm.masses[:, None] * cm.gravity[None, :] * (p - p_push)))
     e["kinetic"] = float(pin.computeKineticEnergy(cm.pin_model, data, q, v))
     e["strain"] = 0.5 * float(np.sum((cm.rec_push.omega * Q) ** 2))
@@ -536,6 +556,11 @@ def sector_rates(cm: CoupledModel, q, v, t: float) -> dict:
     |v_rel|, v_rel · e_r, pitch = ω · e_t, yaw = ω · e_r, roll = ω · e_z (rad/s), with the sector axes
     of t = 0."""
     _, R = sector_poses(q)
+    return _rates_at(cm, R, v, t)
+
+
+def _rates_at(cm: CoupledModel, R, v, t: float) -> dict:
+    """sector_rates with the sector rotations R (3, 3, 3) at hand."""
     vb = np.asarray(v).reshape(-1, 6)
     v_w = np.einsum("kij,kj->ki", R, vb[:, :3]) - cm.vehicle.velocity(t)[None, :]
     w_w = np.einsum("kij,kj->ki", R, vb[:, 3:])
@@ -573,9 +598,10 @@ class Recorder:
     Q: list = field(default_factory=list)             # modal coordinates (3, m)
     V: list = field(default_factory=list)             # modal velocities (3, m)
 
-    def sample(self, cm: CoupledModel, t: float, phase: int, q, v, Q, V, pressures, energy: dict) -> None:
-        p, _ = sector_poses(q)
-        r = sector_rates(cm, q, v, t)
+    def sample(self, cm: CoupledModel, t: float, phase: int, q, v, Q, V, pressures, energy: dict, poses=None) -> None:
+        """Append the state at t; poses: (p, R) of q (sector_poses) when already at hand."""
+        p, R = sector_poses(q) if poses is None else poses
+        r = _rates_at(cm, R, v, t)
         self.t.append(t)
         self.phase.append(phase)
         self.pressure.append(pressures)
@@ -583,7 +609,7 @@ class Recorder:
         self.quaternion.append(np.asarray(q).reshape(3, 7)[:, 3:].copy())
         self.velocity.append(r["velocity"])
         self.omega.append(r["omega"])
-        self.rates.append(np.stack([r[k] for k in ("cg_velocity", "radial_velocity", "pitch_rate",
+        self.rates.append(np.array([r[k] for k in ("cg_velocity", "radial_velocity", "pitch_rate",
                                                     "yaw_rate", "roll_rate")]))
         self.vehicle.append(cm.vehicle.position(t))
         self.energy.append([energy.get(k, np.nan) for k in ENERGY_TERMS])
@@ -719,6 +745,14 @@ def _apply_group(group: RigidGroup, q: np.ndarray, v: np.ndarray) -> None:
         v[6 * k + 3: 6 * k + 6] = Rk.T @ wg
 
 
+def _free_modal_step(coef, Q, V, f):
+    """(Q, V) after one free-flight step of the recurrence packed as coef (core.modal; the same
+    numbers as physics.multibody.flexible.modal_step, without repacking the coefficients each step)."""
+    Qn, Vn = np.empty_like(Q), np.empty_like(V)
+    core_modal.modal_step(coef, Q, V, f, f, Qn, Vn)
+    return Qn, Vn
+
+
 def run_free_flight(cm: CoupledModel, st: PushState, rec: Recorder | None = None, progress=None,
                     on_sample=None) -> dict:
     """Fly the sectors on from the end of the push phase to t_end: rigid (gravity only, Lie-group
@@ -731,7 +765,6 @@ def run_free_flight(cm: CoupledModel, st: PushState, rec: Recorder | None = None
     data = cm.pin_model.createData()
     fext = zero_fext(cm.pin_model)
     h = cm.free_dt
-    rec_free = modal_recurrence(cm.rec_push.omega, cm.rec_push.zeta, h) if cm.elastic else None
     q, v, Q, V = st.q.copy(), st.v.copy(), st.Q.copy(), st.V.copy()
     e_push = energies(cm, data, st)
     groups = [g for g in joined_groups(cm, st) if len(g) > 1]
@@ -748,25 +781,28 @@ def run_free_flight(cm: CoupledModel, st: PushState, rec: Recorder | None = None
     p_push, _ = sector_poses(q)
     t, steps, t0 = st.t, 0, time.perf_counter()
     zero_f = np.zeros_like(Q)
+    coef = recurrence_coefficients(modal_recurrence(cm.rec_push.omega, cm.rec_push.zeta, h)) if cm.elastic else None
     p_final = station_pressures(cm, st)
     info = core_status.new_info()
     while t < cm.t_end - 1e-12:
         step = min(h, cm.t_end - t)
         if step < h and cm.elastic:
-            rec_free = modal_recurrence(cm.rec_push.omega, cm.rec_push.zeta, step)
+            coef = recurrence_coefficients(modal_recurrence(cm.rec_push.omega, cm.rec_push.zeta, step))
         q, v = rigid_step(cm.pin_model, data, q, v, fext, step)
         for group in locked:
             group.q, group.v = rigid_step(group.model, group.data, group.q, group.v, zero_fext(group.model), step)
             _apply_group(group, q, v)
         if cm.elastic:
-            Q, V = modal_step(rec_free, Q, V, zero_f)
+            Q, V = _free_modal_step(coef, Q, V, zero_f)
         t += step
         steps += 1
         check_elastic_limit(cm, t, Q, info, "free flight")
         if on_sample is not None:
             on_sample(t, q, v, Q, V)
         if rec is not None:
-            rec.sample(cm, t, 1, q, v, Q, V, p_final, free_flight_energies(cm, data, e_push, p_push, q, v, Q, V))
+            poses = sector_poses(q)
+            rec.sample(cm, t, 1, q, v, Q, V, p_final,
+                       free_flight_energies(cm, data, e_push, p_push, q, v, Q, V, p=poses[0]), poses=poses)
         if progress is not None:
             progress(t, cm.t_end)
     st.q, st.v, st.Q, st.V, st.t = q, v, Q, V, t
