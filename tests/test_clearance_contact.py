@@ -111,15 +111,16 @@ def test_pairs_within_reach_at_the_end_are_undetermined(case):
 # The speed bound between integrator states (run_check module docstring), against dense samples
 
 
-def _check_from_states(t, P, quat, Q, V=None, n_push=None, omega=None, zeta=None, accel=0.0, r_max=None,
-                       C=0.0, D=0.0):
-    """A ClearanceCheck fed with integrator states directly (no coupled model needed)."""
+def _check_from_states(t, P, quat, Q, X, modes, V=None, n_push=None, omega=None, zeta=None, accel=0.0):
+    """A ClearanceCheck fed with integrator states directly (no coupled model needed): every sector has
+    the points X (K, 3) with mode shapes (K, 3, m)."""
     c = object.__new__(ClearanceCheck)
     m = Q.shape[-1]
     c.cm = SimpleNamespace(elastic=m > 0, vehicle=VehicleMotion(acceleration=accel), gravity=np.zeros(3))
-    c.omega = np.zeros((3, m)) if omega is None else omega
+    c.omega = np.ones((3, m)) if omega is None else omega
     c.zeta = np.zeros((3, m)) if zeta is None else zeta
-    c.r_max, c.C, c.D = r_max, np.full(3, C), np.full(3, D)
+    c.r_max = np.full(3, float(np.linalg.norm(X, axis=1).max()))
+    c.set_speed_weights([X] * 3, [modes] * 3)
     c.t = list(t)
     c.q = [np.concatenate([np.concatenate([P[n, k], quat[n, k]]) for k in range(3)]) for n in range(len(t))]
     c.Q = list(Q)
@@ -147,7 +148,7 @@ def test_step_speed_bound_holds_on_dense_samples_of_the_motion(phase):
     # Random integrator states (seeded), a sector spinning fast (up to 60 rad/s about a tumbling axis),
     # modes with random shapes: the bound of every step is at least the largest finite-difference
     # speed of every point over 200 sub-samples of the step (module docstring: it is a sup, not an
-    # estimate). Achieved: ratio bound / dense max in [1.0, ~3], never below 1 - 1e-6.
+    # estimate). Achieved: ratio bound / dense max in [1.09, 1.62] (tolerance: at most 10), never below 1 - 1e-6.
     rng = np.random.default_rng(7)
     n, m = 12, 3
     h = 2e-6 if phase == "push" else 1e-3
@@ -167,15 +168,11 @@ def test_step_speed_bound_holds_on_dense_samples_of_the_motion(phase):
     Omega = np.tile([[30.0, 200.0, 900.0]], (3, 1))
     Q = rng.normal(size=(n, 3, m)) * 0.5 * (rates[None] / rates.max())
     V = rng.normal(size=(n, 3, m)) * 20.0
-    sq = np.einsum("vim,vim->vm", modes, modes)
-    C = math.sqrt(float(sq.sum(1).max()))
-    D = math.sqrt(float((sq / Omega[0] ** 2).sum(1).max()))
-    r_max = np.full(3, float(np.linalg.norm(X, axis=1).max()))
     if phase == "push":
-        c = _check_from_states(t, P, quat, Q, r_max=r_max, C=C, D=D, accel=14.7)
+        c = _check_from_states(t, P, quat, Q, X, modes, accel=14.7)
     else:
-        c = _check_from_states(t, P, quat, Q, V=V, n_push=1, omega=Omega, zeta=np.full((3, m), 0.02),
-                               accel=14.7, r_max=r_max, C=C, D=D)
+        c = _check_from_states(t, P, quat, Q, X, modes, V=V, n_push=1, omega=Omega, zeta=np.full((3, m), 0.02),
+                               accel=14.7)
         # the free flight's modes follow free vibration from each state: make the states consistent
         for i in range(1, n):
             c.QQ[i] = c._free_modes(c.QQ[i - 1], c.ff_V[i - 1], h)
@@ -203,7 +200,7 @@ def test_spinning_plate_passing_the_booster_corner_stays_above_the_tent_bound(ca
     quat = np.array([[pin.Quaternion(pin.exp3(np.array([0.0, 1.0, 0.0]) * spin * ti)).coeffs()] * 3 for ti in t])
     Q = np.zeros((n, 3, 0))
     plate = np.array([[x, 0.0, 0.0] for x in np.linspace(-0.5, 0.5, 21)])
-    c = _check_from_states(t, P, quat, Q, V=np.zeros((n, 3, 0)), n_push=1, r_max=np.full(3, 0.5))
+    c = _check_from_states(t, P, quat, Q, plate, np.zeros((len(plate), 3, 0)), V=np.zeros((n, 3, 0)), n_push=1)
     bound = c.step_speeds()[:, 0]
 
     def d(s):

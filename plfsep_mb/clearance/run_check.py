@@ -18,10 +18,16 @@ Speed bound over a step (m/s, per sector, relative to the vehicle) — the sup o
 factor: a point p + R (x + u) moves at  ṗ - v_veh + ω × R (x + u) + R u̇, so
   V ≤ max_ends |Δp/h - v_veh| + (θ/h)(r_max + u_max) + u̇_max,
 with θ the geodesic angle (v_veh is linear in t, so |Δp/h - v_veh| is convex and largest at an end)
-and, by Cauchy–Schwarz over the modes (C = max_x √(Σ_k |φ_k(x)|²), D = max_x √(Σ_k |φ_k(x)|²/Ω_k²)):
-push, linear Q:  u_max = C max(|Q_a|, |Q_b|),  u̇_max = C |Q_b - Q_a| / h;
-free flight:     u_max = D √(2E_a),  u̇_max = C √(2E_a),  E = ½ Σ (Q̇² + Ω² Q²) (free damped
-                 vibration does not gain energy).
+and the elastic terms from a per-mode bound x_k of |Q̇_k| (a_k of |Q_k|) over the step:
+push, linear Q:  x_k = |Q_b,k - Q_a,k| / h,  a_k = max(|Q_a,k|, |Q_b,k|);
+free flight:     x_k = √(Q̇_k² + Ω_k² Q_k²),  a_k = x_k / Ω_k  at the step start (each mode's energy
+                 ½ (Q̇_k² + Ω_k² Q_k²) does not grow in free damped vibration, ζ ≥ 0).
+A surface point interpolates its triangle's vertices, so |u̇| ≤ max_v |Σ_k φ_k(v) Q̇_k|; over the
+vertices v of a cluster c (SPEED_BANDS meridional bands of equal vertex count) that is at most
+  min(Σ_k W_ck x_k, F_c |x|),  W_ck = max_(v in c) |φ_k(v)|,  F_c = max_(v in c) √(Σ_k |φ_k(v)|²)
+(triangle inequality; Cauchy–Schwarz), and u̇_max is the largest over the clusters; u_max likewise
+from a_k, also at most the Cauchy–Schwarz bounds C max(|Q_a|, |Q_b|) (push) and D √(2E_a) (free
+flight, E = ½ Σ (Q̇² + Ω² Q²)), C = max_x √(Σ_k |φ_k(x)|²), D = max_x √(Σ_k |φ_k(x)|²/Ω_k²).
 """
 
 from __future__ import annotations
@@ -88,39 +94,67 @@ def _slerp(qa: np.ndarray, qb: np.ndarray, s: float) -> np.ndarray:
     return pin.Quaternion(qa).slerp(s, pin.Quaternion(qb)).toRotationMatrix()
 
 
-@njit(cache=True)
-def _modal_norms(QQ):
-    """|Q_n| (N, 3) and |Q_(n+1) - Q_n| (N-1, 3) of modal coordinates QQ (N, 3, m), without temporaries."""
-    N, K, M = QQ.shape
-    nq, dq = np.zeros((N, K)), np.zeros((max(N - 1, 0), K))
-    for n in range(N):
-        for k in range(K):
-            s = 0.0
-            for m in range(M):
-                s += QQ[n, k, m] * QQ[n, k, m]
-            nq[n, k] = math.sqrt(s)
-            if n + 1 < N:
-                s = 0.0
-                for m in range(M):
-                    d = QQ[n + 1, k, m] - QQ[n, k, m]
-                    s += d * d
-                dq[n, k] = math.sqrt(s)
-    return nq, dq
+#: meridional vertex bands of the elastic speed bound (module docstring): 32 puts it within 1.16 of
+#: the per-vertex bound on average on titan4-flight (1.47 at worst), 16 within 1.23 (1.57)
+SPEED_BANDS = 32
+
+
+def speed_weights(X: np.ndarray, modes: np.ndarray, n_bands: int = SPEED_BANDS):
+    """Per meridional band c of the vertices X (V, 3) (by body z, equal counts): W (n_c, m) = max_(v in c)
+    |φ_k(v)| and F (n_c,) = max_(v in c) √(Σ_k |φ_k(v)|²), of mode shapes (V, 3, m) (module docstring)."""
+    norms = np.sqrt(np.einsum("vim,vim->vm", modes, modes))
+    bands = np.array_split(np.argsort(X[:, 2], kind="stable"), min(n_bands, len(X)))
+    W = np.stack([norms[b].max(axis=0) for b in bands])
+    F = np.array([math.sqrt(float((norms[b] ** 2).sum(axis=1).max())) for b in bands])
+    return W, F
+
+
+def elastic_speed_bounds(QQ, h, W, F, phi_max, C, D, ff0=None, ffV=None, omega=None):
+    """Per step and sector (N-1, 3): the bounds u_max and u̇_max of the module docstring, from modal
+    coordinates QQ (N, 3, m), step lengths h (N-1,), the band weights W (3, n_c, m), F (3, n_c), the
+    mode maxima phi_max (3, m) = max_v |φ_k(v)| and the Cauchy–Schwarz constants C, D (3,); steps from
+    ff0 on are free flight from the modal velocities ffV (N-1-ff0, 3, m) (omega (3, m), rad/s)."""
+    N, m = QQ.shape[0], QQ.shape[-1]
+    u_max, udot = np.zeros((N - 1, 3)), np.zeros((N - 1, 3))
+    if m == 0 or N < 2:
+        return u_max, udot
+    if ff0 is None:
+        ff0, ffV, omega = N - 1, np.zeros((0, 3, m)), np.ones((3, m))
+    x, a = np.empty((N - 1, m)), np.empty((N - 1, m))
+    xn, cs = np.empty(N - 1), np.empty(N - 1)
+    QQ, ffV = np.ascontiguousarray(QQ), np.ascontiguousarray(ffV)
+    for k in range(3):
+        _mode_bounds(QQ, h, int(ff0), ffV, np.ascontiguousarray(omega[k]), k, float(C[k]), float(D[k]), x, a, xn, cs)
+        # (one BLAS product per sector over all steps; x and a are overwritten per sector)
+        udot[:, k] = np.minimum(x @ W[k].T, xn[:, None] * F[k][None, :]).max(axis=1)
+        u_max[:, k] = np.minimum(a @ phi_max[k], cs)
+    return u_max, udot
 
 
 @njit(cache=True)
-def _energy_norms(Q, V, omega):
-    """√(Σ_m V² + Ω² Q²) = √(2E) (N, 3) of modal states Q, V (N, 3, m), Ω (3, m) rad/s."""
-    N, K, M = Q.shape
-    out = np.zeros((N, K))
-    for n in range(N):
-        for k in range(K):
-            s = 0.0
-            for m in range(M):
-                wq = omega[k, m] * Q[n, k, m]
-                s += V[n, k, m] * V[n, k, m] + wq * wq
-            out[n, k] = math.sqrt(s)
-    return out
+def _mode_bounds(QQ, h, ff0, ffV, omega, k, C, D, x, a, xn, cs):
+    """Per step n of sector k: the per-mode bounds x[n] of |Q̇| and a[n] of |Q| (module docstring), |x[n]|
+    and the Cauchy–Schwarz bound cs[n] of u_max, in one pass over QQ (N, 3, m)."""
+    N, m = QQ.shape[0], QQ.shape[2]
+    for n in range(N - 1):
+        sx = sa = sb = 0.0
+        if n < ff0:
+            for j in range(m):
+                qa, qb = QQ[n, k, j], QQ[n + 1, k, j]
+                x[n, j] = abs(qb - qa) / h[n]
+                a[n, j] = max(abs(qa), abs(qb))
+                sx += x[n, j] * x[n, j]
+                sa += qa * qa
+                sb += qb * qb
+            cs[n] = C * math.sqrt(max(sa, sb))
+        else:
+            for j in range(m):
+                v, wq = ffV[n - ff0, k, j], omega[j] * QQ[n, k, j]
+                x[n, j] = math.sqrt(v * v + wq * wq)
+                a[n, j] = x[n, j] / omega[j]
+                sx += x[n, j] * x[n, j]
+            cs[n] = D * math.sqrt(sx)
+        xn[n] = math.sqrt(sx)
 
 
 class ClearanceCheck:
@@ -133,10 +167,7 @@ class ClearanceCheck:
         m = cm.rec_push.omega.size // 3 if cm.elastic else 0
         self.omega = cm.rec_push.omega.reshape(3, -1) if cm.elastic else np.zeros((3, 0))
         self.zeta = cm.rec_push.zeta.reshape(3, -1) if cm.elastic else np.zeros((3, 0))
-        sq = [np.einsum("vim,vim->vm", mo, mo) for mo in self.modes]             # Σ_i φ_k,i(x)²
-        self.C = np.array([math.sqrt(float(x.sum(1).max())) if m else 0.0 for x in sq])
-        self.D = np.array([math.sqrt(float((x / self.omega[k] ** 2).sum(1).max())) if m else 0.0
-                           for k, x in enumerate(sq)])
+        self.set_speed_weights(self.verts, self.modes)
         self.t: list[float] = []
         self.q: list[np.ndarray] = []      # (21,) pinocchio configuration (3 free flyers)
         self.Q: list[np.ndarray] = []      # (3, m) modal coordinates
@@ -146,6 +177,18 @@ class ClearanceCheck:
         self.last_push_V = None
         self.g_rel = cm.gravity - np.array([0.0, 0.0, cm.vehicle.acceleration])
         self.result = None
+
+    def set_speed_weights(self, verts, modes) -> None:
+        """The constants of the elastic speed bound (module docstring) from the vertices (V, 3) and mode
+        shapes (V, 3, m) of each sector."""
+        m = modes[0].shape[-1]
+        sq = [np.einsum("vim,vim->vm", mo, mo) for mo in modes]             # Σ_i φ_k,i(x)²
+        self.C = np.array([math.sqrt(float(x.sum(1).max())) if m else 0.0 for x in sq])
+        self.D = np.array([math.sqrt(float((x / self.omega[k] ** 2).sum(1).max())) if m else 0.0
+                           for k, x in enumerate(sq)])
+        self.phi_max = np.array([np.sqrt(x.max(axis=0)) for x in sq]).reshape(3, m)
+        w = [speed_weights(X, mo) for X, mo in zip(verts, modes)]
+        self.W, self.F = np.array([a for a, _ in w]), np.array([b for _, b in w])
 
     # -- observing the run
     def on_push_step(self, t: float, q, Q, V=None) -> None:
@@ -225,14 +268,8 @@ class ClearanceCheck:
         va, vb = veh.velocity(T[:-1])[:, None, :], veh.velocity(T[1:])[:, None, :]
         v_rig = np.maximum(np.linalg.norm(vel - va, axis=2), np.linalg.norm(vel - vb, axis=2))
         theta = geodesic_angle(self.quat[:-1], self.quat[1:])
-        nq, dq = _modal_norms(np.ascontiguousarray(self.QQ))                 # (N, 3), (N-1, 3)
-        u_max = self.C * np.maximum(nq[:-1], nq[1:])
-        udot = self.C * dq / h
-        if self.ff_v:
-            # √(2E) at the segment start
-            e2 = _energy_norms(np.ascontiguousarray(self.QQ[self.ff0:-1]), np.asarray(self.ff_V[:-1]), self.omega)
-            u_max[self.ff0:] = self.D * e2
-            udot[self.ff0:] = self.C * e2
+        free = (self.ff0, self.ff_V[:-1], self.omega) if self.ff_v else ()
+        u_max, udot = elastic_speed_bounds(self.QQ, h[:, 0], self.W, self.F, self.phi_max, self.C, self.D, *free)
         return v_rig + theta / h * (self.r_max + u_max) + udot
 
     def speed_bound(self, ta: float, tb: float) -> np.ndarray:
@@ -263,7 +300,9 @@ class ClearanceCheck:
         reach = 0.0
         if self.cm.elastic and self.ff_v:
             Q, V = self.QQ[self.ff0], self.ff_V[0]
-            reach = self.D * np.sqrt((V ** 2 + (self.omega * Q) ** 2).sum(1))
+            # |u| for all later times: each mode's amplitude stays within √(Q² + (Q̇/Ω)²)
+            amp = np.sqrt(Q ** 2 + (V / self.omega) ** 2)
+            reach = np.minimum(self.D * np.sqrt((V ** 2 + (self.omega * Q) ** 2).sum(1)), (amp * self.phi_max).sum(1))
         res = certify(self.model, self.state_at, 0.0, t_end, self.speed_bound, dt=0.05, refine_budget=4000,
                       relative_acceleration=self.g_rel if self.ff_v else None, reach_margin=reach)
         self.result = res
