@@ -39,7 +39,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 from numba import njit
 
-from plfsep_mb.clearance.bounds import elastic_bound, mode_shape_max, modal_displacement
+from plfsep_mb.clearance.bounds import elastic_bound, modal_displacement
 from plfsep_mb.clearance.geometry import (RevolutionBody, _plane_lb, booster_body, mesh_revolution_distance,
                                           payload_body, revolution_sd)
 
@@ -68,7 +68,8 @@ class ClearanceModel:
                  faces: Sequence[np.ndarray], bodies: Sequence[RevolutionBody], required_clearance: float,
                  modes: Sequence[np.ndarray] | None = None, refine_factor: float = 3.0,
                  sector_pairs: bool = True, tol: float = 1e-6, far_tol: float = 1e-3, skip_pairs=(),
-                 n_bands: int = 8, symmetry: bool = True, vehicle: str = "exact", n_sides: int = 512):
+                 n_bands: int = 8, symmetry: bool = True, vehicle: str = "exact", n_sides: int = 512,
+                 mode_norms2: Sequence[np.ndarray] | None = None):
         import coal
 
         if not (len(sector_names) == len(sector_vertices) == len(faces)):
@@ -94,7 +95,10 @@ class ClearanceModel:
             for name, v, m in zip(self.sector_names, self.vertices, modes):
                 if m.shape[:2] != v.shape:
                     raise ValueError(f"sector {name}: modes must be (V, 3, nmodes) at its {len(v)} vertices")
-            self.phi_max = tuple(_frozen(mode_shape_max(m)) for m in modes)
+            #: Σ_i φ_k,i(v)² (V, m) per sector (given by the caller, or computed on first use)
+            self._norms2 = _PerSector(len(modes), lambda i: _frozen(np.einsum("vim,vim->vm", modes[i], modes[i]))
+                                      if mode_norms2 is None else _frozen(mode_norms2[i]))
+            self.phi_max = _PerSector(len(modes), lambda i: _frozen(np.sqrt(self._norms2[i].max(axis=0))))
         else:
             self.phi_max = None
         self.modes = modes
@@ -110,15 +114,17 @@ class ClearanceModel:
         self.pair_body = tuple(p.body for p in self.pairs)
         self._body_index = {b.name: k for k, b in enumerate(self.bodies)}
         # coal objects for the sector–sector pairs; the rigid ones are never modified
-        self._bvh = tuple(_bvh(v, f) for v, f in zip(self.vertices, self.faces))
+        # (each made on first use: a symmetric case measures sector 0's pairs only)
+        self._bvh = _PerSector(ns, lambda i: _bvh(self.vertices[i], self.faces[i]))
         # hulls only where a sector–sector pair needs them, and never of a flat point set (qhull crashes)
         in_pair = {q.sector for q in self.pairs if q.other >= 0} | {q.other for q in self.pairs if q.other >= 0}
-        self._hull = tuple(_convex(v) if i in in_pair and _solid(v) else None for i, v in enumerate(self.vertices))
+        self._hull = _PerSector(ns, lambda i: _convex(self.vertices[i]) if i in in_pair and _solid(self.vertices[i])
+                                else None)
         #: meridional bands of the sectors in a pair, for the banded bound (banded_bound)
-        self._bands = tuple(_mesh_bands(v, f, n_bands) if i in in_pair else ()
-                            for i, (v, f) in enumerate(zip(self.vertices, self.faces)))
-        self._band_phi = tuple(_band_phi(b, m) if b else None for b, m in zip(self._bands, modes)) \
-            if modes is not None else (None,) * ns
+        self._bands = _PerSector(ns, lambda i: _mesh_bands(self.vertices[i], self.faces[i], n_bands)
+                                 if i in in_pair else ())
+        self._band_phi = _PerSector(ns, lambda i: _band_phi(self._bands[i], self._norms2[i])
+                                    if modes is not None and self._bands[i] else None)
         # workspace (Pinocchio's Data): BVHs whose vertices are replaced by the deformed ones
         self._scratch = [None] * ns
         #: joint strips of the sector–sector pairs, made at their first exact query (_JointStrips)
@@ -126,7 +132,7 @@ class ClearanceModel:
         self._scratch_strip = {}
         self._modal_cache = [dict() for _ in range(ns)]
         #: per sector: the mode split of the partial evaluation (_partial_body_distance), or None
-        self._split = tuple(_mode_split(m) for m in modes) if modes is not None else (None,) * ns
+        self._split = _PerSector(ns, lambda i: _mode_split(modes[i], self._norms2[i]) if modes is not None else None)
         self._coal = coal
         if vehicle not in ("exact", "coal"):
             raise ValueError(f"vehicle must be 'exact' or 'coal', got {vehicle!r}")
@@ -176,6 +182,25 @@ def sector_meshes_from_case(case, n_theta: int = 24, n_s: int = 60):
         faces.append(f)
         cgs.append(cg)
     return verts, faces, np.array(cgs)
+
+
+class _PerSector:
+    """A per-sector tuple whose item i is make(i), made on first use and kept."""
+
+    def __init__(self, n: int, make):
+        self._make, self._items = make, [None] * n
+        self._made = [False] * n
+
+    def __getitem__(self, i: int):
+        if not self._made[i]:
+            self._items[i], self._made[i] = self._make(i), True
+        return self._items[i]
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -480,8 +505,9 @@ class _Symmetry:
         if model.modes is not None:
             if any(m.shape != model.modes[0].shape for m in model.modes):
                 return None
-            eps_phi = np.array([np.sqrt(((model.modes[k] - np.einsum("ij,vjm->vim", G[k], model.modes[0])) ** 2)
-                                        .sum(axis=1)).max(axis=0) for k in range(ns)])
+            eps_phi = np.zeros((ns, model.modes[0].shape[-1]))
+            for k in range(1, ns):
+                _rotated_mode_error(model.modes[k], model.modes[0], G[k], eps_phi[k])
         index = {(p.sector, p.body if p.other < 0 else p.other): k for k, p in enumerate(model.pairs)}
         rep, shift, swap = [], [], []
         for p in model.pairs:
@@ -532,6 +558,18 @@ class _Symmetry:
             d[k], margin[k], exact[k] = d[r] - dk, margin[r], exact[r] and dk <= 2 * self.sym_tol
             a, b = self.G[s] @ ws[r], self.G[s] @ wb[r]
             ws[k], wb[k] = (b, a) if self.swap[k] else (a, b)
+
+
+@njit(cache=True, error_model="numpy")
+def _rotated_mode_error(modes_k, modes_0, G, out):
+    """out[m] = max_v |φ_k,m(v) - G φ_0,m(v)| (m) of mode shapes (V, 3, m), in one pass."""
+    for v in range(modes_k.shape[0]):
+        for m in range(modes_k.shape[2]):
+            s = 0.0
+            for a in range(3):
+                d = modes_k[v, a, m] - (G[a, 0] * modes_0[v, 0, m] + G[a, 1] * modes_0[v, 1, m] + G[a, 2] * modes_0[v, 2, m])
+                s += d * d
+            out[m] = max(out[m], math.sqrt(s))
 
 
 def _sector_sector(model, i, j, sector_R, sector_p, disp, band, elastic, image=None):
@@ -586,6 +624,8 @@ class _Side(NamedTuple):
     bvh: object
     rest_rows: np.ndarray
     rest_hull: object
+    #: the strip's rows of the mode shapes (3 n, m), contiguous (one BLAS product per state), or None
+    modes: np.ndarray | None = None
 
 
 class _JointStrips(NamedTuple):
@@ -608,8 +648,9 @@ def _joint_side(model, i: int, X_self: np.ndarray, X_other: np.ndarray) -> _Side
     if not in_strip.any() or not len(rest_rows) or not _solid(model.vertices[i][rest_rows]):
         return None
     rows, local = np.unique(F[in_strip], return_inverse=True)
+    modes = None if model.modes is None else _frozen(model.modes[i][rows].reshape(3 * len(rows), -1))
     return _Side(_frozen(rows), _frozen(local.reshape(-1, 3)), _bvh(model.vertices[i][rows], local.reshape(-1, 3)),
-                 _frozen(rest_rows), _convex(model.vertices[i][rest_rows]))
+                 _frozen(rest_rows), _convex(model.vertices[i][rest_rows]), modes)
 
 
 def _joint_strips(model, i, j, tf_i, tf_j, image, renew=False) -> _JointStrips | None:
@@ -685,7 +726,7 @@ def _deformed_strip(model, key, i, side: _Side, u):
     if model._scratch_strip.get(key) == tag:
         return side.bvh
     if isinstance(u, _Deformation):
-        X = _displaced_rows(model.vertices[i], model.modes[i], side.rows, u.q, np.eye(3), np.zeros(3))
+        X = model.vertices[i][side.rows] + (side.modes @ u.q).reshape(-1, 3)
         model.counters["modal"] += len(side.rows) / len(model.vertices[i])
     elif isinstance(u, _ModalBound):
         raise TypeError("a strip BVH needs the displacement, not only its bound")
@@ -769,10 +810,9 @@ class _ModalBound(NamedTuple):
     q: np.ndarray
 
 
-def _band_phi(bands, modes) -> np.ndarray:
-    """max over each band's vertices of |φ_k(v)| (nbands, nmodes)."""
-    n = np.sqrt((modes * modes).sum(axis=1))
-    return _frozen(np.array([n[b.vertices].max(axis=0) for b in bands]).reshape(len(bands), modes.shape[-1]))
+def _band_phi(bands, norms2) -> np.ndarray:
+    """max over each band's vertices of |φ_k(v)| (nbands, nmodes), from norms2 (V, m) = Σ_i φ_k,i(v)²."""
+    return _frozen(np.sqrt(np.array([norms2[b.vertices].max(axis=0) for b in bands]).reshape(len(bands), -1)))
 
 
 def _band_margins(bands, u) -> np.ndarray:
@@ -795,30 +835,44 @@ def _umax(u) -> float:
     return 0.0 if u is None else float(np.sqrt((u * u).sum(1)).max())
 
 
-#: modes evaluated on every vertex by the partial evaluation (_partial_body_distance)
+#: modes evaluated on every vertex by the partial evaluation (_partial_body_distance), and the
+#: groups of the remaining modes bounded by Cauchy–Schwarz each: on titan4-flight the largest bound
+#: of the high part in the push is 19 mm with 16 groups, 74 mm with one (64 modes cost as much)
 N_LOW_MODES = 32
+N_HIGH_GROUPS = 16
 
 
-def _mode_split(modes: np.ndarray | None):
-    """(low mode shapes (V, 3, m0), c_H (V,) = √(Σ_(k ≥ m0) |φ_k(v)|²)) for the partial evaluation, or None."""
+def _mode_split(modes: np.ndarray | None, norms2: np.ndarray | None = None):
+    """(low mode shapes (V, 3, m0), group edges (G+1,) of the remaining modes, c_H (V, G) =
+    √(Σ_(k in group g) |φ_k(v)|²)) for the partial evaluation, or None. norms2 (V, m): Σ_i φ_k,i(v)²."""
     if modes is None or modes.shape[-1] <= N_LOW_MODES:
         return None
+    m = modes.shape[-1]
     low = _frozen(np.ascontiguousarray(modes[:, :, :N_LOW_MODES]))
-    return low, _frozen(np.sqrt((modes[:, :, N_LOW_MODES:] ** 2).sum(axis=(1, 2))))
+    if norms2 is None:
+        norms2 = np.einsum("vim,vim->vm", modes, modes)
+    edges = np.unique(np.linspace(N_LOW_MODES, m, N_HIGH_GROUPS + 1).round().astype(np.int64))
+    c_h = np.sqrt(np.add.reduceat(norms2[:, N_LOW_MODES:], edges[:-1] - N_LOW_MODES, axis=1))
+    return low, _frozen(edges), _frozen(c_h)
 
 
 def _low_displacement(model: ClearanceModel, i: int, q: np.ndarray):
-    """(u_L (V, 3) = Φ_L q_L of the first N_LOW_MODES modes, r (V,) = c_H |q_H| bounding the rest)."""
-    low, c_h = model._split[i]
+    """(u_L (V, 3) = Φ_L q_L of the first N_LOW_MODES modes, r (V,) = Σ_g c_H,g |q_g| bounding the rest:
+    |Σ_(k in g) φ_k q_k| ≤ √(Σ |φ_k|²) |q_g| per group g (Cauchy–Schwarz))."""
+    low, edges, c_h = model._split[i]
     key = ("low", q.tobytes())
     cache = model._modal_cache[i]
-    u_low = cache.get(key)
-    if u_low is None:
+    hit = cache.get(key)
+    if hit is None:
         u_low = (low.reshape(-1, low.shape[-1]) @ q[:N_LOW_MODES]).reshape(low.shape[:-1])
         u_low.setflags(write=False)
+        q_g = np.sqrt(np.add.reduceat(q[N_LOW_MODES:] ** 2, edges[:-1] - N_LOW_MODES))
+        r = c_h @ q_g
+        r.setflags(write=False)
         model.counters["modal"] += N_LOW_MODES / len(q)
-        _cache_put(cache, key, u_low)
-    return u_low, c_h * float(np.linalg.norm(q[N_LOW_MODES:]))
+        hit = (u_low, r)
+        _cache_put(cache, key, hit)
+    return hit
 
 
 class _Deformation:
@@ -848,7 +902,7 @@ def _partial_body_distance(model: ClearanceModel, i: int, body: RevolutionBody, 
     """mesh_revolution_distance of the deformed sector i (amplitudes q) without u = Φ q on every vertex.
 
     Split u = Φ_L q_L + Φ_H q_H (the first N_LOW_MODES modes, the rest): at vertex v the high part is
-    at most r_v = c_H(v) |q_H| (Cauchy–Schwarz over the modes), so a deformed triangle lies within
+    at most r_v = Σ_g c_H,g(v) |q_g| (Cauchy–Schwarz over the modes of each group g), so a deformed triangle lies within
     r_T = max of its corners' r_v of the triangle of the vertices x̃ = x + Φ_L q_L, and sd on it is at
     least the lower bound of sd over the x̃ triangle (the supporting planes of _plane_lb, or min over
     its corners of sd(x̃) less its longest edge: |∇sd| ≤ 1) less r_T. The exact vertices (all
@@ -869,11 +923,12 @@ def _partial_body_distance(model: ClearanceModel, i: int, body: RevolutionBody, 
     fs, _, ns_ = revolution_sd(body, Xs)
     j = int(np.argmin(fs))
     hi, w_seed = float(fs[j]), (Xs[j], ns_[j])
-    lip = _triangle_lower_bound(Xt, f, g, r, F)
     band = model.refine_band
     tol = model.tol
     far_tol = max(far_tol, tol)
-    cand = lip < hi - (far_tol if hi - far_tol >= band else tol)
+    cut = hi - (far_tol if hi - far_tol >= band else tol)
+    lip = _triangle_lower_bound(Xt, f, g, r, F, cut)
+    cand = lip < cut
     lo_culled = float(lip[~cand].min()) if not cand.all() else math.inf
     if not cand.any():          # every triangle is within the tolerance of the seeds' best value
         return min(lo_culled, hi), hi, w_seed[0], w_seed[1]
@@ -885,10 +940,11 @@ def _partial_body_distance(model: ClearanceModel, i: int, body: RevolutionBody, 
     return min(lo, lo_culled), hi_sub, w_m, w_b
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"})
 def _displaced_rows(X0, modes, rows, q, M, c):
     """(X0[rows] + Φ[rows] q) M + c (len(rows), 3): deformed vertices in the vehicle frame, without
-    copying the rows of Φ (V, 3, m)."""
+    copying the rows of Φ (V, 3, m). (reassoc: the sums over the modes vectorize; a reordered sum is
+    as accurate, and the distances built on it carry the kernel tolerance of 1e-6 m)"""
     out = np.empty((rows.shape[0], 3))
     y = np.empty(3)
     for n in range(rows.shape[0]):
@@ -904,10 +960,10 @@ def _displaced_rows(X0, modes, rows, q, M, c):
 
 
 @njit(cache=True, error_model="numpy")
-def _triangle_lower_bound(X, f, g, r, F):
-    """Per triangle (F,): a lower bound of sd over the triangle of X grown by r: the larger of the
-    supporting-plane bound (_plane_lb: sd convex) and min over its corners of f - (its longest edge)
-    (|∇sd| ≤ 1), less the largest r of its corners."""
+def _triangle_lower_bound(X, f, g, r, F, cut):
+    """Per triangle (F,): a lower bound of sd over the triangle of X grown by r: min over its corners
+    of f - (its longest edge) (|∇sd| ≤ 1), and where that is below `cut` the larger of it and the
+    supporting-plane bound (_plane_lb: sd convex), less the largest r of its corners."""
     out = np.empty(F.shape[0])
     P, fc, G = np.empty((3, 3)), np.empty(3), np.empty((3, 3))
     for t in range(F.shape[0]):
@@ -916,8 +972,12 @@ def _triangle_lower_bound(X, f, g, r, F):
             va, vb = F[t, a], F[t, (a + 1) % 3]
             d2 = (X[vb, 0] - X[va, 0]) ** 2 + (X[vb, 1] - X[va, 1]) ** 2 + (X[vb, 2] - X[va, 2]) ** 2
             e2, fmin, rmax = max(e2, d2), min(fmin, f[va]), max(rmax, r[va])
-            P[a], fc[a], G[a] = X[va], f[va], g[va]
-        out[t] = max(_plane_lb(P, fc, G), fmin - math.sqrt(e2)) - rmax
+        out[t] = fmin - math.sqrt(e2) - rmax
+        if out[t] < cut:
+            for a in range(3):
+                va = F[t, a]
+                P[a], fc[a], G[a] = X[va], f[va], g[va]
+            out[t] = max(_plane_lb(P, fc, G) - rmax, out[t])
     return out
 
 

@@ -182,7 +182,7 @@ class ClearanceCheck:
         """The constants of the elastic speed bound (module docstring) from the vertices (V, 3) and mode
         shapes (V, 3, m) of each sector."""
         m = modes[0].shape[-1]
-        sq = [np.einsum("vim,vim->vm", mo, mo) for mo in modes]             # Σ_i φ_k,i(x)²
+        self._norms2 = sq = [np.einsum("vim,vim->vm", mo, mo) for mo in modes]             # Σ_i φ_k,i(x)²
         self.C = np.array([math.sqrt(float(x.sum(1).max())) if m else 0.0 for x in sq])
         self.D = np.array([math.sqrt(float((x / self.omega[k] ** 2).sum(1).max())) if m else 0.0
                            for k, x in enumerate(sq)])
@@ -295,7 +295,8 @@ class ClearanceCheck:
             self._table.append(np.maximum(prev[:-w], prev[w:]))
         skip = [(a, b) for g in groups for a in g for b in g if a < b]
         self.model = ClearanceModel.from_case(self.case, self.verts, [self.faces] * 3,
-                                              modes=self.modes if self.cm.elastic else None, skip_pairs=skip)
+                                              modes=self.modes if self.cm.elastic else None, skip_pairs=skip,
+                                              mode_norms2=self._norms2 if self.cm.elastic else None)
         t_end = float(self.T[-1])
         reach = 0.0
         if self.cm.elastic and self.ff_v:
