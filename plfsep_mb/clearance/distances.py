@@ -91,7 +91,8 @@ class ClearanceModel:
         #: radius (m) of the sphere about the c.g. holding the whole rigid sector
         self.r_max = _frozen(np.array([np.linalg.norm(v, axis=1).max() for v in self.vertices]))
         if modes is not None:
-            modes = tuple(_frozen(np.asarray(m, dtype=float)) for m in modes)
+            # read-only views, not copies (3 × 16 MB on the default mesh): the caller keeps them unchanged
+            modes = tuple(_read_only(np.asarray(m, dtype=float)) for m in modes)
             for name, v, m in zip(self.sector_names, self.vertices, modes):
                 if m.shape[:2] != v.shape:
                     raise ValueError(f"sector {name}: modes must be (V, 3, nmodes) at its {len(v)} vertices")
@@ -201,6 +202,12 @@ class _PerSector:
 
     def __iter__(self):
         return (self[i] for i in range(len(self)))
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    v = a.view()
+    v.setflags(write=False)
+    return v
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -875,6 +882,19 @@ def _low_displacement(model: ClearanceModel, i: int, q: np.ndarray):
     return hit
 
 
+def _low_norm_bound(model: ClearanceModel, i: int, q: np.ndarray) -> np.ndarray:
+    """|u_L(v)| + r_v ≥ |u(v)| (V,) from _low_displacement, cached with it."""
+    key = ("norm", q.tobytes())
+    cache = model._modal_cache[i]
+    n = cache.get(key)
+    if n is None:
+        u_low, r = _low_displacement(model, i, q)
+        n = np.sqrt(np.einsum("vi,vi->v", u_low, u_low)) + r
+        n.setflags(write=False)
+        _cache_put(cache, key, n)
+    return n
+
+
 class _Deformation:
     """The elastic displacement u = Φ q of sector i at one state, evaluated only as far as a query
     needs it: bounds of |u| per vertex from the low modes, |u(v)| ≤ |u_L(v)| + c_H(v) |q_H| (the split of
@@ -894,8 +914,7 @@ class _Deformation:
         """Bound (m) of |u| at every vertex (V,)."""
         if self._u is not None:
             return np.sqrt((self._u * self._u).sum(1))
-        u_low, r = _low_displacement(self.model, self.i, self.q)
-        return np.sqrt((u_low * u_low).sum(1)) + r
+        return _low_norm_bound(self.model, self.i, self.q)
 
 
 def _partial_body_distance(model: ClearanceModel, i: int, body: RevolutionBody, q: np.ndarray, M, c, far_tol):
@@ -996,7 +1015,7 @@ def _modal_displacement_cached(model: ClearanceModel, i: int, q) -> np.ndarray:
     return u
 
 
-def _cache_put(cache: dict, key, value, size: int = 16) -> None:
+def _cache_put(cache: dict, key, value, size: int = 48) -> None:
     if len(cache) >= size:
         cache.pop(next(iter(cache)))      # oldest first (dicts keep insertion order)
     cache[key] = value

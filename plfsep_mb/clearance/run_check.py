@@ -109,7 +109,7 @@ def speed_weights(X: np.ndarray, modes: np.ndarray, n_bands: int = SPEED_BANDS):
     return W, F
 
 
-def elastic_speed_bounds(QQ, h, W, F, phi_max, C, D, ff0=None, ffV=None, omega=None):
+def elastic_speed_bounds(QQ, h, W, F, phi_max, C, D, ff0=None, ffV=None, omega=None, block: int = 256):
     """Per step and sector (N-1, 3): the bounds u_max and u̇_max of the module docstring, from modal
     coordinates QQ (N, 3, m), step lengths h (N-1,), the band weights W (3, n_c, m), F (3, n_c), the
     mode maxima phi_max (3, m) = max_v |φ_k(v)| and the Cauchy–Schwarz constants C, D (3,); steps from
@@ -120,41 +120,73 @@ def elastic_speed_bounds(QQ, h, W, F, phi_max, C, D, ff0=None, ffV=None, omega=N
         return u_max, udot
     if ff0 is None:
         ff0, ffV, omega = N - 1, np.zeros((0, 3, m)), np.ones((3, m))
-    x, a = np.empty((N - 1, m)), np.empty((N - 1, m))
-    xn, cs = np.empty(N - 1), np.empty(N - 1)
-    QQ, ffV = np.ascontiguousarray(QQ), np.ascontiguousarray(ffV)
+    QQ, ffV, omega = np.ascontiguousarray(QQ), np.ascontiguousarray(ffV), np.ascontiguousarray(omega)
+    # blocks of steps, so that the per-mode bounds x stay in cache for the BLAS product with W
+    x, xn = np.empty((block, m)), np.empty(block)
     for k in range(3):
-        _mode_bounds(QQ, h, int(ff0), ffV, np.ascontiguousarray(omega[k]), k, float(C[k]), float(D[k]), x, a, xn, cs)
-        # (one BLAS product per sector over all steps; x and a are overwritten per sector)
-        udot[:, k] = np.minimum(x @ W[k].T, xn[:, None] * F[k][None, :]).max(axis=1)
-        u_max[:, k] = np.minimum(a @ phi_max[k], cs)
+        for n0 in range(0, N - 1, block):
+            n1 = min(n0 + block, N - 1)
+            _mode_bounds(QQ, h, int(ff0), ffV, omega[k], k, float(C[k]), float(D[k]), phi_max[k], n0, n1, x, xn,
+                         u_max[:, k])
+            xb = x[:n1 - n0]
+            udot[n0:n1, k] = np.minimum(xb @ W[k].T, xn[:n1 - n0, None] * F[k][None, :]).max(axis=1)
     return u_max, udot
 
 
 @njit(cache=True)
-def _mode_bounds(QQ, h, ff0, ffV, omega, k, C, D, x, a, xn, cs):
-    """Per step n of sector k: the per-mode bounds x[n] of |Q̇| and a[n] of |Q| (module docstring), |x[n]|
-    and the Cauchy–Schwarz bound cs[n] of u_max, in one pass over QQ (N, 3, m)."""
-    N, m = QQ.shape[0], QQ.shape[2]
-    for n in range(N - 1):
-        sx = sa = sb = 0.0
+def _mode_bounds(QQ, h, ff0, ffV, omega, k, C, D, phi_max, n0, n1, x, xn, u_max):
+    """Steps n0 ≤ n < n1 of sector k: the per-mode bounds x[n - n0] of |Q̇| and their norm xn, and
+    u_max[n] = min(Σ_j φmax_j a_j, Cauchy–Schwarz) from the per-mode bounds a of |Q| (module docstring)."""
+    m = QQ.shape[2]
+    for n in range(n0, n1):
+        r = n - n0
+        sx = sa = sb = tri = 0.0
         if n < ff0:
+            inv_h = 1.0 / h[n]
             for j in range(m):
                 qa, qb = QQ[n, k, j], QQ[n + 1, k, j]
-                x[n, j] = abs(qb - qa) / h[n]
-                a[n, j] = max(abs(qa), abs(qb))
-                sx += x[n, j] * x[n, j]
+                x[r, j] = abs(qb - qa) * inv_h
+                sx += x[r, j] * x[r, j]
                 sa += qa * qa
                 sb += qb * qb
-            cs[n] = C * math.sqrt(max(sa, sb))
+                tri += phi_max[j] * max(abs(qa), abs(qb))
+            u_max[n] = min(tri, C * math.sqrt(max(sa, sb)))
         else:
             for j in range(m):
                 v, wq = ffV[n - ff0, k, j], omega[j] * QQ[n, k, j]
-                x[n, j] = math.sqrt(v * v + wq * wq)
-                a[n, j] = x[n, j] / omega[j]
-                sx += x[n, j] * x[n, j]
-            cs[n] = D * math.sqrt(sx)
-        xn[n] = math.sqrt(sx)
+                x[r, j] = math.sqrt(v * v + wq * wq)
+                sx += x[r, j] * x[r, j]
+                tri += phi_max[j] * x[r, j] / omega[j]
+            u_max[n] = min(tri, D * math.sqrt(sx))
+        xn[r] = math.sqrt(sx)
+
+
+class _Rows:
+    """Equal-shape arrays appended one by one into one growing array (capacity doubled when full), so
+    that the record is an array without a copy at the end; np.asarray and slices give views."""
+
+    def __init__(self):
+        self._a, self._n = None, 0
+
+    def append(self, row) -> None:
+        row = np.asarray(row, dtype=float)
+        if self._a is None:
+            self._a = np.empty((64,) + row.shape)
+        elif self._n == len(self._a):
+            grown = np.empty((2 * len(self._a),) + self._a.shape[1:])
+            grown[:self._n] = self._a
+            self._a = grown
+        self._a[self._n] = row
+        self._n += 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __array__(self, dtype=None, copy=None):
+        return np.empty(0) if self._a is None else self._a[:self._n]
+
+    def __getitem__(self, k):
+        return self.__array__()[k]
 
 
 class ClearanceCheck:
@@ -170,10 +202,10 @@ class ClearanceCheck:
         self.set_speed_weights(self.verts, self.modes)
         self.t: list[float] = []
         self.q: list[np.ndarray] = []      # (21,) pinocchio configuration (3 free flyers)
-        self.Q: list[np.ndarray] = []      # (3, m) modal coordinates
+        self.Q = _Rows()                   # (3, m) modal coordinates
         self.n_push = 0                    # states of the push phase (including t = 0)
         self.ff_v: list[np.ndarray] = []   # per free-flight state: (3, 3) c.g. velocity (world)
-        self.ff_V: list[np.ndarray] = []   # per free-flight state: (3, m) modal velocities
+        self.ff_V = _Rows()                # per free-flight state: (3, m) modal velocities
         self.last_push_V = None
         self.g_rel = cm.gravity - np.array([0.0, 0.0, cm.vehicle.acceleration])
         self.result = None
@@ -195,7 +227,7 @@ class ClearanceCheck:
         """State after a push-phase integrator step (and the initial state at t = 0)."""
         self.t.append(float(t))
         self.q.append(np.array(q, dtype=float))
-        self.Q.append(np.array(Q, dtype=float).reshape(3, -1))
+        self.Q.append(np.reshape(Q, (3, -1)))
         self.last_push_V = None if V is None else np.array(V, dtype=float).reshape(3, -1)
         self.n_push = len(self.t)
 
@@ -207,9 +239,9 @@ class ClearanceCheck:
             self.ff_V.append(self.last_push_V if self.last_push_V is not None else np.zeros_like(self.Q[-1]))
         self.t.append(float(t))
         self.q.append(np.array(q, dtype=float))
-        self.Q.append(np.array(Q, dtype=float).reshape(3, -1))
+        self.Q.append(np.reshape(Q, (3, -1)))
         self.ff_v.append(self._world_velocity(q, v))
-        self.ff_V.append(np.array(V, dtype=float).reshape(3, -1))
+        self.ff_V.append(np.reshape(V, (3, -1)))
 
     def push_finished(self, v_end) -> None:
         """The push phase ended with generalized velocity v_end (and the free flight starts)."""
@@ -287,6 +319,14 @@ class ClearanceCheck:
     def finish(self, groups=(), t_run=None) -> tuple[dict, xr.Dataset]:
         """Certify [0, t_end]; `groups`: sector indices that fly locked together (no pair between them).
         Returns the summary.json clearance block and the history dataset."""
+        from threadpoolctl import threadpool_limits
+
+        # one BLAS thread: the check's products are small (a 2201 × 32 matrix-vector product, blocks of
+        # 256 steps), and a second thread cost 1.4 against 0.8 s of CPU on titan4-flight (2 cores, loaded)
+        with threadpool_limits(1, user_api="blas"):
+            return self._finish(groups, t_run)
+
+    def _finish(self, groups, t_run):
         self._arrays()
         sp = self.step_speeds()
         self._table = [sp]
