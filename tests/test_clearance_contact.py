@@ -185,6 +185,39 @@ def test_step_speed_bound_holds_on_dense_samples_of_the_motion(phase):
         assert np.all(bound[i] <= 10 * speed + 1e-9)     # and not absurdly loose
 
 
+def test_banded_elastic_speed_bound_lies_between_the_exact_sup_and_cauchy_schwarz(case):
+    # A 24 x 30 sector mesh with 80 smooth modes of decreasing size (synthetic, seeded), 40 random
+    # modal velocity vectors with the 1/k spectrum of a response: the banded bound of u̇_max is at
+    # least the exact max over the vertices of |Σ_k φ_k(v) Q̇_k| (it is a bound: never below) and at
+    # most the single Cauchy–Schwarz bound C |Q̇| it replaces, and tighter than it in the median.
+    # Achieved: bound / exact sup 1.10–2.04 (tolerance 3); bound / Cauchy–Schwarz median 0.65
+    # (tolerance 0.8), 0.42–0.99. (titan4-flight, 310 modes, at 10 ms: exact sup 5.3 m/s, banded 17.5, C|Q̇| 70.)
+    from plfsep_mb.clearance.run_check import elastic_speed_bounds, speed_weights
+
+    v, _ = sector_mesh(profile_from_case(case), SECTOR_SPANS["S1"], 24, 30)
+    z = (v[:, 2] - v[:, 2].min()) / np.ptp(v[:, 2])
+    rng = np.random.default_rng(3)
+    m = 80
+    # modes localised along the meridian, as a shell's higher modes are (each within a window of z)
+    centre = rng.uniform(0.0, 1.0, m)
+    basis = np.stack([np.sin((k + 1) * np.pi * z) * np.exp(-((z - centre[k]) / 0.15) ** 2) for k in range(m)], 1)
+    modes = basis[:, None, :] * rng.standard_normal((1, 3, m)) / (1.0 + np.arange(m))
+    W, F = speed_weights(v, modes)
+    norms2 = np.einsum("vim,vim->vm", modes, modes)
+    C = math.sqrt(float(norms2.sum(1).max()))
+    n = 40
+    Qdot = rng.standard_normal((n, m)) / (1.0 + np.arange(m)) * 10.0
+    QQ = np.zeros((n + 1, 3, m))
+    QQ[1:, :, :] = np.cumsum(Qdot, axis=0)[:, None, :] * 1e-6          # steps of 1 µs: Q̇ = Qdot
+    _, udot = elastic_speed_bounds(QQ, np.full(n, 1e-6), np.stack([W] * 3), np.stack([F] * 3),
+                                   np.tile(np.sqrt(norms2.max(0)), (3, 1)), np.full(3, C), np.zeros(3))
+    exact = np.array([np.linalg.norm((modes @ q), axis=1).max() for q in Qdot])
+    cs = C * np.linalg.norm(Qdot, axis=1)
+    ratio, vs_cs = udot[:, 0] / exact, udot[:, 0] / cs
+    assert ratio.min() >= 1.0 - 1e-9 and ratio.max() <= 3.0, (ratio.min(), ratio.max())
+    assert vs_cs.max() <= 1.0 + 1e-12 and np.median(vs_cs) <= 0.8, (np.median(vs_cs), vs_cs.max())
+
+
 def test_spinning_plate_passing_the_booster_corner_stays_above_the_tent_bound(case):
     # A 1-m plate spins at 80 rad/s (vertical, its tip 5 cm above the edge, as it crosses the edge radius) (free-flight
     # steps of 1 ms): its true clearance, densely sampled, is never below the certified tent

@@ -643,12 +643,28 @@ class _JointStrips(NamedTuple):
     b: _Side
 
 
+def _near(X: np.ndarray, Y: np.ndarray, r: float, chunk: int = 256) -> np.ndarray:
+    """(len(X),) True where a point of X lies within r of a point of Y (to round-off: the strip is a
+    choice, the rest bound of _strip_distance proves its use), in chunks of a BLAS product: a strip is
+    made once or twice per run, and this spares the check the import of scipy.spatial (0.3 s)."""
+    out = np.zeros(len(X), dtype=bool)
+    lo, hi = Y.min(axis=0) - r, Y.max(axis=0) + r
+    cand = np.flatnonzero(((X >= lo) & (X <= hi)).all(axis=1))
+    c = Y.mean(axis=0)              # |x - y|² = |x|² + |y|² - 2 x·y about a centre (less cancellation)
+    Yc = Y - c
+    y2 = (Yc * Yc).sum(axis=1)
+    for n in range(0, len(cand), chunk):
+        idx = cand[n:n + chunk]
+        Xc = X[idx] - c
+        d2 = (Xc * Xc).sum(axis=1)[:, None] + y2[None, :] - 2.0 * (Xc @ Yc.T)
+        out[idx] = (d2 <= r * r).any(axis=1)
+    return out
+
+
 def _joint_side(model, i: int, X_self: np.ndarray, X_other: np.ndarray) -> _Side | None:
     """Sector i's strip: the vertices within STRIP_WIDTH of the other sector's vertices (world X),
     and every face touching them; None if the strip or the rest is empty or flat."""
-    from scipy.spatial import cKDTree
-
-    near = np.isfinite(cKDTree(X_other).query(X_self, distance_upper_bound=STRIP_WIDTH)[0])
+    near = _near(X_self, X_other, STRIP_WIDTH)
     F = model.faces[i]
     in_strip = near[F].any(axis=1)
     rest_rows = np.unique(F[~in_strip])
