@@ -18,10 +18,16 @@ Speed bound over a step (m/s, per sector, relative to the vehicle) — the sup o
 factor: a point p + R (x + u) moves at  ṗ - v_veh + ω × R (x + u) + R u̇, so
   V ≤ max_ends |Δp/h - v_veh| + (θ/h)(r_max + u_max) + u̇_max,
 with θ the geodesic angle (v_veh is linear in t, so |Δp/h - v_veh| is convex and largest at an end)
-and, by Cauchy–Schwarz over the modes (C = max_x √(Σ_k |φ_k(x)|²), D = max_x √(Σ_k |φ_k(x)|²/Ω_k²)):
-push, linear Q:  u_max = C max(|Q_a|, |Q_b|),  u̇_max = C |Q_b - Q_a| / h;
-free flight:     u_max = D √(2E_a),  u̇_max = C √(2E_a),  E = ½ Σ (Q̇² + Ω² Q²) (free damped
-                 vibration does not gain energy).
+and the elastic terms from a per-mode bound x_k of |Q̇_k| (a_k of |Q_k|) over the step:
+push, linear Q:  x_k = |Q_b,k - Q_a,k| / h,  a_k = max(|Q_a,k|, |Q_b,k|);
+free flight:     x_k = √(Q̇_k² + Ω_k² Q_k²),  a_k = x_k / Ω_k  at the step start (each mode's energy
+                 ½ (Q̇_k² + Ω_k² Q_k²) does not grow in free damped vibration, ζ ≥ 0).
+A surface point interpolates its triangle's vertices, so |u̇| ≤ max_v |Σ_k φ_k(v) Q̇_k|; over the
+vertices v of a cluster c (SPEED_BANDS meridional bands of equal vertex count) that is at most
+  min(Σ_k W_ck x_k, F_c |x|),  W_ck = max_(v in c) |φ_k(v)|,  F_c = max_(v in c) √(Σ_k |φ_k(v)|²)
+(triangle inequality; Cauchy–Schwarz), and u̇_max is the largest over the clusters; u_max likewise
+from a_k, also at most the Cauchy–Schwarz bounds C max(|Q_a|, |Q_b|) (push) and D √(2E_a) (free
+flight, E = ½ Σ (Q̇² + Ω² Q²)), C = max_x √(Σ_k |φ_k(x)|²), D = max_x √(Σ_k |φ_k(x)|²/Ω_k²).
 """
 
 from __future__ import annotations
@@ -88,39 +94,99 @@ def _slerp(qa: np.ndarray, qb: np.ndarray, s: float) -> np.ndarray:
     return pin.Quaternion(qa).slerp(s, pin.Quaternion(qb)).toRotationMatrix()
 
 
-@njit(cache=True)
-def _modal_norms(QQ):
-    """|Q_n| (N, 3) and |Q_(n+1) - Q_n| (N-1, 3) of modal coordinates QQ (N, 3, m), without temporaries."""
-    N, K, M = QQ.shape
-    nq, dq = np.zeros((N, K)), np.zeros((max(N - 1, 0), K))
-    for n in range(N):
-        for k in range(K):
-            s = 0.0
-            for m in range(M):
-                s += QQ[n, k, m] * QQ[n, k, m]
-            nq[n, k] = math.sqrt(s)
-            if n + 1 < N:
-                s = 0.0
-                for m in range(M):
-                    d = QQ[n + 1, k, m] - QQ[n, k, m]
-                    s += d * d
-                dq[n, k] = math.sqrt(s)
-    return nq, dq
+#: meridional vertex bands of the elastic speed bound (module docstring): 32 puts it within 1.16 of
+#: the per-vertex bound on average on titan4-flight (1.47 at worst), 16 within 1.23 (1.57)
+SPEED_BANDS = 32
+
+
+def speed_weights(X: np.ndarray, modes: np.ndarray, n_bands: int = SPEED_BANDS):
+    """Per meridional band c of the vertices X (V, 3) (by body z, equal counts): W (n_c, m) = max_(v in c)
+    |φ_k(v)| and F (n_c,) = max_(v in c) √(Σ_k |φ_k(v)|²), of mode shapes (V, 3, m) (module docstring)."""
+    norms = np.sqrt(np.einsum("vim,vim->vm", modes, modes))
+    bands = np.array_split(np.argsort(X[:, 2], kind="stable"), min(n_bands, len(X)))
+    W = np.stack([norms[b].max(axis=0) for b in bands])
+    F = np.array([math.sqrt(float((norms[b] ** 2).sum(axis=1).max())) for b in bands])
+    return W, F
+
+
+def elastic_speed_bounds(QQ, h, W, F, phi_max, C, D, ff0=None, ffV=None, omega=None, block: int = 256):
+    """Per step and sector (N-1, 3): the bounds u_max and u̇_max of the module docstring, from modal
+    coordinates QQ (N, 3, m), step lengths h (N-1,), the band weights W (3, n_c, m), F (3, n_c), the
+    mode maxima phi_max (3, m) = max_v |φ_k(v)| and the Cauchy–Schwarz constants C, D (3,); steps from
+    ff0 on are free flight from the modal velocities ffV (N-1-ff0, 3, m) (omega (3, m), rad/s)."""
+    N, m = QQ.shape[0], QQ.shape[-1]
+    u_max, udot = np.zeros((N - 1, 3)), np.zeros((N - 1, 3))
+    if m == 0 or N < 2:
+        return u_max, udot
+    if ff0 is None:
+        ff0, ffV, omega = N - 1, np.zeros((0, 3, m)), np.ones((3, m))
+    QQ, ffV, omega = np.ascontiguousarray(QQ), np.ascontiguousarray(ffV), np.ascontiguousarray(omega)
+    # blocks of steps, so that the per-mode bounds x stay in cache for the BLAS product with W
+    x, xn = np.empty((block, m)), np.empty(block)
+    for k in range(3):
+        for n0 in range(0, N - 1, block):
+            n1 = min(n0 + block, N - 1)
+            _mode_bounds(QQ, h, int(ff0), ffV, omega[k], k, float(C[k]), float(D[k]), phi_max[k], n0, n1, x, xn,
+                         u_max[:, k])
+            xb = x[:n1 - n0]
+            udot[n0:n1, k] = np.minimum(xb @ W[k].T, xn[:n1 - n0, None] * F[k][None, :]).max(axis=1)
+    return u_max, udot
 
 
 @njit(cache=True)
-def _energy_norms(Q, V, omega):
-    """√(Σ_m V² + Ω² Q²) = √(2E) (N, 3) of modal states Q, V (N, 3, m), Ω (3, m) rad/s."""
-    N, K, M = Q.shape
-    out = np.zeros((N, K))
-    for n in range(N):
-        for k in range(K):
-            s = 0.0
-            for m in range(M):
-                wq = omega[k, m] * Q[n, k, m]
-                s += V[n, k, m] * V[n, k, m] + wq * wq
-            out[n, k] = math.sqrt(s)
-    return out
+def _mode_bounds(QQ, h, ff0, ffV, omega, k, C, D, phi_max, n0, n1, x, xn, u_max):
+    """Steps n0 ≤ n < n1 of sector k: the per-mode bounds x[n - n0] of |Q̇| and their norm xn, and
+    u_max[n] = min(Σ_j φmax_j a_j, Cauchy–Schwarz) from the per-mode bounds a of |Q| (module docstring)."""
+    m = QQ.shape[2]
+    for n in range(n0, n1):
+        r = n - n0
+        sx = sa = sb = tri = 0.0
+        if n < ff0:
+            inv_h = 1.0 / h[n]
+            for j in range(m):
+                qa, qb = QQ[n, k, j], QQ[n + 1, k, j]
+                x[r, j] = abs(qb - qa) * inv_h
+                sx += x[r, j] * x[r, j]
+                sa += qa * qa
+                sb += qb * qb
+                tri += phi_max[j] * max(abs(qa), abs(qb))
+            u_max[n] = min(tri, C * math.sqrt(max(sa, sb)))
+        else:
+            for j in range(m):
+                v, wq = ffV[n - ff0, k, j], omega[j] * QQ[n, k, j]
+                x[r, j] = math.sqrt(v * v + wq * wq)
+                sx += x[r, j] * x[r, j]
+                tri += phi_max[j] * x[r, j] / omega[j]
+            u_max[n] = min(tri, D * math.sqrt(sx))
+        xn[r] = math.sqrt(sx)
+
+
+class _Rows:
+    """Equal-shape arrays appended one by one into one growing array (capacity doubled when full), so
+    that the record is an array without a copy at the end; np.asarray and slices give views."""
+
+    def __init__(self):
+        self._a, self._n = None, 0
+
+    def append(self, row) -> None:
+        row = np.asarray(row, dtype=float)
+        if self._a is None:
+            self._a = np.empty((64,) + row.shape)
+        elif self._n == len(self._a):
+            grown = np.empty((2 * len(self._a),) + self._a.shape[1:])
+            grown[:self._n] = self._a
+            self._a = grown
+        self._a[self._n] = row
+        self._n += 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __array__(self, dtype=None, copy=None):
+        return np.empty(0) if self._a is None else self._a[:self._n]
+
+    def __getitem__(self, k):
+        return self.__array__()[k]
 
 
 class ClearanceCheck:
@@ -133,26 +199,35 @@ class ClearanceCheck:
         m = cm.rec_push.omega.size // 3 if cm.elastic else 0
         self.omega = cm.rec_push.omega.reshape(3, -1) if cm.elastic else np.zeros((3, 0))
         self.zeta = cm.rec_push.zeta.reshape(3, -1) if cm.elastic else np.zeros((3, 0))
-        sq = [np.einsum("vim,vim->vm", mo, mo) for mo in self.modes]             # Σ_i φ_k,i(x)²
-        self.C = np.array([math.sqrt(float(x.sum(1).max())) if m else 0.0 for x in sq])
-        self.D = np.array([math.sqrt(float((x / self.omega[k] ** 2).sum(1).max())) if m else 0.0
-                           for k, x in enumerate(sq)])
+        self.set_speed_weights(self.verts, self.modes)
         self.t: list[float] = []
         self.q: list[np.ndarray] = []      # (21,) pinocchio configuration (3 free flyers)
-        self.Q: list[np.ndarray] = []      # (3, m) modal coordinates
+        self.Q = _Rows()                   # (3, m) modal coordinates
         self.n_push = 0                    # states of the push phase (including t = 0)
         self.ff_v: list[np.ndarray] = []   # per free-flight state: (3, 3) c.g. velocity (world)
-        self.ff_V: list[np.ndarray] = []   # per free-flight state: (3, m) modal velocities
+        self.ff_V = _Rows()                # per free-flight state: (3, m) modal velocities
         self.last_push_V = None
         self.g_rel = cm.gravity - np.array([0.0, 0.0, cm.vehicle.acceleration])
         self.result = None
+
+    def set_speed_weights(self, verts, modes) -> None:
+        """The constants of the elastic speed bound (module docstring) from the vertices (V, 3) and mode
+        shapes (V, 3, m) of each sector."""
+        m = modes[0].shape[-1]
+        self._norms2 = sq = [np.einsum("vim,vim->vm", mo, mo) for mo in modes]             # Σ_i φ_k,i(x)²
+        self.C = np.array([math.sqrt(float(x.sum(1).max())) if m else 0.0 for x in sq])
+        self.D = np.array([math.sqrt(float((x / self.omega[k] ** 2).sum(1).max())) if m else 0.0
+                           for k, x in enumerate(sq)])
+        self.phi_max = np.array([np.sqrt(x.max(axis=0)) for x in sq]).reshape(3, m)
+        w = [speed_weights(X, mo) for X, mo in zip(verts, modes)]
+        self.W, self.F = np.array([a for a, _ in w]), np.array([b for _, b in w])
 
     # -- observing the run
     def on_push_step(self, t: float, q, Q, V=None) -> None:
         """State after a push-phase integrator step (and the initial state at t = 0)."""
         self.t.append(float(t))
         self.q.append(np.array(q, dtype=float))
-        self.Q.append(np.array(Q, dtype=float).reshape(3, -1))
+        self.Q.append(np.reshape(Q, (3, -1)))
         self.last_push_V = None if V is None else np.array(V, dtype=float).reshape(3, -1)
         self.n_push = len(self.t)
 
@@ -164,9 +239,9 @@ class ClearanceCheck:
             self.ff_V.append(self.last_push_V if self.last_push_V is not None else np.zeros_like(self.Q[-1]))
         self.t.append(float(t))
         self.q.append(np.array(q, dtype=float))
-        self.Q.append(np.array(Q, dtype=float).reshape(3, -1))
+        self.Q.append(np.reshape(Q, (3, -1)))
         self.ff_v.append(self._world_velocity(q, v))
-        self.ff_V.append(np.array(V, dtype=float).reshape(3, -1))
+        self.ff_V.append(np.reshape(V, (3, -1)))
 
     def push_finished(self, v_end) -> None:
         """The push phase ended with generalized velocity v_end (and the free flight starts)."""
@@ -225,14 +300,8 @@ class ClearanceCheck:
         va, vb = veh.velocity(T[:-1])[:, None, :], veh.velocity(T[1:])[:, None, :]
         v_rig = np.maximum(np.linalg.norm(vel - va, axis=2), np.linalg.norm(vel - vb, axis=2))
         theta = geodesic_angle(self.quat[:-1], self.quat[1:])
-        nq, dq = _modal_norms(np.ascontiguousarray(self.QQ))                 # (N, 3), (N-1, 3)
-        u_max = self.C * np.maximum(nq[:-1], nq[1:])
-        udot = self.C * dq / h
-        if self.ff_v:
-            # √(2E) at the segment start
-            e2 = _energy_norms(np.ascontiguousarray(self.QQ[self.ff0:-1]), np.asarray(self.ff_V[:-1]), self.omega)
-            u_max[self.ff0:] = self.D * e2
-            udot[self.ff0:] = self.C * e2
+        free = (self.ff0, self.ff_V[:-1], self.omega) if self.ff_v else ()
+        u_max, udot = elastic_speed_bounds(self.QQ, h[:, 0], self.W, self.F, self.phi_max, self.C, self.D, *free)
         return v_rig + theta / h * (self.r_max + u_max) + udot
 
     def speed_bound(self, ta: float, tb: float) -> np.ndarray:
@@ -250,6 +319,14 @@ class ClearanceCheck:
     def finish(self, groups=(), t_run=None) -> tuple[dict, xr.Dataset]:
         """Certify [0, t_end]; `groups`: sector indices that fly locked together (no pair between them).
         Returns the summary.json clearance block and the history dataset."""
+        from threadpoolctl import threadpool_limits
+
+        # one BLAS thread: the check's products are small (a 2201 × 32 matrix-vector product, blocks of
+        # 256 steps), and a second thread cost 1.4 against 0.8 s of CPU on titan4-flight (2 cores, loaded)
+        with threadpool_limits(1, user_api="blas"):
+            return self._finish(groups, t_run)
+
+    def _finish(self, groups, t_run):
         self._arrays()
         sp = self.step_speeds()
         self._table = [sp]
@@ -258,12 +335,15 @@ class ClearanceCheck:
             self._table.append(np.maximum(prev[:-w], prev[w:]))
         skip = [(a, b) for g in groups for a in g for b in g if a < b]
         self.model = ClearanceModel.from_case(self.case, self.verts, [self.faces] * 3,
-                                              modes=self.modes if self.cm.elastic else None, skip_pairs=skip)
+                                              modes=self.modes if self.cm.elastic else None, skip_pairs=skip,
+                                              mode_norms2=self._norms2 if self.cm.elastic else None)
         t_end = float(self.T[-1])
         reach = 0.0
         if self.cm.elastic and self.ff_v:
             Q, V = self.QQ[self.ff0], self.ff_V[0]
-            reach = self.D * np.sqrt((V ** 2 + (self.omega * Q) ** 2).sum(1))
+            # |u| for all later times: each mode's amplitude stays within √(Q² + (Q̇/Ω)²)
+            amp = np.sqrt(Q ** 2 + (V / self.omega) ** 2)
+            reach = np.minimum(self.D * np.sqrt((V ** 2 + (self.omega * Q) ** 2).sum(1)), (amp * self.phi_max).sum(1))
         res = certify(self.model, self.state_at, 0.0, t_end, self.speed_bound, dt=0.05, refine_budget=4000,
                       relative_acceleration=self.g_rel if self.ff_v else None, reach_margin=reach)
         self.result = res
