@@ -73,6 +73,16 @@ class ModalRecurrence:
     b_v1: np.ndarray
 
 
+def _expm_one_thread(M: np.ndarray) -> np.ndarray:
+    """``scipy.linalg.expm`` of each 4x4 slice of M with BLAS/LAPACK on one thread: OpenBLAS hands
+    even a 4x4 to its threads, and on a loaded 2-core machine the hand-off costs 4-20 ms per matrix
+    against 1 us on one thread (measured); the result is the same to the bit."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return expm(M)
+
+
 def _augmented_exponentials(w: np.ndarray, zeta: np.ndarray) -> np.ndarray:
     """Blocks of expm of the 4x4 dimensionless augmented oscillator for each w = Omega h; shape (n, 2, 4).
 
@@ -87,13 +97,15 @@ def _augmented_exponentials(w: np.ndarray, zeta: np.ndarray) -> np.ndarray:
     small = w <= 1.0
     if np.any(small):
         ws, zs = w[small], zeta[small]
-        M = np.zeros((ws.size, 4, 4))
+        # each distinct (w, zeta) once: the sectors share their modes (expm is per slice, so the same bits)
+        wz, inverse = np.unique(np.stack([ws, zs], axis=1), axis=0, return_inverse=True)
+        M = np.zeros((wz.shape[0], 4, 4))
         M[:, 0, 1] = 1.0
-        M[:, 1, 0] = -ws * ws
-        M[:, 1, 1] = -2.0 * zs * ws
+        M[:, 1, 0] = -wz[:, 0] * wz[:, 0]
+        M[:, 1, 1] = -2.0 * wz[:, 1] * wz[:, 0]
         M[:, 1, 2] = 1.0
         M[:, 2, 3] = 1.0
-        out[small] = expm(M)[:, 0:2, :]
+        out[small] = _expm_one_thread(M)[inverse.ravel(), 0:2, :]
     big = ~small
     if np.any(big):
         wb, zb = w[big], zeta[big]
