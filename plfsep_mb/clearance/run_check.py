@@ -31,10 +31,10 @@ import math
 import numpy as np
 import pinocchio as pin
 from numba import njit
-import xarray as xr
 
 from plfsep_mb.clearance.certification import State, certify
 from plfsep_mb.clearance.distances import ClearanceModel
+from plfsep_mb.outputs.results import Series
 from plfsep_mb.physics.geometry import profile_from_case, quads_to_triangles
 
 
@@ -247,7 +247,7 @@ class ClearanceCheck:
         return np.maximum(self._table[k][i0], self._table[k][i1 - (1 << k)])
 
     # -- the check
-    def finish(self, groups=(), t_run=None) -> tuple[dict, xr.Dataset]:
+    def finish(self, groups=(), t_run=None) -> tuple[dict, Series]:
         """Certify [0, t_end]; `groups`: sector indices that fly locked together (no pair between them).
         Returns the summary.json clearance block and the history dataset."""
         self._arrays()
@@ -276,7 +276,7 @@ class ClearanceCheck:
             summary["recontact_time_s"] = float(res.recontact_time)
         return summary, self.dataset(res, t_run)
 
-    def dataset(self, res, t_run=None) -> xr.Dataset:
+    def dataset(self, res, t_run=None) -> Series:
         """Certified samples (own time axis), the same resampled on the run's time axis `t_run`, and
         the pair states (opened / watched / recontact times)."""
         t_run = self.T if t_run is None else np.asarray(t_run)
@@ -297,7 +297,7 @@ class ClearanceCheck:
         d_run[after_end] = np.nan
         d_acc[after_end] = np.nan
         pairs = [f"{s}-{b}" for s, b in zip(res.pair_sector, res.pair_body)]
-        return xr.Dataset(
+        return Series(
             {
                 "clearance": (("time", "pair"), d_run, {"units": "m", "note": "certified samples interpolated; "
                               "sector-sector samples above the refine band may be lower bounds"}),

@@ -45,6 +45,12 @@ notes for the replay and the plots:
     snapshot_displacement).
   * phase: the replay slows down the samples with phase 0 and plays those with phase 1 in real time.
 attributes: case (name), strands, case_json (the resolved case), summary_json
+
+A run hands its dataset over as a `Series` (plain NumPy arrays in this layout) and `save` writes
+timeseries.nc from it with h5netcdf directly, so that `plfsep run` never imports xarray (with
+pandas and dask, 0.5-0.7 s CPU of a 3 s run); `Result.dataset` builds the xarray.Dataset on first
+use, and `load` reads one. The file is the one xarray's `to_netcdf(engine="h5netcdf")` writes:
+the same variables, attributes, _FillValue NaN on floats and compression.
 """
 
 from __future__ import annotations
@@ -54,11 +60,14 @@ import json
 import os
 import signal
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import xarray as xr
+
+if TYPE_CHECKING:  # xarray only where a caller asks for a Dataset (import cost: see the docstring)
+    import xarray as xr
 
 SUMMARY_FILE = "summary.json"
 TIMESERIES_FILE = "timeseries.nc"
@@ -68,11 +77,58 @@ PLOTS_SKIPPED = "skipped.txt"  # in PLOTS_DIR: the figures not drawn, one line e
 
 
 @dataclass
-class Result:
-    """A finished (or partial) run: the summary dict and the time-series dataset."""
+class Series:
+    """A results dataset as plain arrays (the layout above): `variables` and `coords` map a name
+    to (dims, values, attrs); a coordinate may be given as its values alone (dims = its name)."""
 
-    summary: dict
-    dataset: xr.Dataset
+    variables: dict
+    coords: dict = field(default_factory=dict)
+    attrs: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.coords = {name: c if isinstance(c, tuple) else (name, c) for name, c in self.coords.items()}
+
+    def merged(self, other: Series) -> Series:
+        """The union of two Series; a coordinate both hold must have equal values."""
+        for name in self.coords.keys() & other.coords.keys():
+            if not np.array_equal(np.asarray(self.coords[name][1]), np.asarray(other.coords[name][1])):
+                raise ValueError(f"Series.merged: coordinate {name!r} differs between the two")
+        return Series({**self.variables, **other.variables}, {**other.coords, **self.coords},
+                      {**self.attrs, **other.attrs})
+
+    def to_xarray(self) -> xr.Dataset:
+        import xarray as xr
+
+        return xr.Dataset(self.variables, coords=self.coords, attrs=dict(self.attrs))
+
+    @classmethod
+    def from_xarray(cls, ds: xr.Dataset) -> Series:
+        extra = [name for name in ds.coords if name not in ds.dims]
+        if extra:
+            raise ValueError(f"Series.from_xarray: expected dimension coordinates only; given {extra}")
+        def entry(v):
+            return (v.dims, v.values, dict(v.attrs))
+        return cls({name: entry(v) for name, v in ds.data_vars.items()},
+                   {name: entry(v) for name, v in ds.coords.items()}, dict(ds.attrs))
+
+
+class Result:
+    """A finished (or partial) run: the summary dict and the time-series dataset (given as an
+    xarray.Dataset or a Series; `dataset` is always the xarray.Dataset, built on first use)."""
+
+    def __init__(self, summary: dict, dataset: xr.Dataset | Series):
+        self.summary = summary
+        self._data = dataset
+
+    @property
+    def dataset(self) -> xr.Dataset:
+        if isinstance(self._data, Series):
+            self._data = self._data.to_xarray()
+        return self._data
+
+    @property
+    def series(self) -> Series:
+        return self._data if isinstance(self._data, Series) else Series.from_xarray(self._data)
 
     @property
     def case(self) -> str:
@@ -146,16 +202,52 @@ def write_summary(summary: dict, out_dir: Path) -> Path:
     return write_text_atomic(out_dir / SUMMARY_FILE, json.dumps(_jsonable(summary), indent=2) + "\n")
 
 
-def write_timeseries(ds: xr.Dataset, out_dir: Path) -> Path:
-    """Write timeseries.nc with h5netcdf (compressed), atomically."""
+def write_timeseries(data: Series | xr.Dataset, out_dir: Path) -> Path:
+    """Write timeseries.nc with h5netcdf (float data variables of more than 64 values zlib level 4),
+    atomically."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / TIMESERIES_FILE
-    encoding = {name: {"zlib": True, "complevel": 4} for name, var in ds.data_vars.items()
-                if var.dtype.kind == "f" and var.size > 64}
+    series = data if isinstance(data, Series) else Series.from_xarray(data)
     with atomic_path(path) as tmp:
-        ds.to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
+        _write_netcdf(series, tmp)
     return path
+
+
+def _write_netcdf(series: Series, path: Path) -> None:
+    """netCDF-4 as xarray writes it through h5netcdf: floats with _FillValue NaN, strings as
+    variable-length UTF-8, booleans as int8 with dtype = "bool"."""
+    import h5netcdf
+    import h5py
+
+    entries = [(name, entry, False) for name, entry in series.coords.items()]
+    entries += [(name, entry, True) for name, entry in series.variables.items()]
+    sizes: dict[str, int] = {}
+    for name, (dims, values, *_), _ in entries:
+        dims = (dims,) if isinstance(dims, str) else tuple(dims)
+        for dim, n in zip(dims, np.shape(values), strict=True):
+            if sizes.setdefault(dim, n) != n:
+                raise ValueError(f"{path}: dimension {dim!r} of {name!r} has {n} values, expected {sizes[dim]}")
+    with h5netcdf.File(path, "w") as f:
+        f.dimensions = sizes
+        for name, (dims, values, *rest), is_data in entries:
+            dims = (dims,) if isinstance(dims, str) else tuple(dims)
+            values, attrs = np.asarray(values), dict(rest[0]) if rest else {}
+            kind, options = values.dtype.kind, {}
+            if kind == "U":
+                values = values.astype(object)
+            if kind == "b":
+                values, attrs["dtype"] = values.astype(np.int8), "bool"
+            elif kind == "f":
+                options["fillvalue"] = np.nan
+                if is_data and values.size > 64:
+                    options.update(compression="gzip", compression_opts=4)
+            elif kind not in "iuUO":
+                raise TypeError(f"{path}: variable {name!r} has dtype {values.dtype}, which timeseries.nc does not hold")
+            dtype = h5py.string_dtype() if values.dtype == object else values.dtype
+            var = f.create_variable(name, dims, dtype, data=values, **options)
+            var.attrs.update(attrs)
+        f.attrs.update(series.attrs)
 
 
 def clear_run_dir(out_dir: Path) -> None:
@@ -172,10 +264,10 @@ def clear_run_dir(out_dir: Path) -> None:
 def save(result: Result, out_dir: Path) -> None:
     """Save a Result as summary.json + timeseries.nc (SIGINT/SIGTERM are held until both are written;
     the summary goes last, so a summary on disk always has its time series)."""
-    ds = result.dataset.copy()
-    ds.attrs["summary_json"] = json.dumps(_jsonable(result.summary))
+    series = result.series
+    series = Series(series.variables, series.coords, {**series.attrs, "summary_json": json.dumps(_jsonable(result.summary))})
     with deferred_interrupt():
-        write_timeseries(ds, out_dir)
+        write_timeseries(series, out_dir)
         write_summary(result.summary, out_dir)
 
 
@@ -188,6 +280,8 @@ def load(run_dir: Path) -> Result:
         if not p.is_file():
             raise FileNotFoundError(f"{run_dir}: expected a run directory with {SUMMARY_FILE} and "
                                     f"{TIMESERIES_FILE}; {p.name} is missing")
+    import xarray as xr
+
     summary = json.loads(summary_path.read_text())
     ds = xr.load_dataset(ts_path, engine="h5netcdf")
     return Result(summary=summary, dataset=ds)

@@ -20,7 +20,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import xarray as xr
 
 from plfsep_mb.outputs import results
 from plfsep_mb.physics.geometry import quads_to_triangles
@@ -101,10 +100,10 @@ def energy_partition(energy: np.ndarray):
     yield "transfer_bellows_work", e["bellows_work"], "work of the bellows thrust on the rails"
 
 
-def to_dataset(cm: CoupledModel, case, rec: Recorder, st: PushState | None, snapshots: int = 8,
-               clearance_ds: xr.Dataset | None = None) -> xr.Dataset:
-    """The results dataset of a run (layout: plfsep_mb.outputs.results); `st` None (a push phase
-    that failed): without rivet_failure_time."""
+def results_series(cm: CoupledModel, case, rec: Recorder, st: PushState | None, snapshots: int = 8,
+                   clearance: results.Series | None = None) -> results.Series:
+    """The results dataset of a run (layout: plfsep_mb.outputs.results), as a Series; `st` None (a
+    push phase that failed): without rivet_failure_time."""
     mm = cm.modal
     n_stations = len(case.outputs.stations)
     labels = [lab.split("@")[1] for lab in cm.gas.station_labels[:n_stations]]
@@ -112,43 +111,40 @@ def to_dataset(cm: CoupledModel, case, rec: Recorder, st: PushState | None, snap
     pressure = np.asarray(rec.pressure).reshape(len(t), 3, n_stations)
     rates = np.asarray(rec.rates)
     energy = np.asarray(rec.energy)
-    ds = xr.Dataset(
-        {
-            "phase": ("time", np.asarray(rec.phase, dtype=np.int8)),
-            "station_pressure": (("time", "joint", "station"), pressure, {"units": "Pa"}),
-            "sector_position": (("time", "sector", "xyz"), np.asarray(rec.position), {"units": "m"}),
-            "sector_quaternion": (("time", "sector", "quat"), np.asarray(rec.quaternion)),
-            "sector_velocity": (("time", "sector", "xyz"), np.asarray(rec.velocity), {"units": "m/s"}),
-            "sector_omega": (("time", "sector", "xyz"), np.asarray(rec.omega), {"units": "rad/s"}),
-            "cg_velocity": (("time", "sector"), rates[:, 0], {"units": "m/s"}),
-            "radial_velocity": (("time", "sector"), rates[:, 1], {"units": "m/s"}),
-            "pitch_rate": (("time", "sector"), rates[:, 2], {"units": "rad/s"}),
-            "yaw_rate": (("time", "sector"), rates[:, 3], {"units": "rad/s"}),
-            "roll_rate": (("time", "sector"), rates[:, 4], {"units": "rad/s"}),
-            "vehicle_position": (("time", "xyz"), np.asarray(rec.vehicle), {"units": "m"}),
-            "rivet_s": ("rivet", cm.rivet_s, {"units": "m"}),
-            **({"rivet_failure_time": (("joint", "rivet"), st.rivet_failure_time, {"units": "s"})}
-               if st is not None else {}),
-            "mesh_vertices": (("vertex", "xyz"), mm.vertices, {"units": "m"}),
-            "mesh_faces": (("face", "corner"), quads_to_triangles(mm.faces).astype(np.int32)),
-            "sector_mesh_rotation": (("sector", "row", "col"), cm.R0),
-            "mode_frequency_hz": ("mode", mm.final_frequencies_hz, {"units": "Hz"}),
-        },
-        coords={"time": ("time", t, {"units": "s"}), "joint": list(JOINTS), "station": labels,
-                "sector": list(SECTORS), "xyz": ["x", "y", "z"], "quat": ["qx", "qy", "qz", "qw"]},
-    )
+    data = {
+        "phase": ("time", np.asarray(rec.phase, dtype=np.int8)),
+        "station_pressure": (("time", "joint", "station"), pressure, {"units": "Pa"}),
+        "sector_position": (("time", "sector", "xyz"), np.asarray(rec.position), {"units": "m"}),
+        "sector_quaternion": (("time", "sector", "quat"), np.asarray(rec.quaternion)),
+        "sector_velocity": (("time", "sector", "xyz"), np.asarray(rec.velocity), {"units": "m/s"}),
+        "sector_omega": (("time", "sector", "xyz"), np.asarray(rec.omega), {"units": "rad/s"}),
+        "cg_velocity": (("time", "sector"), rates[:, 0], {"units": "m/s"}),
+        "radial_velocity": (("time", "sector"), rates[:, 1], {"units": "m/s"}),
+        "pitch_rate": (("time", "sector"), rates[:, 2], {"units": "rad/s"}),
+        "yaw_rate": (("time", "sector"), rates[:, 3], {"units": "rad/s"}),
+        "roll_rate": (("time", "sector"), rates[:, 4], {"units": "rad/s"}),
+        "vehicle_position": (("time", "xyz"), np.asarray(rec.vehicle), {"units": "m"}),
+        "rivet_s": ("rivet", cm.rivet_s, {"units": "m"}),
+        **({"rivet_failure_time": (("joint", "rivet"), st.rivet_failure_time, {"units": "s"})}
+           if st is not None else {}),
+        "mesh_vertices": (("vertex", "xyz"), mm.vertices, {"units": "m"}),
+        "mesh_faces": (("face", "corner"), quads_to_triangles(mm.faces).astype(np.int32)),
+        "sector_mesh_rotation": (("sector", "row", "col"), cm.R0),
+        "mode_frequency_hz": ("mode", mm.final_frequencies_hz, {"units": "Hz"}),
+    }
     for name, values, note in energy_partition(energy):
-        ds[name] = ("time", values, {"units": "J", "note": note})
+        data[name] = ("time", values, {"units": "J", "note": note})
     push = np.flatnonzero(np.asarray(rec.phase) == 0)
     if cm.elastic and push.size:
         pick = np.unique(np.linspace(0, push[-1], snapshots).round().astype(int))
         disp = np.stack([np.einsum("vim,km->kvi", mm.vertex_shapes, rec.Q[i]) for i in pick])
-        ds["snapshot_time"] = ("snapshot", t[pick], {"units": "s"})
-        ds["snapshot_displacement"] = (("snapshot", "sector", "vertex", "xyz"), disp, {"units": "m"})
-    if clearance_ds is not None:
-        ds = ds.merge(clearance_ds)
-    ds.attrs.update({"case": cm.case_name, "strands": cm.strands, "case_json": case.model_dump_json()})
-    return ds
+        data["snapshot_time"] = ("snapshot", t[pick], {"units": "s"})
+        data["snapshot_displacement"] = (("snapshot", "sector", "vertex", "xyz"), disp, {"units": "m"})
+    series = results.Series(
+        data, coords={"time": ("time", t, {"units": "s"}), "joint": list(JOINTS), "station": labels,
+                      "sector": list(SECTORS), "xyz": ["x", "y", "z"], "quat": ["qx", "qy", "qz", "qw"]},
+        attrs={"case": cm.case_name, "strands": cm.strands, "case_json": case.model_dump_json()})
+    return series.merged(clearance) if clearance is not None else series
 
 
 class MissingPartError(RuntimeError):
@@ -260,8 +256,8 @@ def _run(case, out_dir, progress, elastic, free_flight, clearance, modal, sector
             # intermediate: the separation results survive a run killed in the free flight, and say what they are
             summary = build_summary(cm, case, rec, st, push_index, e_push, None, solver, "interrupted",
                                     intermediate=True, t_reached_s=float(rec.t[push_index]))
-            results.save(results.Result(summary, to_dataset(cm, case, rec, st)), out_dir)
-        clearance_summary, clearance_ds = None, None
+            results.save(results.Result(summary, results_series(cm, case, rec, st)), out_dir)
+        clearance_summary, clearance_series = None, None
         if free_flight:
             cb = (lambda t, tend: progress("free flight", t, tend)) if progress else None
             if checker is not None:
@@ -274,7 +270,7 @@ def _run(case, out_dir, progress, elastic, free_flight, clearance, modal, sector
                 solver["lock_loss_J"] = ff["lock_loss_J"]
             if checker is not None:
                 groups = [[SECTORS.index(s) for s in g] for g in ff["groups"]]
-                clearance_summary, clearance_ds = checker.finish(groups, t_run=np.asarray(rec.t))
+                clearance_summary, clearance_series = checker.finish(groups, t_run=np.asarray(rec.t))
     except SimulationError as exc:
         st = st if st is not None else getattr(exc, "push_state", None)
         _save_partial(cm, case, rec, st, push_index, e_push, solver, out_dir, t_start, "failed", error=str(exc))
@@ -286,7 +282,7 @@ def _run(case, out_dir, progress, elastic, free_flight, clearance, modal, sector
         raise
     solver["wall_s"] = time.perf_counter() - t_start
     summary = build_summary(cm, case, rec, st, push_index, e_push, clearance_summary, solver)
-    result = results.Result(summary, to_dataset(cm, case, rec, st, clearance_ds=clearance_ds))
+    result = results.Result(summary, results_series(cm, case, rec, st, clearance=clearance_series))
     if out_dir is not None:
         results.save(result, out_dir)
     return result
@@ -308,4 +304,4 @@ def _save_partial(cm, case, rec: Recorder, st, push_index, e_push, solver: dict,
     solver["wall_s"] = time.perf_counter() - t_start
     summary = build_summary(cm, case, rec, st, push_index, e_push, None, solver, status,
                             t_reached_s=float(rec.t[-1]), **extra)
-    results.save(results.Result(summary, to_dataset(cm, case, rec, st)), out_dir)
+    results.save(results.Result(summary, results_series(cm, case, rec, st)), out_dir)
