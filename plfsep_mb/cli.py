@@ -414,9 +414,38 @@ def cmd_calibrate(spec: Annotated[Path, typer.Argument(help="calibration SPEC.to
         console.print(f"wrote {f}", highlight=False)
 
 
-from plfsep_mb.studies.montecarlo import study_app  # noqa: E402  (issue 9: `plfsep study montecarlo ...`)
-
+study_app = typer.Typer(add_completion=False, no_args_is_help=True,
+                        help="Dispersion studies (Monte Carlo on dask.distributed).")
 app.add_typer(study_app, name="study")
+
+
+@study_app.command("montecarlo")
+def cmd_montecarlo(
+    case: CaseArg,
+    n: Annotated[int, typer.Option("-n", help="number of runs (indices 0..N-1)")],
+    out: Annotated[Path, typer.Option("--out", help="study directory (re-run to resume)")],
+    seed: Annotated[int, typer.Option("--seed", help="run i draws from numpy default_rng((seed, i))")] = 0,
+    workers: Annotated[Optional[int], typer.Option("--workers", help="local worker processes "
+                                                   "(default: CPU count)")] = None,
+    scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="address of an existing dask "
+                                                     "scheduler, e.g. tcp://host:8786")] = None,
+    dispersions: Annotated[Optional[str], typer.Option("--dispersions", help="dispersion TOML (default: "
+                                                       "titan4-default)")] = None,
+    set_: Annotated[Optional[list[str]], typer.Option("--set", help="override of the base case: "
+                                                      "dotted.key=value (repeatable)")] = None,
+    retry_failed: Annotated[bool, typer.Option("--retry-failed", help="re-run runs recorded as failed")] = False,
+) -> None:
+    """Monte Carlo of CASE under dispersions: Parquet table, stats.json, report.md, plots/ (issue 9)."""
+    from plfsep_mb.studies.montecarlo import print_outcome, run_study  # scipy, dask: only for a study
+
+    try:
+        res = run_study(case, n, out, seed=seed, workers=workers, scheduler=scheduler,
+                        dispersions=dispersions, overrides=tuple(set_ or ()), retry_failed=retry_failed)
+    except KeyboardInterrupt:
+        print(f"interrupted: finished runs kept in {out}/results.parquet; run the same command to resume",
+              file=sys.stderr)
+        raise typer.Exit(130)
+    print_outcome(res)
 
 
 def _show_model_warnings() -> None:

@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 import subprocess
 import sys
 
@@ -123,3 +124,49 @@ def test_geometry_command_writes_meshes_and_json(tmp_path):
     assert set(data["joints"]) == {"J1", "J2", "J3"}
     assert set(data["joints"]["J2"]["stations"]) == {"J2@0", "J2@52", "J2@437", "J2@653"}
     assert len(data["gas_cell_centers_s_m"]) == 200
+
+
+def test_unit_registry_from_pint_disk_cache_converts_alike(tmp_path, monkeypatch):
+    """The registry rebuilt from pint's on-disk cache (units.registry) converts every example exactly
+    as a registry parsed afresh, and a corrupt cache file falls back to parsing."""
+    import pickle
+
+    from plfsep_mb.inputs import units
+
+    examples = [(dim, example) for dim, (_, example) in units.DIMENSIONS.items()]
+
+    def converted():
+        return [units.to_si(example, dim) for dim, example in examples]
+
+    cached_registry = units.registry
+    fresh = units.pint.UnitRegistry(autoconvert_offset_to_baseunit=True)
+    monkeypatch.setattr(units, "registry", lambda: fresh)
+    expected = converted()
+    monkeypatch.setattr(units, "registry", cached_registry)
+    monkeypatch.setenv("PLFSEP_CACHE", str(tmp_path))
+    try:
+        for step in ("parsed, cache written", "loaded from the cache", "corrupt cache: parsed again"):
+            if step.startswith("corrupt"):
+                for f in (tmp_path / "pint").glob("*.pickle"):
+                    f.write_bytes(b"not a pickle")
+            units.registry.cache_clear()
+            assert converted() == expected, step
+            assert units.registry().cache_folder == tmp_path / "pint", step
+            cache = list((tmp_path / "pint").glob("*.pickle"))
+            assert cache and all(pickle.loads(f.read_bytes()) for f in cache), step  # written whole
+    finally:
+        units.registry.cache_clear()
+
+
+def test_plfsep_run_imports_no_optional_heavy_package():
+    """`plfsep run` (the CLI, the runner, the clearance check, the summary tables) imports neither
+    xarray/pandas, dask (also not through pint), the study stack (scipy.special) nor the views
+    (matplotlib, trimesh, meshcat): each costs import time on every run (benchmarks/bench_run.py)."""
+    code = ("import sys; import plfsep_mb.cli, plfsep_mb.run.runner, plfsep_mb.clearance.run_check, "
+            "plfsep_mb.outputs.report; print(' '.join(sorted(sys.modules)))")
+    loaded = set(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                                cwd=os.path.dirname(__file__)).stdout.split())
+    heavy = {"xarray", "pandas", "dask", "distributed", "scipy.special", "matplotlib", "trimesh", "meshcat",
+             "plfsep_mb.studies.montecarlo"}
+    assert not heavy & loaded
+    assert "pint" in loaded and "numba" in loaded  # the check sees the real import set

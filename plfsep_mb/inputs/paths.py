@@ -1,7 +1,8 @@
-"""Where the package's data (built-in cases, rivet curves) lives."""
+"""Where the package's data (built-in cases, rivet curves) and its caches live."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 
@@ -12,3 +13,9 @@ def asset_dir() -> Path:
         if candidate.is_dir():
             return candidate
     raise FileNotFoundError("plfsep_mb assets not found (expected assets/ beside the package)")
+
+
+def cache_dir() -> Path:
+    """Cache directory (modal models, pint's parsed unit definitions): ``$PLFSEP_CACHE`` or
+    ``~/.cache/plfsep_mb``."""
+    return Path(os.environ.get("PLFSEP_CACHE", Path.home() / ".cache" / "plfsep_mb"))

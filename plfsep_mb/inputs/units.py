@@ -7,15 +7,49 @@ This is the only module that touches unit objects; everything downstream sees pl
 from __future__ import annotations
 
 import functools
+import shutil
+import sys
 
-import pint
+from plfsep_mb.inputs.paths import cache_dir
+
+
+def _import_pint():
+    """pint, imported without its optional dask support: pint.compat imports dask.base whenever
+    dask is installed (0.09 s CPU of every command), and the units here never meet a dask array."""
+    if "pint" in sys.modules or "dask" in sys.modules:
+        import pint
+        return pint
+    sys.modules["dask"] = None  # importlib.util.find_spec("dask") is then None: pint.compat.HAS_DASK False
+    try:
+        import pint
+    finally:
+        del sys.modules["dask"]
+    return pint
+
+
+pint = _import_pint()
 
 
 @functools.lru_cache(maxsize=1)
 def registry() -> pint.UnitRegistry:
-    """The shared pint registry (built once; pint registries are expensive)."""
-    ureg = pint.UnitRegistry(autoconvert_offset_to_baseunit=True)
-    return ureg
+    """The shared pint registry, built once per process. pint keeps its parsed definitions on disk
+    under cache_dir()/pint (0.02 s CPU against 0.19 s parsed afresh); a cache file it cannot read
+    (cut short by a killed process) is rebuilt, and an unusable folder means no cache."""
+    folder = cache_dir() / "pint"
+
+    def build(cache_folder):
+        if cache_folder is not None:
+            cache_folder.mkdir(parents=True, exist_ok=True)
+        return pint.UnitRegistry(autoconvert_offset_to_baseunit=True, cache_folder=cache_folder)
+
+    try:
+        return build(folder)
+    except Exception:  # pint/flexcache raise OSError, EOFError, UnpicklingError ... from a bad cache
+        shutil.rmtree(folder, ignore_errors=True)
+    try:
+        return build(folder)
+    except Exception:
+        return build(None)
 
 
 # Named dimensions used by the case schema: pint dimensionality strings, and an example for messages.

@@ -42,10 +42,9 @@ import time
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Callable, Optional
+from typing import Any, Callable
 
 import numpy as np
-import typer
 
 from plfsep_mb.inputs.case import Case, CaseError, case_to_dict, load_case
 from plfsep_mb.studies.dispersions import Dispersions, Sample, load_dispersions, locate_dispersions
@@ -782,45 +781,6 @@ def run_study(case: str | Path, n: int, out: str | Path, *, seed: int = 0, worke
     return outcome
 
 
-# ----------------------------------------------------------------------------------------------
-# Command line: `plfsep study ...` (added to plfsep_mb.cli.app)
-
-
-def _make_cli():
-    study_app = typer.Typer(add_completion=False, no_args_is_help=True,
-                            help="Dispersion studies (Monte Carlo on dask.distributed).")
-
-    @study_app.command("montecarlo")
-    def cmd_montecarlo(
-        case: Annotated[str, typer.Argument(help="built-in case name or a TOML path")],
-        n: Annotated[int, typer.Option("-n", help="number of runs (indices 0..N-1)")],
-        out: Annotated[Path, typer.Option("--out", help="study directory (re-run to resume)")],
-        seed: Annotated[int, typer.Option("--seed", help="run i draws from numpy "
-                                          "default_rng((seed, i))")] = 0,
-        workers: Annotated[Optional[int], typer.Option("--workers", help="local worker processes "
-                                                       "(default: CPU count)")] = None,
-        scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="address of an existing dask "
-                                                         "scheduler, e.g. tcp://host:8786")] = None,
-        dispersions: Annotated[Optional[str], typer.Option("--dispersions", help="dispersion TOML (default: "
-                                                           "titan4-default)")] = None,
-        set_: Annotated[Optional[list[str]], typer.Option("--set", help="override of the base case: "
-                                                          "dotted.key=value (repeatable)")] = None,
-        retry_failed: Annotated[bool, typer.Option("--retry-failed",
-                                                   help="re-run runs recorded as failed")] = False,
-    ) -> None:
-        """Monte Carlo of CASE under dispersions: Parquet table, stats.json, report.md, plots/."""
-        try:
-            res = run_study(case, n, out, seed=seed, workers=workers, scheduler=scheduler,
-                            dispersions=dispersions, overrides=tuple(set_ or ()), retry_failed=retry_failed)
-        except KeyboardInterrupt:
-            print(f"interrupted: finished runs kept in {out}/results.parquet; run the same command to resume",
-                  file=sys.stderr)
-            raise typer.Exit(130)
-        print_outcome(res)
-
-    return study_app
-
-
 def print_outcome(res: StudyOutcome) -> None:
     """A few lines on stdout: counts, the main statistics, p_recontact, the files written."""
     s = res.stats
@@ -844,5 +804,3 @@ def print_outcome(res: StudyOutcome) -> None:
     for f in res.files:
         print(f"wrote {f}")
 
-
-study_app = _make_cli()

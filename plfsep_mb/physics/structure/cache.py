@@ -16,15 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
+from plfsep_mb.inputs.paths import cache_dir
+
 from .modes import ModalModel
 
 #: bump when the ModalModel layout or the way it is computed changes
 SCHEMA = "plfsep_mb.structure/5"
-
-
-def cache_dir() -> Path:
-    """Cache directory: ``$PLFSEP_CACHE`` or ``~/.cache/plfsep_mb``."""
-    return Path(os.environ.get("PLFSEP_CACHE", Path.home() / ".cache" / "plfsep_mb"))
 
 
 def _canon(obj):
