@@ -44,6 +44,7 @@ Kernels: the step is compiled (`core.modal`); SI, no I/O. Arrays are flat over m
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -71,6 +72,12 @@ class ModalRecurrence:
     b_q1: np.ndarray
     b_v0: np.ndarray
     b_v1: np.ndarray
+
+    @functools.cached_property
+    def coef(self) -> np.ndarray:
+        """The coefficients packed as ``core.modal``'s ``coef`` (8, n), made once (writable, so that
+        the kernel keeps its one compiled signature; not to be changed)."""
+        return recurrence_coefficients(self)
 
 
 def _expm_one_thread(M: np.ndarray) -> np.ndarray:
@@ -194,7 +201,7 @@ def modal_step(rec: ModalRecurrence, Q, V, f0, f1=None):
     f0 = np.ascontiguousarray(np.broadcast_to(np.asarray(f0, dtype=float), Q.shape))
     f1 = f0 if f1 is None else np.ascontiguousarray(np.broadcast_to(np.asarray(f1, dtype=float), Q.shape))
     Qn, Vn = np.empty_like(Q), np.empty_like(V)
-    core_modal.modal_step(recurrence_coefficients(rec), Q.ravel(), V.ravel(), f0.ravel(), f1.ravel(),
+    core_modal.modal_step(rec.coef, Q.ravel(), V.ravel(), f0.ravel(), f1.ravel(),
                           Qn.ravel(), Vn.ravel())
     return Qn, Vn
 
