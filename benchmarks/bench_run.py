@@ -1,8 +1,13 @@
 """Benchmark of a coupled run (not a test): import time, cold (first compile) and warm runs in fresh
 processes, per phase and per step, and the code before the compiled core side by side.
 
-    python benchmarks/bench_run.py [CASE] [--old REF] [--repeat N]
+    python benchmarks/bench_run.py [CASE] [--old REF] [--repeat N] [--cli-only]
 
+* end to end: `plfsep run CASE --no-replay --out TMP` in a fresh process, wall and CPU time (the
+  child's user + system), best of N after one untimed run (numba and modal caches warm), split as
+  import (the modules `plfsep run` imports, in a fresh process of their own), push phase, free flight
+  (with the clearance observer), clearance certification and the rest (case, model build, files,
+  tables) from the run's summary.json; --cli-only stops there;
 * import: `import plfsep_mb.run.runner` in a fresh process (s);
 * cold: a fresh process with an empty numba cache (NUMBA_CACHE_DIR) and the modal cache present:
   compile + modal load + build + push phase; warm: the same again with the compile cache present,
@@ -23,6 +28,7 @@ import argparse
 import json
 import os
 import re
+import resource
 import subprocess
 import sys
 import tempfile
@@ -55,6 +61,52 @@ def fresh_process(case: str, env: dict) -> dict:
     out = subprocess.run([sys.executable, "-c", _CHILD, case], capture_output=True, text=True, env=env,
                          check=True, cwd=ROOT)
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+#: what `plfsep run` imports before it runs (cli.py, the runner, the clearance check, the tables)
+_CLI_IMPORTS = ("import time; c, w = time.process_time(), time.perf_counter(); import plfsep_mb.cli, "
+                "plfsep_mb.run.runner, plfsep_mb.clearance.run_check, plfsep_mb.outputs.report; "
+                "print(time.perf_counter() - w, time.process_time() - c)")
+
+
+def _child_cpu() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def cli_end_to_end(case: str, repeat: int) -> dict:
+    """Best of `repeat` fresh-process `plfsep run CASE --no-replay` (after one untimed run), with the
+    import time of a fresh process and the phases of the run's summary.json; seconds."""
+    runs = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(repeat + 1):
+            out = Path(tmp) / f"run{k}"
+            c0, w0 = _child_cpu(), time.perf_counter()
+            subprocess.run([sys.executable, "-m", "plfsep_mb.cli", "run", case, "--no-replay", "--out", str(out)],
+                           check=True, cwd=tmp, capture_output=True)  # not ROOT: PYTHONPATH says which code
+            wall, cpu = time.perf_counter() - w0, _child_cpu() - c0
+            summary = json.loads((out / "summary.json").read_text())
+            imp = subprocess.run([sys.executable, "-c", _CLI_IMPORTS], check=True, cwd=tmp, capture_output=True,
+                                 text=True).stdout.split()
+            solver, check = summary["solver"], summary["clearance"].get("check_wall_s") or 0.0
+            if k:  # the first run warms the caches
+                runs.append({"wall": wall, "cpu": cpu, "import": float(imp[0]), "import_cpu": float(imp[1]),
+                             "push": solver["push_wall_s"], "free_flight": solver.get("free_flight_wall_s", 0.0),
+                             "check": check})
+    best = min(runs, key=lambda r: r["wall"])
+    best["cpu_best"] = min(r["cpu"] for r in runs)
+    best["import_cpu_best"] = min(r["import_cpu"] for r in runs)
+    best["rest"] = best["wall"] - best["import"] - best["push"] - best["free_flight"] - best["check"]
+    best["n"] = len(runs)
+    return best
+
+
+def print_cli(case: str, r: dict) -> None:
+    print(f"plfsep run {case} --no-replay, fresh process, warm (best of {r['n']}): {r['wall']:.2f} s wall, "
+          f"{r['cpu_best']:.2f} s CPU (best)")
+    print(f"  import {r['import']:.2f} s ({r['import_cpu_best']:.2f} s CPU, best) + push {r['push']:.2f} + free flight "
+          f"{r['free_flight']:.2f} + clearance check {r['check']:.2f} + rest (case, model, files, tables) "
+          f"{r['rest']:.2f} s")
 
 
 def import_time() -> float:
@@ -118,8 +170,12 @@ def main(argv: list[str]) -> None:
     ap.add_argument("case", nargs="?", default="titan4-flight")
     ap.add_argument("--old", default=None, help="git ref of the code to compare with (e.g. 33b94be)")
     ap.add_argument("--repeat", type=int, default=3, help="warm fresh processes; the best is reported")
+    ap.add_argument("--cli-only", action="store_true", help="only the end-to-end `plfsep run` figure")
     args = ap.parse_args(argv)
 
+    print_cli(args.case, cli_end_to_end(args.case, max(1, args.repeat)))
+    if args.cli_only:
+        return
     imp = import_time()
     with tempfile.TemporaryDirectory() as numba_cache:
         env = dict(os.environ, NUMBA_CACHE_DIR=numba_cache)

@@ -6,6 +6,7 @@ overrides. Bad input exits with code 2 and one message (file, key, expected, giv
 
 from __future__ import annotations
 
+import gc
 import json
 import re
 import sys
@@ -473,6 +474,11 @@ def main() -> None:
     except (CaseError, UsageError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         sys.exit(EXIT_BAD_INPUT)
+    finally:
+        # the process ends here: spare the interpreter's last full garbage collection over the
+        # objects of numba, scipy and pinocchio (0.3-0.9 s at exit on a loaded machine, measured;
+        # every output is written and closed by now, and memory is freed all the same)
+        gc.freeze()
 
 
 if __name__ == "__main__":  # pragma: no cover
