@@ -190,7 +190,13 @@ def cmd_run(case: CaseArg = DEFAULT_CASE,
                     tasks[phase] = bar.add_task(phase, total=t_end, t="")
                 bar.update(tasks[phase], completed=t, t=f"t = {t * 1e3:9.3f} ms")
 
-            run_case(c, out, progress=progress)
+            # no garbage collection during the run: it leaves only ~2500 objects of cyclic garbage, while
+            # the collector's full passes over numba's objects took 0.3 s CPU of it (measured)
+            gc.disable()
+            try:
+                run_case(c, out, progress=progress)
+            finally:
+                gc.enable()
         outputs = [out / "summary.json", out / "timeseries.nc"]
         if views is not None:
             build_replay, make_plots = views
