@@ -6,8 +6,9 @@ processes, per phase and per step, and the code before the compiled core side by
 * end to end: `plfsep run CASE --no-replay --out TMP` in a fresh process, wall and CPU time (the
   child's user + system), best of N after one untimed run (numba and modal caches warm), split as
   import (the modules `plfsep run` imports, in a fresh process of their own), push phase, free flight
-  (with the clearance observer), clearance certification and the rest (case, model build, files,
-  tables) from the run's summary.json; --cli-only stops there;
+  (with the clearance observer), clearance certification (`check_wall_s`) and the rest (case, model
+  build, clearance set-up, numba cache loads, files, tables, interpreter exit) from the run's
+  summary.json; --cli-only stops there;
 * import: `import plfsep_mb.run.runner` in a fresh process (s);
 * cold: a fresh process with an empty numba cache (NUMBA_CACHE_DIR) and the modal cache present:
   compile + modal load + build + push phase; warm: the same again with the compile cache present,
@@ -105,8 +106,8 @@ def print_cli(case: str, r: dict) -> None:
     print(f"plfsep run {case} --no-replay, fresh process, warm (best of {r['n']}): {r['wall']:.2f} s wall, "
           f"{r['cpu_best']:.2f} s CPU (best)")
     print(f"  import {r['import']:.2f} s ({r['import_cpu_best']:.2f} s CPU, best) + push {r['push']:.2f} + free flight "
-          f"{r['free_flight']:.2f} + clearance check {r['check']:.2f} + rest (case, model, files, tables) "
-          f"{r['rest']:.2f} s")
+          f"{r['free_flight']:.2f} + clearance check {r['check']:.2f} + rest {r['rest']:.2f} s (case, model "
+          f"build, clearance set-up, numba cache loads, files, tables, exit)")
 
 
 def import_time() -> float:

@@ -215,39 +215,44 @@ def write_timeseries(data: Series | xr.Dataset, out_dir: Path) -> Path:
 
 
 def _write_netcdf(series: Series, path: Path) -> None:
-    """netCDF-4 as xarray writes it through h5netcdf: floats with _FillValue NaN, strings as
-    variable-length UTF-8, booleans as int8 with dtype = "bool"."""
+    """netCDF-4 as xarray writes it through h5netcdf (see `_encoded`)."""
     import h5netcdf
-    import h5py
 
-    entries = [(name, entry, False) for name, entry in series.coords.items()]
-    entries += [(name, entry, True) for name, entry in series.variables.items()]
+    entries = [(name, *_encoded(path, name, *entry, is_data=False)) for name, entry in series.coords.items()]
+    entries += [(name, *_encoded(path, name, *entry, is_data=True)) for name, entry in series.variables.items()]
     sizes: dict[str, int] = {}
-    for name, (dims, values, *_), _ in entries:
-        dims = (dims,) if isinstance(dims, str) else tuple(dims)
-        for dim, n in zip(dims, np.shape(values), strict=True):
+    for name, dims, values, *_ in entries:
+        for dim, n in zip(dims, values.shape, strict=True):
             if sizes.setdefault(dim, n) != n:
                 raise ValueError(f"{path}: dimension {dim!r} of {name!r} has {n} values, expected {sizes[dim]}")
     with h5netcdf.File(path, "w") as f:
         f.dimensions = sizes
-        for name, (dims, values, *rest), is_data in entries:
-            dims = (dims,) if isinstance(dims, str) else tuple(dims)
-            values, attrs = np.asarray(values), dict(rest[0]) if rest else {}
-            kind, options = values.dtype.kind, {}
-            if kind == "U":
-                values = values.astype(object)
-            if kind == "b":
-                values, attrs["dtype"] = values.astype(np.int8), "bool"
-            elif kind == "f":
-                options["fillvalue"] = np.nan
-                if is_data and values.size > 64:
-                    options.update(compression="gzip", compression_opts=4)
-            elif kind not in "iuUO":
-                raise TypeError(f"{path}: variable {name!r} has dtype {values.dtype}, which timeseries.nc does not hold")
-            dtype = h5py.string_dtype() if values.dtype == object else values.dtype
-            var = f.create_variable(name, dims, dtype, data=values, **options)
-            var.attrs.update(attrs)
+        for name, dims, values, dtype, options, attrs in entries:
+            f.create_variable(name, dims, dtype, data=values, **options).attrs.update(attrs)
         f.attrs.update(series.attrs)
+
+
+def _encoded(path: Path, name: str, dims, values, attrs=None, *, is_data: bool):
+    """(dims, values, dtype, create_variable options, attrs) of one variable, encoded as xarray does:
+    floats with _FillValue NaN (data variables of more than 64 values zlib level 4), strings as
+    variable-length UTF-8, booleans as int8 with dtype = "bool"."""
+    import h5py
+
+    dims = (dims,) if isinstance(dims, str) else tuple(dims)
+    values, attrs, options = np.asarray(values), dict(attrs or {}), {}
+    kind = values.dtype.kind
+    if kind == "U":
+        values = values.astype(object)
+    if kind == "b":
+        values, attrs["dtype"] = values.astype(np.int8), "bool"
+    elif kind == "f":
+        options["fillvalue"] = np.nan
+        if is_data and values.size > 64:
+            options.update(compression="gzip", compression_opts=4)
+    elif kind not in "iuUO":
+        raise TypeError(f"{path}: variable {name!r} has dtype {values.dtype}, which timeseries.nc does not hold")
+    dtype = h5py.string_dtype() if values.dtype == object else values.dtype
+    return dims, values, dtype, options, attrs
 
 
 def clear_run_dir(out_dir: Path) -> None:
@@ -265,7 +270,8 @@ def save(result: Result, out_dir: Path) -> None:
     """Save a Result as summary.json + timeseries.nc (SIGINT/SIGTERM are held until both are written;
     the summary goes last, so a summary on disk always has its time series)."""
     series = result.series
-    series = Series(series.variables, series.coords, {**series.attrs, "summary_json": json.dumps(_jsonable(result.summary))})
+    series = Series(series.variables, series.coords,
+                    {**series.attrs, "summary_json": json.dumps(_jsonable(result.summary))})
     with deferred_interrupt():
         write_timeseries(series, out_dir)
         write_summary(result.summary, out_dir)
