@@ -6,6 +6,7 @@ overrides. Bad input exits with code 2 and one message (file, key, expected, giv
 
 from __future__ import annotations
 
+import gc
 import json
 import re
 import sys
@@ -189,7 +190,13 @@ def cmd_run(case: CaseArg = DEFAULT_CASE,
                     tasks[phase] = bar.add_task(phase, total=t_end, t="")
                 bar.update(tasks[phase], completed=t, t=f"t = {t * 1e3:9.3f} ms")
 
-            run_case(c, out, progress=progress)
+            # no garbage collection during the run: it leaves only ~2500 objects of cyclic garbage, while
+            # the collector's full passes over numba's objects took 0.3 s CPU of it (measured)
+            gc.disable()
+            try:
+                run_case(c, out, progress=progress)
+            finally:
+                gc.enable()
         outputs = [out / "summary.json", out / "timeseries.nc"]
         if views is not None:
             build_replay, make_plots = views
@@ -414,9 +421,38 @@ def cmd_calibrate(spec: Annotated[Path, typer.Argument(help="calibration SPEC.to
         console.print(f"wrote {f}", highlight=False)
 
 
-from plfsep_mb.studies.montecarlo import study_app  # noqa: E402  (issue 9: `plfsep study montecarlo ...`)
-
+study_app = typer.Typer(add_completion=False, no_args_is_help=True,
+                        help="Dispersion studies (Monte Carlo on dask.distributed).")
 app.add_typer(study_app, name="study")
+
+
+@study_app.command("montecarlo")
+def cmd_montecarlo(
+    case: CaseArg,
+    n: Annotated[int, typer.Option("-n", help="number of runs (indices 0..N-1)")],
+    out: Annotated[Path, typer.Option("--out", help="study directory (re-run to resume)")],
+    seed: Annotated[int, typer.Option("--seed", help="run i draws from numpy default_rng((seed, i))")] = 0,
+    workers: Annotated[Optional[int], typer.Option("--workers", help="local worker processes "
+                                                   "(default: CPU count)")] = None,
+    scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="address of an existing dask "
+                                                     "scheduler, e.g. tcp://host:8786")] = None,
+    dispersions: Annotated[Optional[str], typer.Option("--dispersions", help="dispersion TOML (default: "
+                                                       "titan4-default)")] = None,
+    set_: Annotated[Optional[list[str]], typer.Option("--set", help="override of the base case: "
+                                                      "dotted.key=value (repeatable)")] = None,
+    retry_failed: Annotated[bool, typer.Option("--retry-failed", help="re-run runs recorded as failed")] = False,
+) -> None:
+    """Monte Carlo of CASE under dispersions: Parquet table, stats.json, report.md, plots/ (issue 9)."""
+    from plfsep_mb.studies.montecarlo import print_outcome, run_study  # scipy, dask: only for a study
+
+    try:
+        res = run_study(case, n, out, seed=seed, workers=workers, scheduler=scheduler,
+                        dispersions=dispersions, overrides=tuple(set_ or ()), retry_failed=retry_failed)
+    except KeyboardInterrupt:
+        print(f"interrupted: finished runs kept in {out}/results.parquet; run the same command to resume",
+              file=sys.stderr)
+        raise typer.Exit(130)
+    print_outcome(res)
 
 
 def _show_model_warnings() -> None:
@@ -444,6 +480,11 @@ def main() -> None:
     except (CaseError, UsageError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         sys.exit(EXIT_BAD_INPUT)
+    finally:
+        # the process ends here: spare the interpreter's last full garbage collection over the
+        # objects of numba, scipy and pinocchio (0.3-0.9 s at exit on a loaded machine, measured;
+        # every output is written and closed by now, and memory is freed all the same)
+        gc.freeze()
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -44,11 +44,11 @@ Kernels: the step is compiled (`core.modal`); SI, no I/O. Arrays are flat over m
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import expm
-from threadpoolctl import threadpool_limits
 
 from plfsep_mb.core import modal as core_modal
 
@@ -73,6 +73,22 @@ class ModalRecurrence:
     b_v0: np.ndarray
     b_v1: np.ndarray
 
+    @functools.cached_property
+    def coef(self) -> np.ndarray:
+        """The coefficients packed as ``core.modal``'s ``coef`` (8, n), made once (writable, so that
+        the kernel keeps its one compiled signature; not to be changed)."""
+        return recurrence_coefficients(self)
+
+
+def _expm_one_thread(M: np.ndarray) -> np.ndarray:
+    """``scipy.linalg.expm`` of each 4x4 slice of M with BLAS/LAPACK on one thread: OpenBLAS hands
+    even a 4x4 to its threads, and on a loaded 2-core machine the hand-off costs 4-20 ms per matrix
+    against 1 us on one thread (measured); the result is the same to the bit."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return expm(M)
+
 
 def _augmented_exponentials(w: np.ndarray, zeta: np.ndarray) -> np.ndarray:
     """Blocks of expm of the 4x4 dimensionless augmented oscillator for each w = Omega h; shape (n, 2, 4).
@@ -88,16 +104,15 @@ def _augmented_exponentials(w: np.ndarray, zeta: np.ndarray) -> np.ndarray:
     small = w <= 1.0
     if np.any(small):
         ws, zs = w[small], zeta[small]
-        M = np.zeros((ws.size, 4, 4))
+        # each distinct (w, zeta) once: the sectors share their modes (expm is per slice, so the same bits)
+        wz, inverse = np.unique(np.stack([ws, zs], axis=1), axis=0, return_inverse=True)
+        M = np.zeros((wz.shape[0], 4, 4))
         M[:, 0, 1] = 1.0
-        M[:, 1, 0] = -ws * ws
-        M[:, 1, 1] = -2.0 * zs * ws
+        M[:, 1, 0] = -wz[:, 0] * wz[:, 0]
+        M[:, 1, 1] = -2.0 * wz[:, 1] * wz[:, 0]
         M[:, 1, 2] = 1.0
         M[:, 2, 3] = 1.0
-        # expm takes one 4x4 at a time: a threaded BLAS only adds a thread wake-up per matrix (up to ms
-        # on a loaded machine, 0.1-1.3 s for the 930 push-phase modes); one thread gives the same numbers
-        with threadpool_limits(limits=1, user_api="blas"):
-            out[small] = expm(M)[:, 0:2, :]
+        out[small] = _expm_one_thread(M)[inverse.ravel(), 0:2, :]
     big = ~small
     if np.any(big):
         wb, zb = w[big], zeta[big]
@@ -186,7 +201,7 @@ def modal_step(rec: ModalRecurrence, Q, V, f0, f1=None):
     f0 = np.ascontiguousarray(np.broadcast_to(np.asarray(f0, dtype=float), Q.shape))
     f1 = f0 if f1 is None else np.ascontiguousarray(np.broadcast_to(np.asarray(f1, dtype=float), Q.shape))
     Qn, Vn = np.empty_like(Q), np.empty_like(V)
-    core_modal.modal_step(recurrence_coefficients(rec), Q.ravel(), V.ravel(), f0.ravel(), f1.ravel(),
+    core_modal.modal_step(rec.coef, Q.ravel(), V.ravel(), f0.ravel(), f1.ravel(),
                           Qn.ravel(), Vn.ravel())
     return Qn, Vn
 
