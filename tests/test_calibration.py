@@ -296,12 +296,12 @@ def test_modes_at_case_puts_the_runs_modal_model_at_the_case_masses():
 
     spec = load_spec(TITAN4_SPEC)
     case = load_case(spec.case_ref)
-    raw = spec.raw.model_copy(update={"calibration": spec.raw.calibration.model_copy(update={"modes_at": "case"})})
-    at_case = modes_base(replace(spec, raw=raw))
+    assert spec.raw.calibration.modes_at == "case"   # the shipped spec: a round centred on the case
+    at_case = modes_base(spec)
     assert at_case.fairing.base_frame_line_mass == case.fairing.base_frame_line_mass
     assert at_case.fairing.areal_mass == case.fairing.areal_mass
-    assert spec.raw.calibration.modes_at == "prior-median"
-    default = modes_base(spec)
+    calibration = spec.raw.calibration.model_copy(update={"modes_at": "prior-median"})
+    default = modes_base(replace(spec, raw=spec.raw.model_copy(update={"calibration": calibration})))
     assert default.fairing.base_frame_line_mass == spec.base.fairing.base_frame_line_mass
     assert default.fairing.base_frame_line_mass != case.fairing.base_frame_line_mass
 

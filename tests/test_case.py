@@ -5,10 +5,12 @@ import math
 import os
 import subprocess
 import sys
+import tomllib
+from pathlib import Path
 
 import pytest
 
-from plfsep_mb.inputs.case import CaseError, case_to_dict, load_case
+from plfsep_mb.inputs.case import CaseError, case_to_dict, cases_dir, load_case
 
 
 def run_cli(*args, cwd=None):
@@ -20,7 +22,10 @@ def test_builtin_case_converts_units_to_si():
     c = load_case("titan4-flight")
     assert c.fairing.diameter == pytest.approx(200 * 0.0254)
     assert c.fairing.length == pytest.approx(56 * 0.3048)
-    assert c.joint.charge.core_load == pytest.approx(9.995637 * 64.79891e-6 / 0.3048)  # 9.995637 gr/ft in kg/m
+    written = tomllib.loads((cases_dir() / "titan4-flight.toml").read_text())["joint"]["charge"]["core_load"]  # e.g. "10 gr/ft"
+    number, unit = written.split()
+    assert unit == "gr/ft"
+    assert c.joint.charge.core_load == pytest.approx(float(number) * 64.79891e-6 / 0.3048)  # grain = 64.79891 mg
     assert c.fairing.cone1_half_angle == pytest.approx(math.radians(15))
     assert c.solver.dt == pytest.approx(2e-6)
     assert c.structure.cutoff == pytest.approx(250.0)
@@ -58,7 +63,7 @@ BAD_INPUTS = {
     "negative diameter": ("[fairing]\ndiameter = \"-5 m\"\n", ["fairing.diameter", "> 0", "-5 m"]),
     "bare number": ("[joint.bellows]\nstroke = 30\n", ["joint.bellows.stroke", "with units", "30"]),
     "bellows walls too short": ("[joint.bellows]\ndeveloped_height = \"30 mm\"\n",
-                                ["joint.bellows", "developed_height", "39.29 mm"]),
+                                ["joint.bellows", "developed_height", "stroke + vent_ramp = {reach_mm} mm"]),
     "negative wall thickness": ("[joint.bellows]\nwall_thickness = \"-0.1 mm\"\n",
                                 ["joint.bellows.wall_thickness", ">= 0", "-0.1 mm"]),
     "malformed toml": ("[fairing\ndiameter = \"5 m\"\n", ["malformed TOML", "expected valid TOML"]),
@@ -75,8 +80,9 @@ def test_bad_case_file_exits_2_with_one_clear_message(tmp_path, label):
     msg = res.stderr.strip()
     assert len(msg.splitlines()) == 1
     assert str(path) in msg
+    b = load_case("titan4-flight").joint.bellows  # the limit the message names follows the case
     for needle in needles:
-        assert needle in msg
+        assert needle.format(reach_mm=f"{1e3 * (b.initial_height + b.stroke + b.vent_ramp):.2f}") in msg
 
 
 def test_missing_case_file_exits_2(tmp_path):
