@@ -40,16 +40,16 @@ def test_run_writes_the_contract(run_dir):
 @pytest.mark.slow
 def test_energy_series_partition_the_charge(run_dir):
     # First law over the whole run: charge = Σ energy sinks + closure error at every sample, and the
-    # closure stays small against the energy deposited in the gas (achieved to 0.5 s: 2.5e-4 of it on the
-    # 24x90 mesh, 1.9e-5 on 24x60: the time-discretisation error of the explicit gas/structure coupling in
-    # the stiffer attachment modes, -150 J at dt = 2 us and -53 J at 1 us; the partition itself holds to
-    # 9.3e-10 J of 1.56 MJ).
+    # closure stays small against the energy deposited in the gas (achieved to 0.5 s: 1.5e-5 of it, -11 J
+    # of 741 kJ, on the default 24x60 mesh with the rigid nose cap; 2.5e-4 on 24x90 with the free edge:
+    # the time-discretisation error of the explicit gas/structure coupling in the stiffer attachment
+    # modes; the partition itself holds to 1e-8 J).
     out, _ = run_dir
     ds = xr.load_dataset(out / "timeseries.nc", engine="h5netcdf")
     sinks = [n for n in ds.data_vars if n.startswith("energy_") and n not in ("energy_charge", "energy_closure_error")]
     total = sum(ds[n].values for n in sinks) + ds["energy_closure_error"].values
     assert np.allclose(total, ds["energy_charge"].values, rtol=0, atol=1e-8)
-    assert np.nanmax(np.abs(ds["energy_closure_error"].values)) < 1.5e-3 * ds["transfer_gas_initial"].values[-1]
+    assert np.nanmax(np.abs(ds["energy_closure_error"].values)) < 1.5e-4 * ds["transfer_gas_initial"].values[-1]
 
 
 @pytest.mark.slow
