@@ -65,16 +65,16 @@ def test_nominal_case_is_symmetric(modal):
     cm, st, _, _ = push(["solver.push_t_max=4 ms"], modal=modal)
     v_w, _ = sector_world_velocities(st.q, st.v)
     speeds = np.linalg.norm(v_w, axis=1)
-    # achieved 1.6e-10 and 5.3e-9 deg on the 24x90 mesh at the calibrated values (6.6e-12 and 2.2e-10 deg
-    # on 24x60; 3.5e-13 and 1.1e-11 deg with one constant wall h): round-off of a symmetric set-up, which
-    # the correlation amplifies (its h follows the vent flows, whose slope in the pressure ratio is
-    # infinite at equal pressures); ~8x those
-    assert speeds.max() / speeds.min() - 1 < 1.3e-9
+    # achieved 1.3e-13 and 4.5e-12 deg on the default case (24x60, rigid nose cap, calibrated values; the
+    # same with freshly compiled and with cached kernels; 1.6e-10 and 5.3e-9 deg on 24x90 with the free
+    # nose edge): round-off of a symmetric set-up, which the heat-transfer correlation amplifies (its h
+    # follows the vent flows, whose slope in the pressure ratio is infinite at equal pressures); ~11x those
+    assert speeds.max() / speeds.min() - 1 < 1.5e-12
     for k, name in enumerate(("S1", "S2", "S3")):
         e_r = sector_axes(name)[0]
         horizontal = v_w[k, :2]
         angle = math.degrees(math.atan2(e_r[0] * horizontal[1] - e_r[1] * horizontal[0], e_r[:2] @ horizontal))
-        assert abs(angle) < 4e-8
+        assert abs(angle) < 5e-11
 
 
 @pytest.fixture(scope="module")
