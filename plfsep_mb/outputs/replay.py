@@ -356,10 +356,85 @@ def _build_replay(run_dir: Path, out, fps, push_seconds, free_seconds, max_faces
     return results.write_text_atomic(out, page)
 
 
+def _elastic_copies(ds, max_copies: int, amplification, height: float, notes: list):
+    """(chosen snapshot indices, amplification, snapshot displacements): up to max_copies evenly spread
+    deformation snapshots, amplified so the largest reads about 5 % of the fairing height unless
+    `amplification` is given."""
+    snap_t = ds["snapshot_time"].values if "snapshot_time" in ds.variables else np.zeros(0)
+    snap_d = ds["snapshot_displacement"].values if "snapshot_displacement" in ds.variables else None
+    chosen = np.unique(np.round(np.linspace(0, len(snap_t) - 1, min(max_copies, len(snap_t))))).astype(int) \
+        if len(snap_t) else np.zeros(0, dtype=int)
+    max_disp = float(np.max(np.linalg.norm(snap_d[chosen], axis=-1))) if snap_d is not None and len(chosen) else 0.0
+    if max_disp > 0:
+        return chosen, (float(amplification) if amplification else _nice(0.05 * height / max_disp)), snap_d
+    notes.append("no elastic deformation snapshots in this run")
+    return np.zeros(0, dtype=int), 1.0, snap_d
+
+
+def _add_sectors(vis, root, anim, ds, sectors, labels, faces, chosen, amp, snap_d, pos, quat, shown) -> None:
+    """One rigid mesh per sector in its body frame, its amplified deformed copies, and their
+    position / orientation / visibility tracks."""
+    import meshcat.geometry as g
+
+    shared_v = ds["mesh_vertices"].values
+    rotations = (ds["sector_mesh_rotation"].values if "sector_mesh_rotation" in ds.variables
+                 else np.broadcast_to(np.eye(3), (len(sectors), 3, 3)))
+    for i, sec in enumerate(sectors):
+        material = g.MeshLambertMaterial(color=SECTOR_COLORS.get(sec, 0xBBBBBB), side=2)
+        body_v = shared_v @ rotations[i].T
+        node = root["sectors"][sec]
+        node["rigid"].set_object(g.TriangularMeshGeometry(cluster_mean(body_v, labels), faces), material)
+        for c, k in enumerate(chosen):
+            dv = cluster_mean(body_v + amp * snap_d[k, i], labels)
+            node[f"elastic_{c}"].set_object(g.TriangularMeshGeometry(dv, faces), material)
+            node[f"elastic_{c}"].set_property("visible", False)
+        for f in range(len(pos)):
+            with anim.at_frame(vis, f) as frame:
+                frame[f"plfsep/sectors/{sec}"].set_property("position", "vector3", pos[f, i].tolist())
+                frame[f"plfsep/sectors/{sec}"].set_property("quaternion", "quaternion", quat[f, i].tolist())
+        _visibility_track(anim, vis, f"plfsep/sectors/{sec}/rigid", shown == -1)
+        for c in range(len(chosen)):
+            _visibility_track(anim, vis, f"plfsep/sectors/{sec}/elastic_{c}", shown == c)
+
+
+def _add_vehicle(vis, root, anim, ds, summary, vehicle, notes: list) -> None:
+    """Payload envelope (translucent) and booster, moving with vehicle_position."""
+    import meshcat.geometry as g
+
+    envelope = _envelope_points(ds, summary)
+    if envelope is None:
+        notes.append("no payload envelope / booster geometry in this run")
+    else:
+        payload_pts, booster_pts = envelope
+        root["vehicle"]["payload"].set_object(
+            g.TriangularMeshGeometry(*convex_hull_mesh(payload_pts)),
+            g.MeshLambertMaterial(color=PAYLOAD_COLOR, opacity=0.35, transparent=True, depthWrite=False))
+        root["vehicle"]["booster"].set_object(g.TriangularMeshGeometry(*convex_hull_mesh(booster_pts)),
+                                              g.MeshLambertMaterial(color=BOOSTER_COLOR))
+    for f in range(len(vehicle)):
+        with anim.at_frame(vis, f) as frame:
+            frame["plfsep/vehicle"].set_property("position", "vector3", vehicle[f].tolist())
+
+
+def _set_view(vis, anim, vehicle, z_mid: float, height: float) -> None:
+    """Camera following the vehicle; lights without fall-off at this scale; a wider grid."""
+    d = 1.25 * height
+    for f in range(len(vehicle)):
+        with anim.at_frame(vis, f) as frame:
+            frame["/Cameras/default"].set_property("position", "vector3", (vehicle[f] + [0, 0, z_mid]).tolist())
+    cam = vis["/Cameras/default/rotated/<object>"]
+    cam.set_property("position", [0.75 * d, 0.15 * d, 0.95 * d])  # y-up camera frame: (x, z, -y) of the world
+    cam.set_property("far", 50.0 * d)
+    for light in ("PointLightPositiveX", "PointLightNegativeX"):
+        vis[f"/Lights/{light}/<object>"].set_property("distance", 0.0)
+    vis["/Lights/PointLightPositiveX"].set_transform(_translation([0.8 * d, 0.8 * d, d]))
+    vis["/Lights/PointLightNegativeX"].set_transform(_translation([-0.8 * d, -0.8 * d, d]))
+    vis["/Grid"].set_transform(np.diag([5.0, 5.0, 5.0, 1.0]))
+
+
 def _scene_html(res: results.Result, run_dir: Path, fps, push_seconds, free_seconds, max_faces, max_copies,
                 amplification) -> str:
     import meshcat
-    import meshcat.geometry as g
     from meshcat.animation import Animation
 
     ds, summary = res.dataset, res.summary
@@ -381,89 +456,29 @@ def _scene_html(res: results.Result, run_dir: Path, fps, push_seconds, free_seco
     vis = meshcat.Visualizer(window=window)
     root = vis["plfsep"]
 
-    # -- sectors: one mesh per sector in its body frame, plus amplified deformed copies --------------
-    shared_v = ds["mesh_vertices"].values
-    faces_full = ds["mesh_faces"].values
-    rotations = (ds["sector_mesh_rotation"].values if "sector_mesh_rotation" in ds.variables
-                 else np.broadcast_to(np.eye(3), (len(sectors), 3, 3)))
+    shared_v, faces_full = ds["mesh_vertices"].values, ds["mesh_faces"].values
     labels, faces = decimate(shared_v, faces_full, max_faces)
     if len(faces) < len(faces_full):
         notes.append(f"sector mesh decimated {len(faces_full)} → {len(faces)} faces")
     height = float(np.ptp(shared_v[:, 2])) or 1.0
-    snap_t = ds["snapshot_time"].values if "snapshot_time" in ds.variables else np.zeros(0)
-    snap_d = ds["snapshot_displacement"].values if "snapshot_displacement" in ds.variables else None
-    chosen = np.unique(np.round(np.linspace(0, len(snap_t) - 1, min(max_copies, len(snap_t))))).astype(int) \
-        if len(snap_t) else np.zeros(0, dtype=int)
-    max_disp = float(np.max(np.linalg.norm(snap_d[chosen], axis=-1))) if snap_d is not None and len(chosen) else 0.0
-    if max_disp > 0:
-        amp = float(amplification) if amplification else _nice(0.05 * height / max_disp)
-    else:
-        amp, chosen = 1.0, np.zeros(0, dtype=int)
-        notes.append("no elastic deformation snapshots in this run")
-    shown = _shown_copy(run_t, snap_t[chosen]) if len(chosen) else np.full(nf, -1)
+    chosen, amp, snap_d = _elastic_copies(ds, max_copies, amplification, height, notes)
+    snap_t = ds["snapshot_time"].values[chosen] if len(chosen) else []
+    shown = _shown_copy(run_t, snap_t) if len(chosen) else np.full(nf, -1)
 
     anim = Animation(default_framerate=fps)
-    for i, sec in enumerate(sectors):
-        color = SECTOR_COLORS.get(sec, 0xBBBBBB)
-        material = g.MeshLambertMaterial(color=color, side=2)
-        body_v = shared_v @ rotations[i].T
-        node = root["sectors"][sec]
-        node["rigid"].set_object(g.TriangularMeshGeometry(cluster_mean(body_v, labels), faces), material)
-        for c, k in enumerate(chosen):
-            dv = cluster_mean(body_v + amp * snap_d[k, i], labels)
-            node[f"elastic_{c}"].set_object(g.TriangularMeshGeometry(dv, faces), material)
-            node[f"elastic_{c}"].set_property("visible", False)
-        for f in range(nf):
-            with anim.at_frame(vis, f) as frame:
-                frame[f"plfsep/sectors/{sec}"].set_property("position", "vector3", pos[f, i].tolist())
-                frame[f"plfsep/sectors/{sec}"].set_property("quaternion", "quaternion", quat[f, i].tolist())
-        _visibility_track(anim, vis, f"plfsep/sectors/{sec}/rigid", shown == -1)
-        for c in range(len(chosen)):
-            _visibility_track(anim, vis, f"plfsep/sectors/{sec}/elastic_{c}", shown == c)
-
-    # -- vehicle: payload envelope (translucent) and booster, moving with vehicle_position ----------
-    envelope = _envelope_points(ds, summary)
-    if envelope is None:
-        notes.append("no payload envelope / booster geometry in this run")
-    else:
-        payload_pts, booster_pts = envelope
-        root["vehicle"]["payload"].set_object(
-            g.TriangularMeshGeometry(*convex_hull_mesh(payload_pts)),
-            g.MeshLambertMaterial(color=PAYLOAD_COLOR, opacity=0.35, transparent=True, depthWrite=False))
-        root["vehicle"]["booster"].set_object(g.TriangularMeshGeometry(*convex_hull_mesh(booster_pts)),
-                                              g.MeshLambertMaterial(color=BOOSTER_COLOR))
-    for f in range(nf):
-        with anim.at_frame(vis, f) as frame:
-            frame["plfsep/vehicle"].set_property("position", "vector3", vehicle[f].tolist())
-
-    # -- minimum-clearance segment per frame -----------------------------------------------------------
+    _add_sectors(vis, root, anim, ds, sectors, labels, faces, chosen, amp, snap_d, pos, quat, shown)
+    _add_vehicle(vis, root, anim, ds, summary, vehicle, notes)
     required = float(summary.get("clearance", {}).get("required_m", 0.0) or 0.0)
     clear_info = None
     if all(n in ds.variables for n in ("clearance", "witness_sector", "witness_body")):
         clear_info = _clearance_track(anim, vis, root, ds, idx, required, height)
     else:
         notes.append("no clearance history in this run")
-
-    # -- camera follows the vehicle; lights without fall-off at this scale; a wider grid --------------
-    z_mid = float(ds["sector_position"].values[0, :, 2].mean())
-    d = 1.25 * height
-    for f in range(nf):
-        with anim.at_frame(vis, f) as frame:
-            frame["/Cameras/default"].set_property("position", "vector3", (vehicle[f] + [0, 0, z_mid]).tolist())
-    cam = vis["/Cameras/default/rotated/<object>"]
-    cam.set_property("position", [0.75 * d, 0.15 * d, 0.95 * d])  # y-up camera frame: (x, z, -y) of the world
-    cam.set_property("far", 50.0 * d)
-    for light in ("PointLightPositiveX", "PointLightNegativeX"):
-        vis[f"/Lights/{light}/<object>"].set_property("distance", 0.0)
-    vis["/Lights/PointLightPositiveX"].set_transform(_translation([0.8 * d, 0.8 * d, d]))
-    vis["/Lights/PointLightNegativeX"].set_transform(_translation([-0.8 * d, -0.8 * d, d]))
-    vis["/Grid"].set_transform(np.diag([5.0, 5.0, 5.0, 1.0]))
+    _set_view(vis, anim, vehicle, float(ds["sector_position"].values[0, :, 2].mean()), height)
     vis.set_animation(anim, play=True, repetitions=1000)
 
-    overlay_html, overlay_script = _overlay(summary, sectors, run_t, fps, t_push, divisor, speed, amp,
-                                            snap_t[chosen] if len(chosen) else [], shown, clear_info, required,
-                                            notes, ds)
-    window.overlay_html, window.overlay_script = overlay_html, overlay_script
+    window.overlay_html, window.overlay_script = _overlay(summary, sectors, run_t, fps, t_push, divisor, speed, amp,
+                                                          snap_t, shown, clear_info, required, notes, ds)
     return vis.static_html()
 
 
