@@ -66,7 +66,7 @@ def nodal_displacements(Phi, Q, Y):
 
 @njit(cache=True, error_model="numpy")
 def kinematics(q, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0,
-               bands, B, B_start, q_index, q_weight, queries, n_queries, p, R, Y, nbs, delta):
+               edge_map, bands, B, B_start, q_index, q_weight, queries, n_queries, p, R, Y, nbs, delta):
     """Poses, joint-node displacements and openings delta (3 joints, queries) at configuration (q, Q).
 
     Only the openings at the live query points queries[j, :n_queries[j]] of each joint j are evaluated
@@ -77,33 +77,48 @@ def kinematics(q, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0
     elastic = Q.shape[1] > 0
     if elastic:
         nodal_displacements(Phi, Q, Y)
+    n_max = Y.shape[1] // 3 + 1
+    yn = np.zeros((2, n_max))         # per side of the joint: nodal normal displacements, slopes
+    slopes = np.empty((2, n_max))
+    nb = np.empty((2, 3))
+    pn = np.empty(2)
     for j in range(delta.shape[0]):
-        for t in range(n_queries[j]):
-            delta[j, queries[j, t]] = 0.0
-    yn = np.zeros(Y.shape[1] // 3 + 1)
-    slopes = np.empty(Y.shape[1] // 3 + 1)
-    nb = np.empty(3)
-    for s in range(6):
-        j = s // 2
-        k = side_sector[s]
-        e = side_edge[s]
-        n = normals[j]
-        for a in range(3):
-            nb[a] = R[k, 0, a] * n[0] + R[k, 1, a] * n[1] + R[k, 2, a] * n[2]
-        for a in range(3):
-            nbs[s, a] = R0[k, 0, a] * nb[0] + R0[k, 1, a] * nb[1] + R0[k, 2, a] * nb[2]
-        pn = p[k, 0] * n[0] + p[k, 1] * n[1] + p[k, 2] * n[2]
-        if elastic:
-            for i in range(nn[e]):
-                yn[i] = nbs[s, 0] * Y[e, 3 * i, k] + nbs[s, 1] * Y[e, 3 * i + 1, k] + nbs[s, 2] * Y[e, 3 * i + 2, k]
-            spline_slopes(bands[e], B[e], B_start[e], nn[e], yn, slopes)
-        sg = side_sign[s]
+        for h in range(2):
+            _side_normal(2 * j + h, p, R, R0, Y, normals[j], side_sector, side_edge, edge_map, bands, B, B_start,
+                         nn, elastic, nb[h], nbs[2 * j + h], yn[h], slopes[h], pn, h)
+        s0, s1 = 2 * j, 2 * j + 1
+        m0, m1 = edge_map[side_edge[s0]], edge_map[side_edge[s1]]
+        g0, g1 = side_sign[s0], side_sign[s1]
         for t in range(n_queries[j]):
             qi = queries[j, t]
-            x = pn + X0[s, qi, 0] * nb[0] + X0[s, qi, 1] * nb[1] + X0[s, qi, 2] * nb[2]
+            x0 = pn[0] + X0[s0, qi, 0] * nb[0, 0] + X0[s0, qi, 1] * nb[0, 1] + X0[s0, qi, 2] * nb[0, 2]
+            x1 = pn[1] + X0[s1, qi, 0] * nb[1, 0] + X0[s1, qi, 1] * nb[1, 1] + X0[s1, qi, 2] * nb[1, 2]
             if elastic:
-                x += spline_value(q_index[e], q_weight[e], yn, slopes, qi)
-            delta[j, qi] += sg * x
+                x0 += spline_value(q_index[m0], q_weight[m0], yn[0], slopes[0], qi)
+                x1 += spline_value(q_index[m1], q_weight[m1], yn[1], slopes[1], qi)
+            d = 0.0
+            d += g0 * x0
+            d += g1 * x1
+            delta[j, qi] = d
+
+
+@njit(cache=True, error_model="numpy")
+def _side_normal(s, p, R, R0, Y, n, side_sector, side_edge, edge_map, bands, B, B_start, nn, elastic, nb, nbs_s,
+                 yn, slopes, pn, h):
+    """Side s's joint normal n in its sector's body (nb) and structural (nbs_s) frames, p . n (pn[h])
+    and, if elastic, the nodal normal displacements yn and their spline slopes."""
+    k = side_sector[s]
+    e = side_edge[s]
+    for a in range(3):
+        nb[a] = R[k, 0, a] * n[0] + R[k, 1, a] * n[1] + R[k, 2, a] * n[2]
+    for a in range(3):
+        nbs_s[a] = R0[k, 0, a] * nb[0] + R0[k, 1, a] * nb[1] + R0[k, 2, a] * nb[2]
+    pn[h] = p[k, 0] * n[0] + p[k, 1] * n[1] + p[k, 2] * n[2]
+    if elastic:
+        for i in range(nn[e]):
+            yn[i] = nbs_s[0] * Y[e, 3 * i, k] + nbs_s[1] * Y[e, 3 * i + 1, k] + nbs_s[2] * Y[e, 3 * i + 2, k]
+        mp = edge_map[e]
+        spline_slopes(bands[mp], B[mp], B_start[mp], nn[e], yn, slopes)
 
 
 @njit(cache=True, error_model="numpy")
@@ -128,7 +143,7 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
                      rv_d, rv_F, rv_W, rv_k, rv_d1, rv_F1, rv_df, rv_open, rv_plastic, rv_max, rv_failed,
                      rv_work, rv_scale, rivets_on, failure_time,
                      R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0,
-                     bands, B, B_start, q_index, q_weight, queries, n_queries, R, Y, nbs,
+                     edge_map, bands, B, B_start, q_index, q_weight, queries, n_queries, R, Y, nbs,
                      f_bellows, f_rivet, F, M, f_local, m_local, f_modal, impulse, angular_impulse, ledger, info,
                      fold_par, fold_plastic, f_fold):
     """Joint forces at t_n from the openings and pressures, and their loads on the sectors.
@@ -197,74 +212,44 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
             for i in range(n_r):
                 f_rivet[j, i] = 0.0
                 fpt[j, n_cells + i] = 0.0
-    return loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0, bands, B, B_start,
+    return loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0, edge_map, bands, B, B_start,
                  q_index, q_weight, queries, n_queries, R, Y, nbs, F, M, f_local, m_local, f_modal, impulse,
                  angular_impulse, info)
 
 
 @njit(cache=True, error_model="numpy")
-def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0, bands, B, B_start,
+def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0, edge_map, bands, B, B_start,
           q_index, q_weight, queries, n_queries, R, Y, nbs, F, M, f_local, m_local, f_modal, impulse,
           angular_impulse, info):
     """Loads of the net separating point forces fpt (3 joints, queries; N, positive apart), acting as
     +fpt n_j on the plus side and -fpt n_j on the minus side: F, M (world, about each c.g.),
     f_local / m_local (sector frames), f_modal = Φᵀ Sᵀ f (3, m); impulses accumulated over dt.
-    Only the live query points queries[j, :n_queries[j]] are read: the others carry no force."""
+    Only the live query points queries[j, :n_queries[j]] are read: the others carry no force.
+    The lumping Sᵀ fpt_j is done once per joint and spline map (sign times it on each side: exact)."""
     nq = fpt.shape[1]
     F[:, :] = 0.0
     M[:, :] = 0.0
     f_modal[:, :] = 0.0
     elastic = f_modal.shape[1] > 0
-    fs = np.empty(nq)
-    g = np.zeros(Y.shape[1] // 3 + 1)
+    g = np.zeros((2, Y.shape[1] // 3 + 1))     # Sᵀ fpt_j for the map of each side of the joint
     G = np.zeros((Y.shape[0], F.shape[0], Y.shape[1]))   # nodal force vectors per edge and sector
-    for s in range(6):
-        j = s // 2
-        k = side_sector[s]
-        e = side_edge[s]
-        n = normals[j]
-        sg = side_sign[s]
+    for j in range(fpt.shape[0]):
         live = queries[j]
         n_live = n_queries[j]
-        total = 0.0
-        lx, ly, lz = 0.0, 0.0, 0.0
-        for t_ in range(n_live):
-            qi = live[t_]
-            f = sg * fpt[j, qi]
-            fs[qi] = f
-            total += f
-            lx += f * X0[s, qi, 0]
-            ly += f * X0[s, qi, 1]
-            lz += f * X0[s, qi, 2]
-        if not math.isfinite(total):
-            for t_ in range(n_live):
-                qi = live[t_]
-                if not math.isfinite(fs[qi]):
-                    info[0], info[1], info[2] = t, j * nq + qi, fs[qi]
-                    return S.NONFINITE_FORCE
         if elastic:
-            spline_adjoint_at(bands[e], B[e], B_start[e], q_index[e], q_weight[e], nn[e], live, n_live, fs, g)
-            ux, uy, uz = 0.0, 0.0, 0.0
-            for i in range(nn[e]):
-                ux += g[i] * Y[e, 3 * i, k]
-                uy += g[i] * Y[e, 3 * i + 1, k]
-                uz += g[i] * Y[e, 3 * i + 2, k]
-                G[e, k, 3 * i] += g[i] * nbs[s, 0]
-                G[e, k, 3 * i + 1] += g[i] * nbs[s, 1]
-                G[e, k, 3 * i + 2] += g[i] * nbs[s, 2]
-            # deformed lever arm: Σ F u = R0 Σ_nodes (Sᵀ F) U (linearity of S)
-            lx += R0[k, 0, 0] * ux + R0[k, 0, 1] * uy + R0[k, 0, 2] * uz
-            ly += R0[k, 1, 0] * ux + R0[k, 1, 1] * uy + R0[k, 1, 2] * uz
-            lz += R0[k, 2, 0] * ux + R0[k, 2, 1] * uy + R0[k, 2, 2] * uz
-        wx = R[k, 0, 0] * lx + R[k, 0, 1] * ly + R[k, 0, 2] * lz
-        wy = R[k, 1, 0] * lx + R[k, 1, 1] * ly + R[k, 1, 2] * lz
-        wz = R[k, 2, 0] * lx + R[k, 2, 1] * ly + R[k, 2, 2] * lz
-        F[k, 0] += total * n[0]
-        F[k, 1] += total * n[1]
-        F[k, 2] += total * n[2]
-        M[k, 0] += wy * n[2] - wz * n[1]
-        M[k, 1] += wz * n[0] - wx * n[2]
-        M[k, 2] += wx * n[1] - wy * n[0]
+            for h in range(2):
+                e = side_edge[2 * j + h]
+                mp = edge_map[e]
+                if h == 1 and mp == edge_map[side_edge[2 * j]]:
+                    g[1, :] = g[0, :]
+                else:
+                    spline_adjoint_at(bands[mp], B[mp], B_start[mp], q_index[mp], q_weight[mp], nn[e], live, n_live,
+                                      fpt[j], g[h])
+        for h in range(2):
+            st = _side_loads(t, j, 2 * j + h, fpt, R0, nn, side_sector, side_edge, side_sign, normals[j], X0, live,
+                             n_live, R, Y, nbs, g[h], elastic, F, M, G, info)
+            if st != S.OK:
+                return st
     if elastic:
         # modal forces Φ_eᵀ f_nodes, one BLAS product per edge for the three sectors
         for e in range(G.shape[0]):
@@ -278,6 +263,54 @@ def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X
     return S.OK
 
 
+@njit(cache=True, error_model="numpy")
+def _side_loads(t, j, s, fpt, R0, nn, side_sector, side_edge, side_sign, n, X0, live, n_live, R, Y, nbs, g,
+                elastic, F, M, G, info):
+    """Side s's share of loads(): its resultant and moment into F, M and its nodal forces sign g nbs
+    into G (g = Sᵀ fpt_j at its edge's nodes). Returns a status (a non-finite point force, located)."""
+    nq = fpt.shape[1]
+    k = side_sector[s]
+    e = side_edge[s]
+    sg = side_sign[s]
+    total = 0.0
+    lx, ly, lz = 0.0, 0.0, 0.0
+    for t_ in range(n_live):
+        qi = live[t_]
+        f = sg * fpt[j, qi]
+        total += f
+        lx += f * X0[s, qi, 0]
+        ly += f * X0[s, qi, 1]
+        lz += f * X0[s, qi, 2]
+    if not math.isfinite(total):
+        for t_ in range(n_live):
+            qi = live[t_]
+            if not math.isfinite(fpt[j, qi]):
+                info[0], info[1], info[2] = t, j * nq + qi, sg * fpt[j, qi]
+                return S.NONFINITE_FORCE
+    if elastic:
+        ux, uy, uz = 0.0, 0.0, 0.0
+        for i in range(nn[e]):
+            gi = sg * g[i]
+            ux += gi * Y[e, 3 * i, k]
+            uy += gi * Y[e, 3 * i + 1, k]
+            uz += gi * Y[e, 3 * i + 2, k]
+            G[e, k, 3 * i] += gi * nbs[s, 0]
+            G[e, k, 3 * i + 1] += gi * nbs[s, 1]
+            G[e, k, 3 * i + 2] += gi * nbs[s, 2]
+        # deformed lever arm: Σ F u = R0 Σ_nodes (Sᵀ F) U (linearity of S)
+        lx += R0[k, 0, 0] * ux + R0[k, 0, 1] * uy + R0[k, 0, 2] * uz
+        ly += R0[k, 1, 0] * ux + R0[k, 1, 1] * uy + R0[k, 1, 2] * uz
+        lz += R0[k, 2, 0] * ux + R0[k, 2, 1] * uy + R0[k, 2, 2] * uz
+    wx = R[k, 0, 0] * lx + R[k, 0, 1] * ly + R[k, 0, 2] * lz
+    wy = R[k, 1, 0] * lx + R[k, 1, 1] * ly + R[k, 1, 2] * lz
+    wz = R[k, 2, 0] * lx + R[k, 2, 1] * ly + R[k, 2, 2] * lz
+    F[k, 0] += total * n[0]
+    F[k, 1] += total * n[1]
+    F[k, 2] += total * n[2]
+    M[k, 0] += wy * n[2] - wz * n[1]
+    M[k, 1] += wz * n[0] - wx * n[2]
+    M[k, 2] += wx * n[1] - wy * n[0]
+    return S.OK
 
 
 @njit(cache=True, error_model="numpy")
@@ -335,7 +368,7 @@ def bellows_gas_opening(rule, steps, dt, n_cells, delta, delta_prev, engaged, f_
 @njit(cache=True, error_model="numpy")
 def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, twozw,
             Qf, Vf, f_modal, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0,
-            bands, B, B_start, q_index, q_weight, queries, n_queries, p, R, Y, nbs, delta, delta_prev, engaged,
+            edge_map, bands, B, B_start, q_index, q_weight, queries, n_queries, p, R, Y, nbs, delta, delta_prev, engaged,
             f_bellows,
             engage_limit, min_gas_opening, d_gas,
             gpar, gipar, gcells, link_ab, link_cda, gm, gU, gopening, gignited, gledger, gwall, wk, lw,
@@ -363,7 +396,7 @@ def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, 
         for i in range(delta.shape[1]):
             delta_prev[j, i] = delta[j, i]
     kinematics(q1, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0,
-               bands, B, B_start, q_index, q_weight, queries, n_queries, p, R, Y, nbs, delta)
+               edge_map, bands, B, B_start, q_index, q_weight, queries, n_queries, p, R, Y, nbs, delta)
     for k in range(n_sec):
         for i in range(3):
             v1[6 * k + i] = R[k, 0, i] * v_w[k, 0] + R[k, 1, i] * v_w[k, 1] + R[k, 2, i] * v_w[k, 2]

@@ -102,7 +102,8 @@ class CoupledModel:
     Phi: np.ndarray                  # (2 edges, 3 n_nodes, m) joint-node mode shapes, structural frame
     n_nodes: np.ndarray              # (2,) joint nodes per edge
     joint_s: tuple                   # (2 edges,) arc lengths of the joint nodes (m): FE nodes, then cap nodes
-    spline: tuple                    # (bands, B, B_start, q_index, q_weight), stacked per edge
+    spline: tuple                    # (edge_map, bands, B, B_start, q_index, q_weight): the distinct spline maps
+    #                                  stacked, edge_map (2,) the map of each edge (core.push)
     cell_s: np.ndarray               # (n_cells,) m
     rivet_s: np.ndarray              # (n_rivets,) m
     cell_length: float               # m
@@ -230,7 +231,10 @@ def build_coupled(case, *, modal: ModalModel | None = None, elastic: bool = True
             rows.append(np.pad(a, pad))
         return np.ascontiguousarray(np.stack(rows))
 
-    spline = (stack("bands", 1), stack("B", 0), stack("B_start", 0), stack("q_index"), stack("q_weight"))
+    # edges with the same joint nodes (the built-in sector is symmetric) share one spline map
+    edge_map = np.array([0, 0 if np.array_equal(joint_s[1], joint_s[0]) else 1], dtype=np.int64)
+    maps = [maps[i] for i in sorted(set(edge_map.tolist()))]
+    spline = (edge_map, stack("bands", 1), stack("B", 0), stack("B_start", 0), stack("q_index"), stack("q_weight"))
     sol = case.solver
     omega = mm.omega if elastic else np.zeros(0)
     zeta = mm.zeta if elastic else np.zeros(0)
