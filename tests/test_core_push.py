@@ -77,7 +77,7 @@ def _kin(cm, q, Q):
     st = initial_push_state(cm)
     st.q, st.Q = q, Q.ravel()
     core.kinematics(st.q, st.Q.reshape(3, -1), cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge,
-                    cm.side_sign, cm.normals, cm.side_X0, *cm.spline, st.queries, st.n_queries, st.p, st.R, st.Y,
+                    cm.side_sign, cm.normals, cm.joint_points, cm.cg0, *cm.spline, st.queries, st.n_queries, st.p, st.R, st.Y,
                     st.nbs, st.delta)
     return st
 
@@ -188,7 +188,7 @@ def test_loads_do_the_virtual_work_of_the_point_forces(model):
     F, M, fl, ml, fm = (np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, m)))
     info = np.zeros(3)
     core.loads(0.0, 0.0, fpt, cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign, cm.normals,
-               cm.side_X0, *cm.spline, st.queries, st.n_queries, st.R, st.Y, st.nbs, F, M, fl, ml, fm,
+               cm.joint_points, cm.cg0, *cm.spline, st.queries, st.n_queries, st.R, st.Y, st.nbs, F, M, fl, ml, fm,
                np.zeros((3, 3)), np.zeros((3, 3)), info)
     v, w, dQ = rng.normal(size=(3, 3)), rng.normal(size=(3, 3)), rng.normal(size=(3, m))
     h = 1e-6
@@ -230,7 +230,7 @@ def test_failed_rivets_are_skipped_exactly(model):
     assert part.n_queries.tolist() == [n + int((~failed[j]).sum()) for j in range(3)]
     part.delta[:] = np.nan                                 # the skipped openings are not written
     core.kinematics(part.q, Q, cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign,
-                    cm.normals, cm.side_X0, *cm.spline, part.queries, part.n_queries, part.p, part.R, part.Y,
+                    cm.normals, cm.joint_points, cm.cg0, *cm.spline, part.queries, part.n_queries, part.p, part.R, part.Y,
                     part.nbs, part.delta)
     live = np.concatenate([np.ones((3, n), dtype=bool), ~failed], axis=1)
     assert np.array_equal(part.delta[live], full.delta[live])
@@ -244,7 +244,7 @@ def test_failed_rivets_are_skipped_exactly(model):
     for st, f in ((full, fpt), (part, fpt_skipped)):
         res = [np.zeros((3, 3)) for _ in range(4)] + [np.zeros((3, m)), np.zeros((3, 3)), np.zeros((3, 3))]
         status = core.loads(0.0, 1e-6, f, cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign,
-                            cm.normals, cm.side_X0, *cm.spline, st.queries, st.n_queries, st.R, st.Y, st.nbs, *res,
+                            cm.normals, cm.joint_points, cm.cg0, *cm.spline, st.queries, st.n_queries, st.R, st.Y, st.nbs, *res,
                             np.zeros(3))
         assert status == 0
         out.append(res)

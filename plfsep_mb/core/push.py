@@ -55,70 +55,149 @@ BELLOWS_V1 = 1
 L_BELLOWS_WORK, L_DAMPING, L_GRAVITY_WORK, L_FOLD_WORK = range(4)
 
 
-@njit(cache=True, error_model="numpy")
+# The two passes over Φ per step (Φ Q and Gᵀ Φ, (2, 3 n_nodes, m) float64) are hand loops in blocks of
+# four rows: ~13 and ~15 us on titan4-flight against ~22 each for BLAS dgemm (which packs Φ on every
+# call for these skinny shapes). `reassoc` lets the compiler vectorise the sums over the modes (the
+# order of a sum is then the machine code's: fixed for a given build, like BLAS's); `contract` fuses
+# multiply-adds. Neither changes NaN/inf propagation, so the non-finite checks downstream hold.
+PHI_FASTMATH = {"reassoc", "contract"}
+
+
+@njit(cache=True, error_model="numpy", fastmath=PHI_FASTMATH)
 def nodal_displacements(Phi, Q, Y):
-    """Y[e] = Φ_e [Q_1 Q_2 Q_3]: joint-node displacements (structural frame, (3 n_nodes, 3 sectors))
-    of every edge; one BLAS product per edge, so Φ is read once for the three sectors."""
-    QT = np.ascontiguousarray(Q.T)
+    """Y[e, r, k] = Σ_i Φ[e, r, i] Q[k, i]: joint-node displacements (structural frame, rows r of
+    (3 n_nodes)) of every edge for the three sectors; Φ is read once, four rows at a time."""
+    q0, q1, q2 = Q[0], Q[1], Q[2]
+    m = Phi.shape[2]
     for e in range(Phi.shape[0]):
-        np.dot(Phi[e], QT, Y[e])
+        r = 0
+        while r + 4 <= Phi.shape[1]:
+            P0, P1, P2, P3 = Phi[e, r], Phi[e, r + 1], Phi[e, r + 2], Phi[e, r + 3]
+            s00, s01, s02, s10, s11, s12 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            s20, s21, s22, s30, s31, s32 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            for i in range(m):
+                a, b, c = q0[i], q1[i], q2[i]
+                p0, p1, p2, p3 = P0[i], P1[i], P2[i], P3[i]
+                s00 += p0 * a
+                s01 += p0 * b
+                s02 += p0 * c
+                s10 += p1 * a
+                s11 += p1 * b
+                s12 += p1 * c
+                s20 += p2 * a
+                s21 += p2 * b
+                s22 += p2 * c
+                s30 += p3 * a
+                s31 += p3 * b
+                s32 += p3 * c
+            Y[e, r, 0], Y[e, r, 1], Y[e, r, 2] = s00, s01, s02
+            Y[e, r + 1, 0], Y[e, r + 1, 1], Y[e, r + 1, 2] = s10, s11, s12
+            Y[e, r + 2, 0], Y[e, r + 2, 1], Y[e, r + 2, 2] = s20, s21, s22
+            Y[e, r + 3, 0], Y[e, r + 3, 1], Y[e, r + 3, 2] = s30, s31, s32
+            r += 4
+        for rr in range(r, Phi.shape[1]):
+            P0 = Phi[e, rr]
+            s00, s01, s02 = 0.0, 0.0, 0.0
+            for i in range(m):
+                s00 += P0[i] * q0[i]
+                s01 += P0[i] * q1[i]
+                s02 += P0[i] * q2[i]
+            Y[e, rr, 0], Y[e, rr, 1], Y[e, rr, 2] = s00, s01, s02
+
+
+@njit(cache=True, error_model="numpy", fastmath=PHI_FASTMATH)
+def modal_forces(G, Phi, f_modal):
+    """f_modal[k] = Σ_e Σ_r G[e, k, r] Φ[e, r]: the modal forces of the nodal force vectors G (2 edges,
+    3 sectors, 3 n_nodes); Φ is read once, four rows at a time, each row added along the modes."""
+    f0, f1, f2 = f_modal[0], f_modal[1], f_modal[2]
+    m = Phi.shape[2]
+    for i in range(m):
+        f0[i], f1[i], f2[i] = 0.0, 0.0, 0.0
+    for e in range(Phi.shape[0]):
+        r = 0
+        while r + 4 <= Phi.shape[1]:
+            P0, P1, P2, P3 = Phi[e, r], Phi[e, r + 1], Phi[e, r + 2], Phi[e, r + 3]
+            a0, a1, a2, a3 = G[e, 0, r], G[e, 0, r + 1], G[e, 0, r + 2], G[e, 0, r + 3]
+            b0, b1, b2, b3 = G[e, 1, r], G[e, 1, r + 1], G[e, 1, r + 2], G[e, 1, r + 3]
+            c0, c1, c2, c3 = G[e, 2, r], G[e, 2, r + 1], G[e, 2, r + 2], G[e, 2, r + 3]
+            for i in range(m):
+                p0, p1, p2, p3 = P0[i], P1[i], P2[i], P3[i]
+                f0[i] += a0 * p0 + a1 * p1 + a2 * p2 + a3 * p3
+                f1[i] += b0 * p0 + b1 * p1 + b2 * p2 + b3 * p3
+                f2[i] += c0 * p0 + c1 * p1 + c2 * p2 + c3 * p3
+            r += 4
+        for rr in range(r, Phi.shape[1]):
+            P0 = Phi[e, rr]
+            a0, b0, c0 = G[e, 0, rr], G[e, 1, rr], G[e, 2, rr]
+            for i in range(m):
+                f0[i] += a0 * P0[i]
+                f1[i] += b0 * P0[i]
+                f2[i] += c0 * P0[i]
 
 
 @njit(cache=True, error_model="numpy")
-def kinematics(q, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0,
+def kinematics(q, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, points, cg0,
                edge_map, bands, B, B_start, q_index, q_weight, queries, n_queries, p, R, Y, nbs, delta):
     """Poses, joint-node displacements and openings delta (3 joints, queries) at configuration (q, Q).
 
-    Only the openings at the live query points queries[j, :n_queries[j]] of each joint j are evaluated
-    (`live_queries`: the cells and the intact rivets); the others keep their last value.
-    nbs (6, 3): each side's joint normal in its sector's structural frame (R0ᵀ Rᵀ n), kept for the loads.
+    Per joint, with its material points x0 (world, t = 0) and both sides h (sign g_h, sector k_h):
+    delta = c + x0 . b + Σ_maps S z,  c = Σ g_h (p_h - cg0_h) . n,  b = Σ g_h Rᵀ_h n,  z = Σ g_h yn_h over
+    the sides on that spline map (one map when both edges share it). Only the openings at the live
+    query points queries[j, :n_queries[j]] are evaluated (`live_queries`: the cells and the intact
+    rivets); the others keep their last value. nbs (6, 3): each side's joint normal in its sector's
+    structural frame (R0ᵀ Rᵀ n), kept for the loads.
     """
     poses(q, p, R)
     elastic = Q.shape[1] > 0
     if elastic:
         nodal_displacements(Phi, Q, Y)
     n_max = Y.shape[1] // 3 + 1
-    yn = np.zeros((2, n_max))         # per side of the joint: nodal normal displacements, slopes
+    z = np.zeros((2, n_max))          # per spline map of the joint: signed nodal normal displacements
     slopes = np.empty((2, n_max))
-    nb = np.empty((2, 3))
-    pn = np.empty(2)
+    b = np.empty(3)
     for j in range(delta.shape[0]):
+        b[:] = 0.0
+        z[:, :] = 0.0
+        c = 0.0
+        maps = (edge_map[side_edge[2 * j]], edge_map[side_edge[2 * j + 1]])
         for h in range(2):
-            _side_normal(2 * j + h, p, R, R0, Y, normals[j], side_sector, side_edge, edge_map, bands, B, B_start,
-                         nn, elastic, nb[h], nbs[2 * j + h], yn[h], slopes[h], pn, h)
-        s0, s1 = 2 * j, 2 * j + 1
-        m0, m1 = edge_map[side_edge[s0]], edge_map[side_edge[s1]]
-        g0, g1 = side_sign[s0], side_sign[s1]
+            c += _side_kinematics(2 * j + h, p, R, R0, cg0, Y, normals[j], side_sector, side_edge, side_sign, nn,
+                                  elastic, b, nbs[2 * j + h], z[0 if maps[h] == maps[0] else 1])
+        n_fields = 0
+        if elastic:
+            n_fields = 1 if maps[1] == maps[0] else 2
+            for f in range(n_fields):
+                mp = maps[f]
+                spline_slopes(bands[mp], B[mp], B_start[mp], nn[side_edge[2 * j + f]], z[f], slopes[f])
+        x0 = points[j]
         for t in range(n_queries[j]):
             qi = queries[j, t]
-            x0 = pn[0] + X0[s0, qi, 0] * nb[0, 0] + X0[s0, qi, 1] * nb[0, 1] + X0[s0, qi, 2] * nb[0, 2]
-            x1 = pn[1] + X0[s1, qi, 0] * nb[1, 0] + X0[s1, qi, 1] * nb[1, 1] + X0[s1, qi, 2] * nb[1, 2]
-            if elastic:
-                x0 += spline_value(q_index[m0], q_weight[m0], yn[0], slopes[0], qi)
-                x1 += spline_value(q_index[m1], q_weight[m1], yn[1], slopes[1], qi)
-            d = 0.0
-            d += g0 * x0
-            d += g1 * x1
+            d = c + x0[qi, 0] * b[0] + x0[qi, 1] * b[1] + x0[qi, 2] * b[2]
+            for f in range(n_fields):
+                d += spline_value(q_index[maps[f]], q_weight[maps[f]], z[f], slopes[f], qi)
             delta[j, qi] = d
 
 
 @njit(cache=True, error_model="numpy")
-def _side_normal(s, p, R, R0, Y, n, side_sector, side_edge, edge_map, bands, B, B_start, nn, elastic, nb, nbs_s,
-                 yn, slopes, pn, h):
-    """Side s's joint normal n in its sector's body (nb) and structural (nbs_s) frames, p . n (pn[h])
-    and, if elastic, the nodal normal displacements yn and their spline slopes."""
+def _side_kinematics(s, p, R, R0, cg0, Y, n, side_sector, side_edge, side_sign, nn, elastic, b, nbs_s, z):
+    """Side s's share of its joint's opening in kinematics(): adds g Rᵀ n to b and, if elastic, the
+    signed nodal normal displacements g nbs_s . Y to z; sets nbs_s = R0ᵀ Rᵀ n; returns g (p - cg0) . n."""
     k = side_sector[s]
     e = side_edge[s]
+    g = side_sign[s]
+    nb0 = R[k, 0, 0] * n[0] + R[k, 1, 0] * n[1] + R[k, 2, 0] * n[2]
+    nb1 = R[k, 0, 1] * n[0] + R[k, 1, 1] * n[1] + R[k, 2, 1] * n[2]
+    nb2 = R[k, 0, 2] * n[0] + R[k, 1, 2] * n[1] + R[k, 2, 2] * n[2]
+    b[0] += g * nb0
+    b[1] += g * nb1
+    b[2] += g * nb2
     for a in range(3):
-        nb[a] = R[k, 0, a] * n[0] + R[k, 1, a] * n[1] + R[k, 2, a] * n[2]
-    for a in range(3):
-        nbs_s[a] = R0[k, 0, a] * nb[0] + R0[k, 1, a] * nb[1] + R0[k, 2, a] * nb[2]
-    pn[h] = p[k, 0] * n[0] + p[k, 1] * n[1] + p[k, 2] * n[2]
+        nbs_s[a] = R0[k, 0, a] * nb0 + R0[k, 1, a] * nb1 + R0[k, 2, a] * nb2
     if elastic:
         for i in range(nn[e]):
-            yn[i] = nbs_s[0] * Y[e, 3 * i, k] + nbs_s[1] * Y[e, 3 * i + 1, k] + nbs_s[2] * Y[e, 3 * i + 2, k]
-        mp = edge_map[e]
-        spline_slopes(bands[mp], B[mp], B_start[mp], nn[e], yn, slopes)
+            z[i] += g * (nbs_s[0] * Y[e, 3 * i, k] + nbs_s[1] * Y[e, 3 * i + 1, k] + nbs_s[2] * Y[e, 3 * i + 2, k])
+    return g * ((p[k, 0] * n[0] + p[k, 1] * n[1] + p[k, 2] * n[2])
+                - (cg0[k, 0] * nb0 + cg0[k, 1] * nb1 + cg0[k, 2] * nb2))
 
 
 @njit(cache=True, error_model="numpy")
@@ -142,7 +221,7 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
                      width_len, p_amb, k_contact, min_opening,
                      rv_d, rv_F, rv_W, rv_k, rv_d1, rv_F1, rv_df, rv_open, rv_plastic, rv_max, rv_failed,
                      rv_work, rv_scale, rivets_on, failure_time,
-                     R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0,
+                     R0, Phi, nn, side_sector, side_edge, side_sign, normals, points, cg0,
                      edge_map, bands, B, B_start, q_index, q_weight, queries, n_queries, R, Y, nbs,
                      f_bellows, f_rivet, F, M, f_local, m_local, f_modal, impulse, angular_impulse, ledger, info,
                      fold_par, fold_plastic, f_fold):
@@ -212,48 +291,59 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
             for i in range(n_r):
                 f_rivet[j, i] = 0.0
                 fpt[j, n_cells + i] = 0.0
-    return loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0, edge_map, bands, B, B_start,
-                 q_index, q_weight, queries, n_queries, R, Y, nbs, F, M, f_local, m_local, f_modal, impulse,
+    return loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, points, cg0, edge_map, bands, B,
+                 B_start, q_index, q_weight, queries, n_queries, R, Y, nbs, F, M, f_local, m_local, f_modal, impulse,
                  angular_impulse, info)
 
 
 @njit(cache=True, error_model="numpy")
-def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0, edge_map, bands, B, B_start,
-          q_index, q_weight, queries, n_queries, R, Y, nbs, F, M, f_local, m_local, f_modal, impulse,
+def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, points, cg0, edge_map, bands, B,
+          B_start, q_index, q_weight, queries, n_queries, R, Y, nbs, F, M, f_local, m_local, f_modal, impulse,
           angular_impulse, info):
     """Loads of the net separating point forces fpt (3 joints, queries; N, positive apart), acting as
     +fpt n_j on the plus side and -fpt n_j on the minus side: F, M (world, about each c.g.),
     f_local / m_local (sector frames), f_modal = Φᵀ Sᵀ f (3, m); impulses accumulated over dt.
     Only the live query points queries[j, :n_queries[j]] are read: the others carry no force.
-    The lumping Sᵀ fpt_j is done once per joint and spline map (sign times it on each side: exact)."""
+    Per joint, Σ fpt, Σ fpt x0 and the lumping Sᵀ fpt (per spline map) are formed once; each side
+    takes them with its sign."""
     nq = fpt.shape[1]
     F[:, :] = 0.0
     M[:, :] = 0.0
-    f_modal[:, :] = 0.0
     elastic = f_modal.shape[1] > 0
     g = np.zeros((2, Y.shape[1] // 3 + 1))     # Sᵀ fpt_j for the map of each side of the joint
     G = np.zeros((Y.shape[0], F.shape[0], Y.shape[1]))   # nodal force vectors per edge and sector
+    lever = np.empty(3)
     for j in range(fpt.shape[0]):
         live = queries[j]
         n_live = n_queries[j]
-        if elastic:
-            for h in range(2):
-                e = side_edge[2 * j + h]
-                mp = edge_map[e]
-                if h == 1 and mp == edge_map[side_edge[2 * j]]:
-                    g[1, :] = g[0, :]
-                else:
-                    spline_adjoint_at(bands[mp], B[mp], B_start[mp], q_index[mp], q_weight[mp], nn[e], live, n_live,
-                                      fpt[j], g[h])
+        x0 = points[j]
+        total = 0.0
+        lever[:] = 0.0
+        for t_ in range(n_live):
+            qi = live[t_]
+            f = fpt[j, qi]
+            total += f
+            lever[0] += f * x0[qi, 0]
+            lever[1] += f * x0[qi, 1]
+            lever[2] += f * x0[qi, 2]
+        if not math.isfinite(total):
+            for t_ in range(n_live):
+                qi = live[t_]
+                if not math.isfinite(fpt[j, qi]):
+                    info[0], info[1], info[2] = t, j * nq + qi, fpt[j, qi]
+                    return S.NONFINITE_FORCE
         for h in range(2):
-            st = _side_loads(t, j, 2 * j + h, fpt, R0, nn, side_sector, side_edge, side_sign, normals[j], X0, live,
-                             n_live, R, Y, nbs, g[h], elastic, F, M, G, info)
-            if st != S.OK:
-                return st
+            e = side_edge[2 * j + h]
+            mp = edge_map[e]
+            if elastic and h == 1 and mp == edge_map[side_edge[2 * j]]:
+                g[1, :] = g[0, :]
+            elif elastic:
+                spline_adjoint_at(bands[mp], B[mp], B_start[mp], q_index[mp], q_weight[mp], nn[e], live, n_live,
+                                  fpt[j], g[h])
+            _side_loads(2 * j + h, total, lever, R0, cg0, nn, side_sector, side_edge, side_sign, normals[j], R, Y,
+                        nbs, g[h], elastic, F, M, G)
     if elastic:
-        # modal forces Φ_eᵀ f_nodes, one BLAS product per edge for the three sectors
-        for e in range(G.shape[0]):
-            f_modal += np.dot(G[e], Phi[e])
+        modal_forces(G, Phi, f_modal)
     for k in range(F.shape[0]):
         for a in range(3):
             f_local[k, a] = R[k, 0, a] * F[k, 0] + R[k, 1, a] * F[k, 1] + R[k, 2, a] * F[k, 2]
@@ -264,29 +354,17 @@ def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X
 
 
 @njit(cache=True, error_model="numpy")
-def _side_loads(t, j, s, fpt, R0, nn, side_sector, side_edge, side_sign, n, X0, live, n_live, R, Y, nbs, g,
-                elastic, F, M, G, info):
-    """Side s's share of loads(): its resultant and moment into F, M and its nodal forces sign g nbs
-    into G (g = Sᵀ fpt_j at its edge's nodes). Returns a status (a non-finite point force, located)."""
-    nq = fpt.shape[1]
+def _side_loads(s, total, lever, R0, cg0, nn, side_sector, side_edge, side_sign, n, R, Y, nbs, g, elastic, F, M, G):
+    """Side s's share of loads(): its resultant g Σ fpt n and moment about its c.g. into F, M
+    (lever Σ fpt x0 of the joint's material points x0, world at t = 0) and its nodal forces
+    g (Sᵀ fpt) nbs into G."""
     k = side_sector[s]
     e = side_edge[s]
     sg = side_sign[s]
-    total = 0.0
-    lx, ly, lz = 0.0, 0.0, 0.0
-    for t_ in range(n_live):
-        qi = live[t_]
-        f = sg * fpt[j, qi]
-        total += f
-        lx += f * X0[s, qi, 0]
-        ly += f * X0[s, qi, 1]
-        lz += f * X0[s, qi, 2]
-    if not math.isfinite(total):
-        for t_ in range(n_live):
-            qi = live[t_]
-            if not math.isfinite(fpt[j, qi]):
-                info[0], info[1], info[2] = t, j * nq + qi, sg * fpt[j, qi]
-                return S.NONFINITE_FORCE
+    # Σ f X0 = sg (Σ fpt x0 - cg0 Σ fpt): the body-frame lever of the undeformed points
+    lx = sg * (lever[0] - cg0[k, 0] * total)
+    ly = sg * (lever[1] - cg0[k, 1] * total)
+    lz = sg * (lever[2] - cg0[k, 2] * total)
     if elastic:
         ux, uy, uz = 0.0, 0.0, 0.0
         for i in range(nn[e]):
@@ -304,13 +382,13 @@ def _side_loads(t, j, s, fpt, R0, nn, side_sector, side_edge, side_sign, n, X0, 
     wx = R[k, 0, 0] * lx + R[k, 0, 1] * ly + R[k, 0, 2] * lz
     wy = R[k, 1, 0] * lx + R[k, 1, 1] * ly + R[k, 1, 2] * lz
     wz = R[k, 2, 0] * lx + R[k, 2, 1] * ly + R[k, 2, 2] * lz
-    F[k, 0] += total * n[0]
-    F[k, 1] += total * n[1]
-    F[k, 2] += total * n[2]
+    ft = sg * total
+    F[k, 0] += ft * n[0]
+    F[k, 1] += ft * n[1]
+    F[k, 2] += ft * n[2]
     M[k, 0] += wy * n[2] - wz * n[1]
     M[k, 1] += wz * n[0] - wx * n[2]
     M[k, 2] += wx * n[1] - wy * n[0]
-    return S.OK
 
 
 @njit(cache=True, error_model="numpy")
@@ -367,7 +445,7 @@ def bellows_gas_opening(rule, steps, dt, n_cells, delta, delta_prev, engaged, f_
 
 @njit(cache=True, error_model="numpy")
 def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, twozw,
-            Qf, Vf, f_modal, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0,
+            Qf, Vf, f_modal, R0, Phi, nn, side_sector, side_edge, side_sign, normals, points, cg0,
             edge_map, bands, B, B_start, q_index, q_weight, queries, n_queries, p, R, Y, nbs, delta, delta_prev, engaged,
             f_bellows,
             engage_limit, min_gas_opening, d_gas,
@@ -395,7 +473,7 @@ def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, 
     for j in range(delta.shape[0]):
         for i in range(delta.shape[1]):
             delta_prev[j, i] = delta[j, i]
-    kinematics(q1, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, X0,
+    kinematics(q1, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, points, cg0,
                edge_map, bands, B, B_start, q_index, q_weight, queries, n_queries, p, R, Y, nbs, delta)
     for k in range(n_sec):
         for i in range(3):

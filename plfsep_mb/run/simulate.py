@@ -98,7 +98,7 @@ class CoupledModel:
     side_sector: np.ndarray          # (6,) sector of each joint side (2 j + 0 minus / 1 plus)
     side_edge: np.ndarray            # (6,) edge of that sector at the joint (1 minus, 0 plus)
     side_sign: np.ndarray            # (6,) -1 minus, +1 plus
-    side_X0: np.ndarray              # (6, n_cells + n_rivets, 3) material points, body frame (m)
+    joint_points: np.ndarray         # (3 joints, n_cells + n_rivets, 3) material points, world at t = 0 (m)
     Phi: np.ndarray                  # (2 edges, 3 n_nodes, m) joint-node mode shapes, structural frame
     n_nodes: np.ndarray              # (2,) joint nodes per edge
     joint_s: tuple                   # (2 edges,) arc lengths of the joint nodes (m): FE nodes, then cap nodes
@@ -132,6 +132,11 @@ class CoupledModel:
     @property
     def n_cells(self) -> int:
         return self.cell_s.size
+
+    @property
+    def side_X0(self) -> np.ndarray:
+        """(6, n_cells + n_rivets, 3) each joint side's material points in its sector's body frame (m)."""
+        return self.joint_points[np.arange(6) // 2] - self.cg0[self.side_sector][:, None, :]
 
 
 def joint_node_fields(mm: ModalModel, profile, rigid_cap: bool):
@@ -205,10 +210,7 @@ def build_coupled(case, *, modal: ModalModel | None = None, elastic: bool = True
     side_sector, side_edge, side_sign = side_table()
     s_query = np.concatenate([cell_s, rivet_s])
     r_q, z_q = profile.rz(s_query)
-    X0 = []
-    for s in range(6):
-        th = JOINT_ANGLES[s // 2]
-        X0.append(np.stack([r_q * math.cos(th), r_q * math.sin(th), z_q], axis=1) - cg0[side_sector[s]])
+    points = np.stack([np.stack([r_q * math.cos(th), r_q * math.sin(th), z_q], axis=1) for th in JOINT_ANGLES])
     n_modes = mm.omega.size if elastic else 0
     rigid_cap = case.structure.model == "builtin" and case.structure.nose_cap == "rigid"
     joint_s, joint_shapes = joint_node_fields(mm, profile, rigid_cap)
@@ -247,7 +249,7 @@ def build_coupled(case, *, modal: ModalModel | None = None, elastic: bool = True
         gravity=g, vehicle=vehicle, masses=masses, cg0=cg0, inertia_world=inertia, R0=np.ascontiguousarray(R0),
         normals=np.stack([joint_normal(th) for th in JOINT_ANGLES]),
         side_sector=side_sector, side_edge=side_edge, side_sign=side_sign,
-        side_X0=np.ascontiguousarray(np.stack(X0)), Phi=Phi, n_nodes=nn, joint_s=joint_s, spline=spline,
+        joint_points=np.ascontiguousarray(points), Phi=Phi, n_nodes=nn, joint_s=joint_s, spline=spline,
         cell_s=cell_s, rivet_s=rivet_s,
         cell_length=float(gas.model.cell_length[0]), bellows_width=case.joint.bellows.width,
         engage_limit=case.joint.bellows.stroke + case.joint.bellows.vent_ramp,
@@ -340,7 +342,8 @@ def _kinematics(cm: CoupledModel, st: PushState) -> None:
     """Openings (at the live query points), poses and joint-node displacements of st at its
     configuration (core.push.kinematics)."""
     core.kinematics(st.q, st.Q.reshape(3, -1), cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge,
-                    cm.side_sign, cm.normals, cm.side_X0, *cm.spline, st.queries, st.n_queries, st.p, st.R, st.Y,
+                    cm.side_sign, cm.normals, cm.joint_points, cm.cg0, *cm.spline, st.queries, st.n_queries, st.p,
+                    st.R, st.Y,
                     st.nbs, st.delta)
 
 
@@ -349,7 +352,7 @@ def rivet_openings(cm: CoupledModel, st: PushState) -> np.ndarray:
     nq = st.delta.shape[1]
     scratch = (st.p.copy(), st.R.copy(), st.Y.copy(), st.nbs.copy(), st.delta.copy())
     core.kinematics(st.q, st.Q.reshape(3, -1), cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge,
-                    cm.side_sign, cm.normals, cm.side_X0, *cm.spline, np.tile(np.arange(nq), (3, 1)),
+                    cm.side_sign, cm.normals, cm.joint_points, cm.cg0, *cm.spline, np.tile(np.arange(nq), (3, 1)),
                     np.full(3, nq), *scratch)
     return scratch[-1][:, cm.n_cells:]
 
@@ -443,7 +446,7 @@ def step_forces(cm: CoupledModel, st: PushState, w: _Work) -> None:
         gs.U.reshape(-1), gs.opening.reshape(-1), cm.bellows_width * cm.cell_length, cm.p_amb,
         cm.contact_stiffness, cm.min_gas_opening, *curve_arrays(cm.rivet_curve), r.opening, r.plastic,
         r.max_opening, r.failed, r.work, cm.rivet_scale, cm.rivets_enabled, st.rivet_failure_time,
-        cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign, cm.normals, cm.side_X0,
+        cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign, cm.normals, cm.joint_points, cm.cg0,
         *cm.spline, st.queries, st.n_queries, st.R, st.Y, st.nbs, st.f_bellows, st.f_rivet, w.F, w.M, w.f_local, w.m_local,
         w.f_modal, st.impulse, st.angular_impulse, st.ledger, w.info,
         cm.fold_par, st.fold_plastic, st.f_fold)
@@ -468,7 +471,7 @@ def step_advance(cm: CoupledModel, st: PushState, w: _Work) -> None:
     status = core.advance(
         st.t, dt, cm.bellows_rule, st.steps, cm.n_cells, st.q, st.v, w.v_w, w.w, cm.masses, cm.gravity,
         cm.coef_push, w.twozw, st.Q, st.V, w.f_modal, cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge,
-        cm.side_sign, cm.normals, cm.side_X0, *cm.spline, st.queries, st.n_queries, st.p, st.R, st.Y, st.nbs,
+        cm.side_sign, cm.normals, cm.joint_points, cm.cg0, *cm.spline, st.queries, st.n_queries, st.p, st.R, st.Y, st.nbs,
         st.delta, st.delta_prev,
         st.engaged, st.f_bellows, cm.engage_limit, cm.min_gas_opening, st.d_gas,
         par, ipar, cells, link_ab, link_cda, gs.m.reshape(-1), gs.U.reshape(-1), gs.opening.reshape(-1),
