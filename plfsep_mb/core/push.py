@@ -43,7 +43,7 @@ from numba import njit
 from . import status as S
 from .bellows_fold import bellows_unfolding
 from .gas import STROKE, VENT_RAMP, gas_step
-from .modal import modal_step
+from .modal import elastic_displacement_check, modal_step
 from .rivets import rivet_step
 from .rotation import poses
 from .spline import spline_adjoint_at, spline_slopes, spline_value
@@ -78,18 +78,10 @@ def nodal_displacements(Phi, Q, Y):
             for i in range(m):
                 a, b, c = q0[i], q1[i], q2[i]
                 p0, p1, p2, p3 = P0[i], P1[i], P2[i], P3[i]
-                s00 += p0 * a
-                s01 += p0 * b
-                s02 += p0 * c
-                s10 += p1 * a
-                s11 += p1 * b
-                s12 += p1 * c
-                s20 += p2 * a
-                s21 += p2 * b
-                s22 += p2 * c
-                s30 += p3 * a
-                s31 += p3 * b
-                s32 += p3 * c
+                s00, s01, s02 = s00 + p0 * a, s01 + p0 * b, s02 + p0 * c
+                s10, s11, s12 = s10 + p1 * a, s11 + p1 * b, s12 + p1 * c
+                s20, s21, s22 = s20 + p2 * a, s21 + p2 * b, s22 + p2 * c
+                s30, s31, s32 = s30 + p3 * a, s31 + p3 * b, s32 + p3 * c
             Y[e, r, 0], Y[e, r, 1], Y[e, r, 2] = s00, s01, s02
             Y[e, r + 1, 0], Y[e, r + 1, 1], Y[e, r + 1, 2] = s10, s11, s12
             Y[e, r + 2, 0], Y[e, r + 2, 1], Y[e, r + 2, 2] = s20, s21, s22
@@ -141,11 +133,12 @@ def kinematics(q, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, po
     """Poses, joint-node displacements and openings delta (3 joints, queries) at configuration (q, Q).
 
     Per joint, with its material points x0 (world, t = 0) and both sides h (sign g_h, sector k_h):
-    delta = c + x0 . b + Σ_maps S z,  c = Σ g_h (p_h - cg0_h) . n,  b = Σ g_h Rᵀ_h n,  z = Σ g_h yn_h over
-    the sides on that spline map (one map when both edges share it). Only the openings at the live
-    query points queries[j, :n_queries[j]] are evaluated (`live_queries`: the cells and the intact
-    rivets); the others keep their last value. nbs (6, 3): each side's joint normal in its sector's
-    structural frame (R0ᵀ Rᵀ n), kept for the loads.
+    delta = Σ_h g_h (p_h . n + (x0 - cg0_h) . R_hᵀ n) + Σ_maps S z, z = Σ g_h yn_h over the sides on
+    that spline map (one map when both edges share it). The rigid part stays per side: its round-off
+    is that of the body-frame lever, which the dynamics is sensitive to near contact. Only the
+    openings at the live query points queries[j, :n_queries[j]] are evaluated (`live_queries`: the
+    cells and the intact rivets); the others keep their last value. nbs (6, 3): each side's joint
+    normal in its sector's structural frame (R0ᵀ Rᵀ n), kept for the loads.
     """
     poses(q, p, R)
     elastic = Q.shape[1] > 0
@@ -154,15 +147,14 @@ def kinematics(q, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, po
     n_max = Y.shape[1] // 3 + 1
     z = np.zeros((2, n_max))          # per spline map of the joint: signed nodal normal displacements
     slopes = np.empty((2, n_max))
-    b = np.empty(3)
+    nb = np.empty((2, 3))             # per side: the joint normal in the body frame
+    pn = np.empty(2)
     for j in range(delta.shape[0]):
-        b[:] = 0.0
         z[:, :] = 0.0
-        c = 0.0
         maps = (edge_map[side_edge[2 * j]], edge_map[side_edge[2 * j + 1]])
         for h in range(2):
-            c += _side_kinematics(2 * j + h, p, R, R0, cg0, Y, normals[j], side_sector, side_edge, side_sign, nn,
-                                  elastic, b, nbs[2 * j + h], z[0 if maps[h] == maps[0] else 1])
+            pn[h] = _side_kinematics(2 * j + h, p, R, R0, Y, normals[j], side_sector, side_edge, side_sign, nn,
+                                     elastic, nb[h], nbs[2 * j + h], z[0 if maps[h] == maps[0] else 1])
         n_fields = 0
         if elastic:
             n_fields = 1 if maps[1] == maps[0] else 2
@@ -170,34 +162,35 @@ def kinematics(q, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, po
                 mp = maps[f]
                 spline_slopes(bands[mp], B[mp], B_start[mp], nn[side_edge[2 * j + f]], z[f], slopes[f])
         x0 = points[j]
+        c0, c1 = cg0[side_sector[2 * j]], cg0[side_sector[2 * j + 1]]
+        g0, g1 = side_sign[2 * j], side_sign[2 * j + 1]
         for t in range(n_queries[j]):
             qi = queries[j, t]
-            d = c + x0[qi, 0] * b[0] + x0[qi, 1] * b[1] + x0[qi, 2] * b[2]
+            x, y, w = x0[qi, 0], x0[qi, 1], x0[qi, 2]
+            d = 0.0
+            d += g0 * (pn[0] + (x - c0[0]) * nb[0, 0] + (y - c0[1]) * nb[0, 1] + (w - c0[2]) * nb[0, 2])
+            d += g1 * (pn[1] + (x - c1[0]) * nb[1, 0] + (y - c1[1]) * nb[1, 1] + (w - c1[2]) * nb[1, 2])
             for f in range(n_fields):
                 d += spline_value(q_index[maps[f]], q_weight[maps[f]], z[f], slopes[f], qi)
             delta[j, qi] = d
 
 
 @njit(cache=True, error_model="numpy")
-def _side_kinematics(s, p, R, R0, cg0, Y, n, side_sector, side_edge, side_sign, nn, elastic, b, nbs_s, z):
-    """Side s's share of its joint's opening in kinematics(): adds g Rᵀ n to b and, if elastic, the
-    signed nodal normal displacements g nbs_s . Y to z; sets nbs_s = R0ᵀ Rᵀ n; returns g (p - cg0) . n."""
+def _side_kinematics(s, p, R, R0, Y, n, side_sector, side_edge, side_sign, nn, elastic, nb, nbs_s, z):
+    """Side s of a joint in kinematics(): its joint normal n in the body (nb = Rᵀ n) and structural
+    (nbs_s = R0ᵀ nb) frames and, if elastic, its signed nodal normal displacements g nbs_s . Y added to
+    z; returns p . n."""
     k = side_sector[s]
     e = side_edge[s]
     g = side_sign[s]
-    nb0 = R[k, 0, 0] * n[0] + R[k, 1, 0] * n[1] + R[k, 2, 0] * n[2]
-    nb1 = R[k, 0, 1] * n[0] + R[k, 1, 1] * n[1] + R[k, 2, 1] * n[2]
-    nb2 = R[k, 0, 2] * n[0] + R[k, 1, 2] * n[1] + R[k, 2, 2] * n[2]
-    b[0] += g * nb0
-    b[1] += g * nb1
-    b[2] += g * nb2
     for a in range(3):
-        nbs_s[a] = R0[k, 0, a] * nb0 + R0[k, 1, a] * nb1 + R0[k, 2, a] * nb2
+        nb[a] = R[k, 0, a] * n[0] + R[k, 1, a] * n[1] + R[k, 2, a] * n[2]
+    for a in range(3):
+        nbs_s[a] = R0[k, 0, a] * nb[0] + R0[k, 1, a] * nb[1] + R0[k, 2, a] * nb[2]
     if elastic:
         for i in range(nn[e]):
             z[i] += g * (nbs_s[0] * Y[e, 3 * i, k] + nbs_s[1] * Y[e, 3 * i + 1, k] + nbs_s[2] * Y[e, 3 * i + 2, k])
-    return g * ((p[k, 0] * n[0] + p[k, 1] * n[1] + p[k, 2] * n[2])
-                - (cg0[k, 0] * nb0 + cg0[k, 1] * nb1 + cg0[k, 2] * nb2))
+    return p[k, 0] * n[0] + p[k, 1] * n[1] + p[k, 2] * n[2]
 
 
 @njit(cache=True, error_model="numpy")
@@ -450,9 +443,10 @@ def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, 
             f_bellows,
             engage_limit, min_gas_opening, d_gas,
             gpar, gipar, gcells, link_ab, link_cda, gm, gU, gopening, gignited, gledger, gwall, wk, lw,
-            ledger, info):
+            ledger, info, omega, amp, order, shapes, flex, limit):
     """Everything after the rigid step: v_n+1, the modes, the openings at t_n+1, the gas from t_n to
-    t_n+1 and the ledger (bellows work, modal damping, gravity work). Returns a status."""
+    t_n+1, the ledger (bellows work, modal damping, gravity work) and the linear modal model's validity
+    limit at t_n+1 (core.modal.elastic_displacement_check: omega ... limit). Returns a status."""
     n_sec = R.shape[0]
     p_old = p.copy()
     # modes: exact recurrence, zero-order hold of f_n; damping dissipation by the trapezoid rule
@@ -507,5 +501,8 @@ def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, 
     rate = np.empty(nj * n_cells)
     bellows_gas_opening(rule, steps, dt, n_cells, delta, delta_prev, engaged, f_bellows, engage_limit,
                         min_gas_opening, d_gas, d0, rate, ledger)
-    return gas_step(gpar, gipar, gcells, link_ab, link_cda, gm, gU, gopening, gignited, gledger, gwall, wk, lw,
-                    t, dt, d0, rate, info)
+    status = gas_step(gpar, gipar, gcells, link_ab, link_cda, gm, gU, gopening, gignited, gledger, gwall, wk, lw,
+                      t, dt, d0, rate, info)
+    if status != S.OK:
+        return status
+    return elastic_displacement_check(t + dt, Qf, omega, amp, order, shapes, flex, limit, info)

@@ -18,41 +18,45 @@ from . import status as S
 
 @njit(cache=True, error_model="numpy")
 def _seg(d, x):
-    """Index i of the curve segment [d_i, d_i+1] holding x (clamped to the first / last)."""
-    n = d.size
-    if x <= d[0]:
-        return 0
-    if x >= d[n - 1]:
-        return n - 2
-    lo, hi = 0, n - 1
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if d[mid] <= x:
-            lo = mid
-        else:
-            hi = mid
+    """Index i of the curve segment [d_i, d_i+1] holding x (clamped to the first / last): the last
+    knot among d_0 .. d_n-2 at or below x (d_0 if none; d strictly increasing). A binary search whose
+    steps are selects, not branches (which would be unpredictable from rivet to rivet)."""
+    lo = 0
+    n = d.size - 1            # candidates d[lo .. lo + n - 1]
+    while n > 1:
+        half = n // 2
+        lo = lo + half if d[lo + half] <= x else lo
+        n -= half
     return lo
+
+
+@njit(cache=True, error_model="numpy")
+def backbone_force_work(d, F, W, x):
+    """(F_b(x) (N), W_b(x) (J)) with one segment search: the test-curve force, linear between the
+    knots and held at the end values outside; the area under the curve from 0 to x, exact for the
+    piecewise-linear curve (x >= d_0 = 0 for the work: the curve starts at the origin)."""
+    xc = min(x, d[d.size - 1])
+    i = _seg(d, xc)
+    slope = (F[i + 1] - F[i]) / (d[i + 1] - d[i])
+    h = xc - d[i]
+    work = W[i] + F[i] * h + 0.5 * slope * h * h
+    if x <= d[0]:
+        return F[0], work
+    if x >= d[d.size - 1]:
+        return F[F.size - 1], work
+    return F[i] + slope * (x - d[i]), work
 
 
 @njit(cache=True, error_model="numpy")
 def backbone_force(d, F, x):
     """Test-curve force F_b(x) (N), linear between the knots, held at the end values outside."""
-    if x <= d[0]:
-        return F[0]
-    if x >= d[d.size - 1]:
-        return F[F.size - 1]
-    i = _seg(d, x)
-    return F[i] + (F[i + 1] - F[i]) * (x - d[i]) / (d[i + 1] - d[i])
+    return backbone_force_work(d, F, F, x)[0]   # (F stands in for W: the work is not used)
 
 
 @njit(cache=True, error_model="numpy")
 def backbone_work(d, F, W, x):
     """Area under the test curve from 0 to x (J), exact for the piecewise-linear curve."""
-    x = min(max(x, 0.0), d[d.size - 1])
-    i = _seg(d, x)
-    slope = (F[i + 1] - F[i]) / (d[i + 1] - d[i])
-    h = x - d[i]
-    return W[i] + F[i] * h + 0.5 * slope * h * h
+    return backbone_force_work(d, F, W, max(x, 0.0))[1]
 
 
 @njit(cache=True, error_model="numpy")
@@ -66,6 +70,9 @@ def rivet_step(d, F, W, k, d1, F1, d_f, opening, plastic, max_opening, failed, w
     force (N, positive pulls the rails together) and newly (failed in this step) are outputs.
     Returns a status (non-finite displacement: located in info[1]).
     """
+    # reciprocals once: the law is otherwise bound by its divisions
+    inv_k = 1.0 / k
+    inv_2k = 0.5 * inv_k
     for i in range(delta.size):
         newly[i] = False
         if failed[i]:
@@ -81,28 +88,28 @@ def rivet_step(d, F, W, k, d1, F1, d_f, opening, plastic, max_opening, failed, w
         # past failure the rivet is gone: integrate the work only up to the failure displacement
         d_e = min(max(d_new, -d_f), d_f)
         knee = max(dmax_old, d1)
-        # below d_1 the backbone is the elastic line, so F_b(delta_max) <= F_1 there
-        y_old = F1 if dmax_old <= d1 else max(F1, backbone_force(d, F, dmax_old))
-        trial = k * (d_e - dp_old)
         beyond = d_e > knee
-        upper = backbone_force(d, F, min(d_e, d_f)) if beyond else y_old
+        # the backbone at the knee (one search for its force and work; only needed when used)
+        f_knee, w_knee = backbone_force_work(d, F, W, knee) if (beyond or dmax_old > d1) else (F1, 0.0)
+        # below d_1 the backbone is the elastic line, so F_b(delta_max) <= F_1 there
+        y_old = F1 if dmax_old <= d1 else max(F1, f_knee)
+        trial = k * (d_e - dp_old)
+        upper, w_e = backbone_force_work(d, F, W, min(d_e, d_f)) if beyond else (y_old, 0.0)
         f = min(max(trial, -y_old), upper)
-        dp_new = d_e - f / k
+        dp_new = d_e - f * inv_k
         # plastic dissipation, closed form; beyond the knee the elastic line lies above the concave
         # backbone, so it is flow
         diss = 0.0
         if trial > upper or beyond:
-            d_cap = dp_old + y_old / k
+            d_cap = dp_old + y_old * inv_k
             cap_len = max(0.0, min(d_e, knee) - d_cap)
             diss += y_old * cap_len
             if beyond:
-                f_knee = backbone_force(d, F, knee)
-                diss += (backbone_work(d, F, W, d_e) - backbone_work(d, F, W, knee)) \
-                    - (upper * upper - f_knee * f_knee) / (2.0 * k)
+                diss += (w_e - w_knee) - (upper * upper - f_knee * f_knee) * inv_2k
         if trial < -y_old:
-            diss += y_old * max(0.0, (dp_old - y_old / k) - d_e)
+            diss += y_old * max(0.0, (dp_old - y_old * inv_k) - d_e)
         f_old = k * (d_old - dp_old)
-        work[i] += s * ((f * f - f_old * f_old) / (2.0 * k) + diss)
+        work[i] += s * ((f * f - f_old * f_old) * inv_2k + diss)
         plastic[i] = dp_new
         max_opening[i] = max(dmax_old, d_e)
         opening[i] = d_e

@@ -30,7 +30,7 @@ from numba import njit
 class SplineMap:
     """Banded not-a-knot spline from n nodes to q query points (arrays for the kernels).
 
-    bands (6, n): A's sub-diagonal, Thomas c' and pivots, then the same for Aᵀ; B (n, 3) and
+    bands (6, n): A's sub-diagonal, Thomas c' and reciprocal pivots, then the same for Aᵀ; B (n, 3) and
     B_start (n,): row i of B has entries at columns B_start[i] .. + 2; q_index (q,): left node of each
     query's interval; q_weight (q, 4): wy0, wy1, wm0, wm1.
     """
@@ -49,7 +49,7 @@ class SplineMap:
 
 
 def _thomas_factors(sub, diag, sup):
-    """Forward-sweep factors (c', pivot) of a tridiagonal matrix (sub[0] and sup[-1] unused)."""
+    """Forward-sweep factors (c', 1 / pivot) of a tridiagonal matrix (sub[0] and sup[-1] unused)."""
     n = diag.size
     cp, piv = np.zeros(n), np.zeros(n)
     piv[0] = diag[0]
@@ -59,7 +59,8 @@ def _thomas_factors(sub, diag, sup):
         cp[i] = sup[i] / piv[i] if i < n - 1 else 0.0
     if np.any(piv == 0.0):
         raise ValueError("spline system is singular (repeated joint-node positions?)")
-    return cp, piv
+    # the solve multiplies by the reciprocals: no division in its serial chain
+    return cp, 1.0 / piv
 
 
 def build_spline_map(s_nodes, s_query) -> SplineMap:
@@ -120,11 +121,11 @@ def build_spline_map(s_nodes, s_query) -> SplineMap:
 
 
 @njit(cache=True, error_model="numpy")
-def _thomas(sub, cp, piv, rhs, out):
+def _thomas(sub, cp, inv_piv, rhs, out):
     n = rhs.size
-    out[0] = rhs[0] / piv[0]
+    out[0] = rhs[0] * inv_piv[0]
     for i in range(1, n):
-        out[i] = (rhs[i] - sub[i] * out[i - 1]) / piv[i]
+        out[i] = (rhs[i] - sub[i] * out[i - 1]) * inv_piv[i]
     for i in range(n - 2, -1, -1):
         out[i] -= cp[i] * out[i + 1]
 
@@ -163,15 +164,26 @@ def spline_adjoint_at(bands, B, B_start, q_index, q_weight, n, queries, n_querie
     gm = np.zeros(n)
     for i in range(n):
         out[i] = 0.0
-    for t in range(n_queries):
-        q = queries[t]
-        i = q_index[q]
-        w = q_weight[q]
-        fq = f[q]
-        out[i] += w[0] * fq
-        out[i + 1] += w[1] * fq
-        gm[i] += w[2] * fq
-        gm[i + 1] += w[3] * fq
+    # the queries are ascending, so those of one node interval come in a run: summed in registers,
+    # added to the interval's two nodes once (no store-to-load chain through out)
+    i_run = q_index[queries[0]] if n_queries > 0 else 0
+    a0, a1, a2, a3 = 0.0, 0.0, 0.0, 0.0
+    for t in range(n_queries + 1):
+        i = q_index[queries[t]] if t < n_queries else -1
+        if i != i_run:
+            out[i_run] += a0
+            out[i_run + 1] += a1
+            gm[i_run] += a2
+            gm[i_run + 1] += a3
+            a0, a1, a2, a3 = 0.0, 0.0, 0.0, 0.0
+            i_run = i
+        if t < n_queries:
+            q = queries[t]
+            fq = f[q]
+            a0 += q_weight[q, 0] * fq
+            a1 += q_weight[q, 1] * fq
+            a2 += q_weight[q, 2] * fq
+            a3 += q_weight[q, 3] * fq
     lam = np.empty(n)
     _thomas(bands[3, :n], bands[4, :n], bands[5, :n], gm, lam)
     for i in range(n):

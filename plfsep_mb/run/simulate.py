@@ -15,8 +15,8 @@ neighbouring sectors' rigid + elastic motion, bellows pressures p_C,n), then
   pushes, its volume held where it let go after it disengages at stroke + vent ramp, for good).
 
 One step is `step_forces` (core.push.forces_and_loads), `step_rigid` (Pinocchio) and
-`step_advance` (core.push.advance), then `check_elastic_limit` (core.modal, the linear model's
-validity limit structure.max_elastic_displacement, also after every free-flight step); kernel
+`step_advance` (core.push.advance, which ends with core.modal's check of the linear model's validity
+limit structure.max_elastic_displacement; `check_elastic_limit` runs it after every free-flight step); kernel
 status codes become a `SimulationError` naming the time, the place (joint and cell or rivet,
 sector and mode or node) and the quantity.
 
@@ -396,6 +396,9 @@ class _Work:
         for _ in range(cm.pin_model.njoints):
             self.fext.append(pin.Force.Zero())
         self.twozw = np.ascontiguousarray(2.0 * cm.rec_push.zeta * cm.rec_push.omega)
+        # core.modal.elastic_displacement_check's arrays (empty for rigid sectors: nothing to check)
+        self.vertex_check = ((cm.modal.omega, *cm.vertex_check) if cm.elastic else
+                             (np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros((0, 3, 0)), np.zeros(0)))
         # each sector's Pinocchio force and the rows of f_local / m_local it takes (views made once)
         self.fext_rows = [(self.fext[jid], self.f_local[k], self.m_local[k]) for k, jid in enumerate(self.jids)]
 
@@ -464,7 +467,8 @@ def step_rigid(cm: CoupledModel, data: pin.Data, st: PushState, w: _Work) -> Non
 
 
 def step_advance(cm: CoupledModel, st: PushState, w: _Work) -> None:
-    """Modes, openings at t_n+1, gas to t_n+1 and the ledger (core.push.advance); the clock."""
+    """Modes, openings at t_n+1, gas to t_n+1, the ledger and the elastic limit (core.push.advance); the
+    clock."""
     dt = cm.dt
     gm, gs = cm.gas.model, st.gas
     par, ipar, cells, link_ab, link_cda = gm.packed
@@ -475,11 +479,14 @@ def step_advance(cm: CoupledModel, st: PushState, w: _Work) -> None:
         st.delta, st.delta_prev,
         st.engaged, st.f_bellows, cm.engage_limit, cm.min_gas_opening, st.d_gas,
         par, ipar, cells, link_ab, link_cda, gs.m.reshape(-1), gs.U.reshape(-1), gs.opening.reshape(-1),
-        gs.ignited.reshape(-1), gs.ledger, gs.wall, *gasnet.work_arrays(gm, gs), st.ledger, w.info)
-    _raise(cm, status, w.info)
-    gs.t = st.t + dt
-    st.t += dt
-    st.steps += 1
+        gs.ignited.reshape(-1), gs.ledger, gs.wall, *gasnet.work_arrays(gm, gs), st.ledger, w.info,
+        *w.vertex_check, cm.max_elastic_displacement)
+    limit = status == core_status.ELASTIC_DISPLACEMENT_LIMIT
+    if status == core_status.OK or limit:    # the step is done; the limit is a property of its end state
+        gs.t = st.t + dt
+        st.t += dt
+        st.steps += 1
+    _raise(cm, status, w.info, " (push)" if limit else "")
 
 
 def check_elastic_limit(cm: CoupledModel, t: float, Q: np.ndarray, info: np.ndarray, phase: str = "push") -> None:
@@ -498,7 +505,6 @@ def push_step(cm: CoupledModel, data: pin.Data, st: PushState, work: _Work | Non
     step_forces(cm, st, w)
     step_rigid(cm, data, st, w)
     step_advance(cm, st, w)
-    check_elastic_limit(cm, st.t, st.Q, w.info)
 
 
 def push_finished(cm: CoupledModel, st: PushState) -> bool:

@@ -1,0 +1,118 @@
+"""In-situ per-step profile of the push phase (not a test), thread CPU time in us/step.
+
+    python benchmarks/bench_push_step.py [CASE] [--repeat N] [--steps N]
+
+* real: the push loop as `run_push` runs it (`simulate.push_step`'s parts timed one by one):
+  step_forces (core.push.forces_and_loads), step_rigid (pin.aba + rigid_increment + pin.integrate),
+  step_advance (core.push.advance: modes, openings, bellows path, gas) and check_elastic_limit (a
+  call of its own before issue 13's session 6, since then inside advance);
+* gas: the same push with `core.gas.gas_step` timed on its own (advance replayed as its kernels:
+  the modes, kinematics, v, bellows_gas_opening, then gas_step), to split the gas off;
+  non-gas = that push's total - its gas (the replay's extra kernel calls make it an upper bound).
+Windows: steps 1-1500 (every rivet intact; titan4-flight's fail by step ~1965) and 3000-4000 (all
+failed). Each figure is the minimum over --repeat pushes in one warm process (a first untimed push
+loads the numba cache), to take the least disturbed run on a shared machine.
+"""
+from __future__ import annotations
+
+import argparse
+import inspect
+import time
+
+import numpy as np
+
+from plfsep_mb.core import gas as core_gas, modal as core_modal, push as core
+from plfsep_mb.inputs.case import load_case
+from plfsep_mb.physics.gas import network as gasnet
+from plfsep_mb.run import simulate as sim
+
+# before this change the push loop checked the elastic limit in a call of its own
+CHECK_SEPARATE = "check_elastic_limit(" in inspect.getsource(sim.push_step)
+WINDOWS = {"early 1-1500": (1, 1500), "late 3000-4000": (3000, 4000)}
+clock = time.thread_time
+
+
+def _advance_replayed(cm, st, w, out):
+    """step_advance as its kernels, gas_step timed alone (out['gas'] += its time)."""
+    dt = cm.dt
+    gm, gs = cm.gas.model, st.gas
+    par, ipar, cells, link_ab, link_cda = gm.packed
+    fm = w.f_modal.ravel()
+    Qf, Vf = st.Q.reshape(-1), st.V.reshape(-1)
+    core_modal.modal_step(cm.coef_push, Qf, Vf, fm, fm, Qf, Vf)
+    st.delta_prev[:] = st.delta
+    sim._kinematics(cm, st)
+    for k in range(3):
+        st.v[6 * k:6 * k + 3] = st.R[k].T @ w.v_w[k]
+        st.v[6 * k + 3:6 * k + 6] = w.w[k]
+    n = 3 * cm.n_cells
+    d0, rate = np.empty(n), np.empty(n)
+    core.bellows_gas_opening(cm.bellows_rule, st.steps, dt, cm.n_cells, st.delta, st.delta_prev, st.engaged,
+                             st.f_bellows, cm.engage_limit, cm.min_gas_opening, st.d_gas, d0, rate, st.ledger)
+    t0 = clock()
+    status = core_gas.gas_step(par, ipar, cells, link_ab, link_cda, gs.m.reshape(-1), gs.U.reshape(-1),
+                               gs.opening.reshape(-1), gs.ignited.reshape(-1), gs.ledger, gs.wall,
+                               *gasnet.work_arrays(gm, gs), st.t, dt, d0, rate, w.info)
+    out["gas"] += clock() - t0
+    assert status == 0, status
+    gs.t = st.t + dt
+    st.t += dt
+    st.steps += 1
+
+
+def push_profile(cm, n_steps: int, replay: bool) -> dict:
+    """{window: {part: us/step}} of one push of n_steps."""
+    st = sim.initial_push_state(cm)
+    data = cm.pin_model.createData()
+    w = sim._Work(cm)
+    acc = {name: {} for name in WINDOWS}
+    for n in range(1, n_steps + 1):
+        t = {"gas": 0.0}
+        t0 = clock()
+        sim.step_forces(cm, st, w)
+        t1 = clock()
+        sim.step_rigid(cm, data, st, w)
+        t2 = clock()
+        if replay:
+            _advance_replayed(cm, st, w, t)
+        else:
+            sim.step_advance(cm, st, w)
+        t3 = clock()
+        if CHECK_SEPARATE or replay:
+            sim.check_elastic_limit(cm, st.t, st.Q, w.info)
+        t4 = clock()
+        parts = {"forces": t1 - t0, "rigid": t2 - t1, "advance": t3 - t2, "check": t4 - t3,
+                 "total": t4 - t0, "gas": t["gas"]}
+        for name, (a, b) in WINDOWS.items():
+            if a <= n <= b:
+                for k, v in parts.items():
+                    acc[name][k] = acc[name].get(k, 0.0) + v * 1e6 / (b - a + 1)
+    return acc
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("case", nargs="?", default="titan4-flight")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=4000)
+    a = ap.parse_args(argv)
+    cm = sim.build_coupled(load_case(a.case))
+    push_profile(cm, 200, False)            # warm: numba cache loads
+    best = {}
+    for replay in (False, True):
+        for _ in range(a.repeat):
+            res = push_profile(cm, a.steps, replay)
+            for name, parts in res.items():
+                if replay:     # the same push's total without its gas: the load is common to both
+                    parts = {"gas": parts["gas"], "non-gas": parts["total"] - parts["gas"]}
+                for k, v in parts.items():
+                    best[(name, k)] = min(best.get((name, k), np.inf), v)
+    print(f"{a.case}: us/step (thread CPU, min of {a.repeat} pushes)")
+    cols = ("forces", "rigid", "advance", "check", "total", "gas", "non-gas")
+    print(f"{'window':16s}" + "".join(f"{c:>9s}" for c in cols))
+    for name in WINDOWS:
+        print(f"{name:16s}" + "".join(f"{best[(name, c)]:9.1f}" for c in cols))
+
+
+if __name__ == "__main__":
+    main()
