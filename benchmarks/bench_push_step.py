@@ -103,8 +103,10 @@ def main(argv=None):
         for _ in range(a.repeat):
             res = push_profile(cm, a.steps, replay)
             for name, parts in res.items():
-                if replay:     # the same push's total without its gas: the load is common to both
-                    parts = {"gas": parts["gas"], "non-gas": parts["total"] - parts["gas"]}
+                # the gas and the same push's total without it (the load is common to both) from the
+                # replay; the parts of the step from the real loop
+                parts = ({"gas": parts["gas"], "non-gas": parts["total"] - parts["gas"]} if replay
+                         else {k: v for k, v in parts.items() if k != "gas"})
                 for k, v in parts.items():
                     best[(name, k)] = min(best.get((name, k), np.inf), v)
     print(f"{a.case}: us/step (thread CPU, min of {a.repeat} pushes)")
