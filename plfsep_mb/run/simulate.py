@@ -341,19 +341,16 @@ class PushState:
 def _kinematics(cm: CoupledModel, st: PushState) -> None:
     """Openings (at the live query points), poses and joint-node displacements of st at its
     configuration (core.push.kinematics)."""
-    core.kinematics(st.q, st.Q.reshape(3, -1), cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge,
-                    cm.side_sign, cm.normals, cm.joint_points, cm.cg0, *cm.spline, st.queries, st.n_queries, st.p,
-                    st.R, st.Y,
-                    st.nbs, st.delta)
+    core.kinematics(st.q, st.Q.reshape(3, -1), *_joint_args(cm), st.queries, st.n_queries, st.p, st.R, st.Y, st.nbs,
+                    st.delta)
 
 
 def rivet_openings(cm: CoupledModel, st: PushState) -> np.ndarray:
     """(3, n_rivets) openings at every rivet, failed ones included, at st's configuration (m)."""
     nq = st.delta.shape[1]
     scratch = (st.p.copy(), st.R.copy(), st.Y.copy(), st.nbs.copy(), st.delta.copy())
-    core.kinematics(st.q, st.Q.reshape(3, -1), cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge,
-                    cm.side_sign, cm.normals, cm.joint_points, cm.cg0, *cm.spline, np.tile(np.arange(nq), (3, 1)),
-                    np.full(3, nq), *scratch)
+    core.kinematics(st.q, st.Q.reshape(3, -1), *_joint_args(cm), np.tile(np.arange(nq), (3, 1)), np.full(3, nq),
+                    *scratch)
     return scratch[-1][:, cm.n_cells:]
 
 
@@ -401,6 +398,45 @@ class _Work:
                              (np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros((0, 3, 0)), np.zeros(0)))
         # each sector's Pinocchio force and the rows of f_local / m_local it takes (views made once)
         self.fext_rows = [(self.fext[jid], self.f_local[k], self.m_local[k]) for k, jid in enumerate(self.jids)]
+        self._bound = None
+
+    def kernel_args(self, cm: CoupledModel, st: PushState) -> tuple:
+        """(forces_and_loads' arguments after t, advance's after (t, dt, rule, steps, n_cells, q)) for
+        st, built on its first step: the kernels update the state's arrays in place, so the tuples hold
+        for every step of that state (st.q, rebound by pin.integrate, and the scalars are passed apart)."""
+        if self._bound is None or self._bound[0] is not st:
+            self._bound = (st, _forces_args(cm, st, self), _advance_args(cm, st, self))
+        return self._bound[1], self._bound[2]
+
+
+def _forces_args(cm: CoupledModel, st: PushState, w: _Work) -> tuple:
+    """core.push.forces_and_loads' arguments after t."""
+    gs = st.gas
+    par, _, cells, _, _ = cm.gas.model.packed
+    r = st.rivets
+    return (cm.dt, cm.bellows_rule, cm.n_cells, st.delta, st.delta_prev, st.engaged, par, cells, gs.U.reshape(-1),
+            gs.opening.reshape(-1), cm.bellows_width * cm.cell_length, cm.p_amb, cm.contact_stiffness,
+            cm.min_gas_opening, *curve_arrays(cm.rivet_curve), r.opening, r.plastic, r.max_opening, r.failed, r.work,
+            cm.rivet_scale, cm.rivets_enabled, st.rivet_failure_time, *_joint_args(cm), st.queries, st.n_queries,
+            st.R, st.Y, st.nbs, st.f_bellows, st.f_rivet, w.F, w.M, w.f_local, w.m_local, w.f_modal, st.impulse,
+            st.angular_impulse, st.ledger, w.info, cm.fold_par, st.fold_plastic, st.f_fold)
+
+
+def _advance_args(cm: CoupledModel, st: PushState, w: _Work) -> tuple:
+    """core.push.advance's arguments after (t, dt, rule, steps, n_cells, q)."""
+    gm, gs = cm.gas.model, st.gas
+    return (st.v, w.v_w, w.w, cm.masses, cm.gravity, cm.coef_push, w.twozw, st.Q, st.V, w.f_modal, *_joint_args(cm),
+            st.queries, st.n_queries, st.p, st.R, st.Y, st.nbs, st.delta, st.delta_prev, st.engaged, st.f_bellows,
+            cm.engage_limit, cm.min_gas_opening, st.d_gas, *gm.packed, gs.m.reshape(-1), gs.U.reshape(-1),
+            gs.opening.reshape(-1), gs.ignited.reshape(-1), gs.ledger, gs.wall, *gasnet.work_arrays(gm, gs),
+            st.ledger, w.info, *w.vertex_check, cm.max_elastic_displacement)
+
+
+def _joint_args(cm: CoupledModel) -> tuple:
+    """The joint coupling arrays of the core.push kernels: R0, Phi, nn, the side table, the normals,
+    the material points, the c.g.s and the spline maps."""
+    return (cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign, cm.normals, cm.joint_points,
+            cm.cg0, *cm.spline)
 
 
 def _raise(cm: CoupledModel, status: int, info, note: str = "") -> None:
@@ -441,19 +477,9 @@ def _raise(cm: CoupledModel, status: int, info, note: str = "") -> None:
 
 def step_forces(cm: CoupledModel, st: PushState, w: _Work) -> None:
     """Joint forces at t_n and their loads on the sectors (core.push.forces_and_loads)."""
-    gm, gs = cm.gas.model, st.gas
-    par, ipar, cells, link_ab, link_cda = gm.packed
-    r = st.rivets
-    status = core.forces_and_loads(
-        st.t, cm.dt, cm.bellows_rule, cm.n_cells, st.delta, st.delta_prev, st.engaged, par, cells,
-        gs.U.reshape(-1), gs.opening.reshape(-1), cm.bellows_width * cm.cell_length, cm.p_amb,
-        cm.contact_stiffness, cm.min_gas_opening, *curve_arrays(cm.rivet_curve), r.opening, r.plastic,
-        r.max_opening, r.failed, r.work, cm.rivet_scale, cm.rivets_enabled, st.rivet_failure_time,
-        cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign, cm.normals, cm.joint_points, cm.cg0,
-        *cm.spline, st.queries, st.n_queries, st.R, st.Y, st.nbs, st.f_bellows, st.f_rivet, w.F, w.M, w.f_local, w.m_local,
-        w.f_modal, st.impulse, st.angular_impulse, st.ledger, w.info,
-        cm.fold_par, st.fold_plastic, st.f_fold)
-    _raise(cm, status, w.info)
+    status = core.forces_and_loads(st.t, *w.kernel_args(cm, st)[0])
+    if status != core_status.OK:
+        _raise(cm, status, w.info)
 
 
 def step_rigid(cm: CoupledModel, data: pin.Data, st: PushState, w: _Work) -> None:
@@ -470,23 +496,14 @@ def step_advance(cm: CoupledModel, st: PushState, w: _Work) -> None:
     """Modes, openings at t_n+1, gas to t_n+1, the ledger and the elastic limit (core.push.advance); the
     clock."""
     dt = cm.dt
-    gm, gs = cm.gas.model, st.gas
-    par, ipar, cells, link_ab, link_cda = gm.packed
-    status = core.advance(
-        st.t, dt, cm.bellows_rule, st.steps, cm.n_cells, st.q, st.v, w.v_w, w.w, cm.masses, cm.gravity,
-        cm.coef_push, w.twozw, st.Q, st.V, w.f_modal, cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge,
-        cm.side_sign, cm.normals, cm.joint_points, cm.cg0, *cm.spline, st.queries, st.n_queries, st.p, st.R, st.Y, st.nbs,
-        st.delta, st.delta_prev,
-        st.engaged, st.f_bellows, cm.engage_limit, cm.min_gas_opening, st.d_gas,
-        par, ipar, cells, link_ab, link_cda, gs.m.reshape(-1), gs.U.reshape(-1), gs.opening.reshape(-1),
-        gs.ignited.reshape(-1), gs.ledger, gs.wall, *gasnet.work_arrays(gm, gs), st.ledger, w.info,
-        *w.vertex_check, cm.max_elastic_displacement)
+    status = core.advance(st.t, dt, cm.bellows_rule, st.steps, cm.n_cells, st.q, *w.kernel_args(cm, st)[1])
     limit = status == core_status.ELASTIC_DISPLACEMENT_LIMIT
     if status == core_status.OK or limit:    # the step is done; the limit is a property of its end state
-        gs.t = st.t + dt
+        st.gas.t = st.t + dt
         st.t += dt
         st.steps += 1
-    _raise(cm, status, w.info, " (push)" if limit else "")
+    if status != core_status.OK:
+        _raise(cm, status, w.info, " (push)" if limit else "")
 
 
 def check_elastic_limit(cm: CoupledModel, t: float, Q: np.ndarray, info: np.ndarray, phase: str = "push") -> None:
