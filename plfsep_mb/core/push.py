@@ -162,14 +162,18 @@ def kinematics(q, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, po
                 mp = maps[f]
                 spline_slopes(bands[mp], B[mp], B_start[mp], nn[side_edge[2 * j + f]], z[f], slopes[f])
         x0 = points[j]
-        c0, c1 = cg0[side_sector[2 * j]], cg0[side_sector[2 * j + 1]]
+        # the per-side constants as scalars: the stores into delta could alias arrays, not these
+        k0, k1 = side_sector[2 * j], side_sector[2 * j + 1]
+        c0x, c0y, c0z, c1x, c1y, c1z = cg0[k0, 0], cg0[k0, 1], cg0[k0, 2], cg0[k1, 0], cg0[k1, 1], cg0[k1, 2]
+        n0x, n0y, n0z, n1x, n1y, n1z = nb[0, 0], nb[0, 1], nb[0, 2], nb[1, 0], nb[1, 1], nb[1, 2]
+        p0, p1 = pn[0], pn[1]
         g0, g1 = side_sign[2 * j], side_sign[2 * j + 1]
         for t in range(n_queries[j]):
             qi = queries[j, t]
             x, y, w = x0[qi, 0], x0[qi, 1], x0[qi, 2]
             d = 0.0
-            d += g0 * (pn[0] + (x - c0[0]) * nb[0, 0] + (y - c0[1]) * nb[0, 1] + (w - c0[2]) * nb[0, 2])
-            d += g1 * (pn[1] + (x - c1[0]) * nb[1, 0] + (y - c1[1]) * nb[1, 1] + (w - c1[2]) * nb[1, 2])
+            d += g0 * (p0 + (x - c0x) * n0x + (y - c0y) * n0y + (w - c0z) * n0z)
+            d += g1 * (p1 + (x - c1x) * n1x + (y - c1y) * n1y + (w - c1z) * n1z)
             for f in range(n_fields):
                 d += spline_value(q_index[maps[f]], q_weight[maps[f]], z[f], slopes[f], qi)
             delta[j, qi] = d
@@ -310,15 +314,15 @@ def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, p
         live = queries[j]
         n_live = n_queries[j]
         x0 = points[j]
-        total = 0.0
-        lever[:] = 0.0
+        total, lx, ly, lz = 0.0, 0.0, 0.0, 0.0
         for t_ in range(n_live):
             qi = live[t_]
             f = fpt[j, qi]
             total += f
-            lever[0] += f * x0[qi, 0]
-            lever[1] += f * x0[qi, 1]
-            lever[2] += f * x0[qi, 2]
+            lx += f * x0[qi, 0]
+            ly += f * x0[qi, 1]
+            lz += f * x0[qi, 2]
+        lever[0], lever[1], lever[2] = lx, ly, lz
         if not math.isfinite(total):
             for t_ in range(n_live):
                 qi = live[t_]
