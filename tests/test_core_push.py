@@ -32,7 +32,7 @@ def test_banded_spline_is_scipy_not_a_knot_spline():
     cs = CubicSpline(x, np.eye(x.size), axis=0, bc_type="not-a-knot")
     inside = (q >= x[0]) & (q <= x[-1])
     ref = cs(q[inside])
-    assert np.abs(S[inside] - ref).max() < 1e-14          # achieved 1.0e-15
+    assert np.abs(S[inside] - ref).max() < 1e-14          # achieved 9.6e-16
     lo = q < x[0]
     ref_lo = cs(x[0]) + (q[lo] - x[0])[:, None] * cs(x[0], 1)
     assert np.abs(S[lo] - ref_lo).max() < 1e-14          # achieved 8.9e-16
@@ -62,7 +62,7 @@ def test_lumping_is_the_exact_transpose():
     f, y = rng.normal(size=q.size), rng.normal(size=x.size)
     g = np.empty(x.size)
     spline_adjoint(sm.bands, sm.B, sm.B_start, sm.q_index, sm.q_weight, x.size, f, g)
-    assert np.abs(g - S.T @ f).max() < 6e-15 * np.abs(g).max()                 # achieved 5.8e-16
+    assert np.abs(g - S.T @ f).max() < 4.5e-15 * np.abs(g).max()               # achieved 4.8e-16
     u = np.empty(q.size)
     spline_forward(sm.bands, sm.B, sm.B_start, sm.q_index, sm.q_weight, x.size, y, u)
     assert f @ u == pytest.approx(g @ y, rel=1e-13)
@@ -135,7 +135,7 @@ def test_kinematics_against_dense_world_positions(model):
         R = pin.Quaternion(q[7 * k + 3: 7 * k + 7]).toRotationMatrix()
         x = q[7 * k: 7 * k + 3] + (cm.side_X0[s] + (S @ U) @ cm.R0[k].T) @ R.T
         ref[j] += cm.side_sign[s] * (x @ joint_normal(JOINT_ANGLES[j]))
-    assert np.abs(st.delta - ref).max() < 1.5e-14      # m; achieved 1.2e-15
+    assert np.abs(st.delta - ref).max() < 8e-15        # m; achieved 8.9e-16
 
 
 def test_cap_queries_move_with_the_rigid_cap(model):
@@ -305,3 +305,49 @@ def test_kernel_faults_are_named(model, where, expect):
             push_step(cm, data, st, w)
     msg = str(err.value)
     assert expect in msg and "t = " in msg and place in msg
+
+
+def test_phi_passes_are_the_dense_products(model):
+    # core.push's hand loops over Φ (blocks of four rows, sums in the compiler's order) against
+    # NumPy's products: Y[e] = Φ_e Qᵀ and f = Σ_e G_e Φ_e
+    cm = model
+    rng = np.random.default_rng(3)
+    m = cm.Phi.shape[2]
+    Q = rng.normal(size=(3, m))
+    G = rng.normal(size=(2, 3, cm.Phi.shape[1]))
+    Y, f = np.empty((2, cm.Phi.shape[1], 3)), np.empty((3, m))
+    core.nodal_displacements(cm.Phi, Q, Y)
+    core.modal_forces(G, cm.Phi, f)
+    Y_ref = np.einsum("erm,km->erk", cm.Phi, Q)
+    f_ref = np.einsum("ekr,erm->km", G, cm.Phi)
+    assert np.abs(Y - Y_ref).max() < 4e-15 * np.abs(Y_ref).max()      # achieved 4.0e-16
+    assert np.abs(f - f_ref).max() < 3e-15 * np.abs(f_ref).max()      # achieved 3.5e-16
+
+
+def test_edges_on_separate_spline_maps_give_the_shared_map_result(model):
+    # the built-in sector's two edges share one spline map (edge_map [0, 0]: one spline of the
+    # signed sum per joint); the same maps stacked twice (edge_map [0, 1], one spline per side) must
+    # give the same openings and loads to round-off
+    import dataclasses
+    cm = model
+    assert cm.spline[0].tolist() == [0, 0]
+    two = dataclasses.replace(cm, spline=(np.array([0, 1]),) + tuple(np.ascontiguousarray(np.concatenate([a, a]))
+                                                                     for a in cm.spline[1:]))
+    rng = np.random.default_rng(9)
+    q = initial_push_state(cm).q.copy()
+    for k in range(3):
+        q[7 * k: 7 * k + 3] += rng.normal(scale=0.01, size=3)
+    Q = rng.normal(scale=1e-3, size=(3, cm.Phi.shape[2]))
+    a, b = _kin(cm, q, Q), _kin(two, q, Q)
+    assert np.abs(a.delta - b.delta).max() < 3e-17                     # m; achieved 3.5e-18
+    fpt = rng.normal(scale=1e3, size=a.delta.shape)
+    out = []
+    for c, st in ((cm, a), (two, b)):
+        res = [np.zeros((3, 3)) for _ in range(4)] + [np.zeros((3, cm.Phi.shape[2])), np.zeros((3, 3)),
+                                                      np.zeros((3, 3))]
+        assert core.loads(0.0, 1e-6, fpt, *(c.R0, c.Phi, c.n_nodes, c.side_sector, c.side_edge, c.side_sign,
+                                            c.normals, c.joint_points, c.cg0, *c.spline), st.queries,
+                          st.n_queries, st.R, st.Y, st.nbs, *res, np.zeros(3)) == 0
+        out.append(res)
+    for x, y in zip(*out):       # the lumping is the same map times the side's sign: exact
+        assert np.array_equal(x, y)

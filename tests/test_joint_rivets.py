@@ -175,3 +175,18 @@ def test_bad_curves_raise(d, f):
 def test_nonfinite_opening_raises(curve):
     with pytest.raises(FloatingPointError, match="rivet 1"):
         rivet_step(curve, RivetState.zeros(2), np.array([0.0, np.nan]))
+
+
+def test_segment_search_is_the_sorted_insertion_point(curve):
+    # core.rivets._seg (a binary search by selects) against numpy's searchsorted, clamped to the
+    # first / last segment; at the knots, just beside them, outside the curve and for NaN (segment 0)
+    from plfsep_mb.core.rivets import _seg
+    d = curve.displacement
+    x = np.concatenate([d, np.nextafter(d, -np.inf), np.nextafter(d, np.inf),
+                        np.linspace(-d[-1], 2 * d[-1], 2001), [np.inf, -np.inf]])
+    ref = np.clip(np.searchsorted(d, x, side="right") - 1, 0, d.size - 2)
+    for n in range(2, d.size + 1):         # every knot count, odd and even
+        ref_n = np.clip(np.searchsorted(d[:n], x, side="right") - 1, 0, n - 2)
+        assert [_seg(d[:n], v) for v in x] == ref_n.tolist()
+    assert [_seg(d, v) for v in x] == ref.tolist()
+    assert _seg(d, np.nan) == 0
