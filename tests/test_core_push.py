@@ -15,7 +15,7 @@ from plfsep_mb.inputs.case import load_case
 from plfsep_mb.physics.geometry import profile_from_case
 from plfsep_mb.physics.structure.interp import rigid_extension
 from plfsep_mb.physics.topology import JOINT_ANGLES, joint_normal
-from plfsep_mb.run.simulate import build_coupled, initial_push_state, rivet_openings
+from plfsep_mb.run.simulate import _joint_args, build_coupled, initial_push_state, rivet_openings
 
 
 def _nodes(n=23, seed=4):
@@ -76,8 +76,7 @@ def model():
 def _kin(cm, q, Q):
     st = initial_push_state(cm)
     st.q, st.Q = q, Q.ravel()
-    core.kinematics(st.q, st.Q.reshape(3, -1), cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge,
-                    cm.side_sign, cm.normals, cm.joint_points, cm.cg0, *cm.spline, st.queries, st.n_queries, st.p, st.R, st.Y,
+    core.kinematics(st.q, st.Q.reshape(3, -1), *_joint_args(cm), st.queries, st.n_queries, st.p, st.R, st.Y,
                     st.nbs, st.delta)
     return st
 
@@ -187,9 +186,8 @@ def test_loads_do_the_virtual_work_of_the_point_forces(model):
     fpt = rng.normal(scale=1e3, size=st.delta.shape)
     F, M, fl, ml, fm = (np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, m)))
     info = np.zeros(3)
-    core.loads(0.0, 0.0, fpt, cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign, cm.normals,
-               cm.joint_points, cm.cg0, *cm.spline, st.queries, st.n_queries, st.R, st.Y, st.nbs, F, M, fl, ml, fm,
-               np.zeros((3, 3)), np.zeros((3, 3)), info)
+    core.loads(0.0, 0.0, fpt, *_joint_args(cm), st.queries, st.n_queries, st.R, st.Y, st.nbs, F, M, fl, ml,
+               fm, np.zeros((3, 3)), np.zeros((3, 3)), info)
     v, w, dQ = rng.normal(size=(3, 3)), rng.normal(size=(3, 3)), rng.normal(size=(3, m))
     h = 1e-6
 
@@ -229,8 +227,7 @@ def test_failed_rivets_are_skipped_exactly(model):
         part.n_queries[j] = core.live_queries(n, failed[j], part.queries[j])
     assert part.n_queries.tolist() == [n + int((~failed[j]).sum()) for j in range(3)]
     part.delta[:] = np.nan                                 # the skipped openings are not written
-    core.kinematics(part.q, Q, cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign,
-                    cm.normals, cm.joint_points, cm.cg0, *cm.spline, part.queries, part.n_queries, part.p, part.R, part.Y,
+    core.kinematics(part.q, Q, *_joint_args(cm), part.queries, part.n_queries, part.p, part.R, part.Y,
                     part.nbs, part.delta)
     live = np.concatenate([np.ones((3, n), dtype=bool), ~failed], axis=1)
     assert np.array_equal(part.delta[live], full.delta[live])
@@ -243,9 +240,8 @@ def test_failed_rivets_are_skipped_exactly(model):
     out = []
     for st, f in ((full, fpt), (part, fpt_skipped)):
         res = [np.zeros((3, 3)) for _ in range(4)] + [np.zeros((3, m)), np.zeros((3, 3)), np.zeros((3, 3))]
-        status = core.loads(0.0, 1e-6, f, cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign,
-                            cm.normals, cm.joint_points, cm.cg0, *cm.spline, st.queries, st.n_queries, st.R, st.Y, st.nbs, *res,
-                            np.zeros(3))
+        status = core.loads(0.0, 1e-6, f, *_joint_args(cm), st.queries, st.n_queries, st.R, st.Y, st.nbs,
+                            *res, np.zeros(3))
         assert status == 0
         out.append(res)
     for a, b in zip(*out):
@@ -331,8 +327,8 @@ def test_edges_on_separate_spline_maps_give_the_shared_map_result(model):
     import dataclasses
     cm = model
     assert cm.spline[0].tolist() == [0, 0]
-    two = dataclasses.replace(cm, spline=(np.array([0, 1]),) + tuple(np.ascontiguousarray(np.concatenate([a, a]))
-                                                                     for a in cm.spline[1:]))
+    twice = tuple(np.ascontiguousarray(np.concatenate([a, a])) for a in cm.spline[1:])
+    two = dataclasses.replace(cm, spline=(np.array([0, 1]),) + twice)
     rng = np.random.default_rng(9)
     q = initial_push_state(cm).q.copy()
     for k in range(3):
@@ -345,9 +341,8 @@ def test_edges_on_separate_spline_maps_give_the_shared_map_result(model):
     for c, st in ((cm, a), (two, b)):
         res = [np.zeros((3, 3)) for _ in range(4)] + [np.zeros((3, cm.Phi.shape[2])), np.zeros((3, 3)),
                                                       np.zeros((3, 3))]
-        assert core.loads(0.0, 1e-6, fpt, *(c.R0, c.Phi, c.n_nodes, c.side_sector, c.side_edge, c.side_sign,
-                                            c.normals, c.joint_points, c.cg0, *c.spline), st.queries,
-                          st.n_queries, st.R, st.Y, st.nbs, *res, np.zeros(3)) == 0
+        assert core.loads(0.0, 1e-6, fpt, *_joint_args(c), st.queries, st.n_queries, st.R, st.Y, st.nbs, *res,
+                          np.zeros(3)) == 0
         out.append(res)
     for x, y in zip(*out):       # the lumping is the same map times the side's sign: exact
         assert np.array_equal(x, y)

@@ -8,7 +8,8 @@ The rigid sectors stay on Pinocchio: `run.simulate` calls, per step n,
     pin.aba(q_n, v_n, fext)               -> a
     rigid_increment(R_n, v_n, a, dt)      -> dq, v_w, w   (c.g. velocity updated in world axes)
     pin.integrate(q_n, dq)                -> q_n+1
-    advance(q_n+1, ...)                   -> v_n+1, modes, openings at t_n+1, gas to t_n+1, ledger
+    advance(q_n+1, ...)                   -> v_n+1, modes, openings at t_n+1, gas to t_n+1, ledger,
+                                             the elastic-displacement limit at t_n+1 (core.modal)
 
 Joint sides: side s = 2 j + (0 minus, 1 plus) of joint j; its sector, the edge of that sector at the
 joint (1 for the minus side, 0 for the plus side) and sign (-1, +1). For a material point X0 (body
@@ -20,6 +21,15 @@ computed where only it is used. Forces at the points (±F n_j) give the modal fo
 (R_k (Σ F X0 + R0_k Σ_nodes (Sᵀ F)_node U_node)) × n_j (the deformed lever, by linearity of S).
 Only the live query points of each joint are evaluated (`live_queries`: the cells and the intact
 rivets): a failed rivet's force is exactly zero for good, so skipping it changes no number.
+The material points are held per joint (world, t = 0; X0 = x0 - cg0_k on side s). Edges with the
+same joint nodes share one spline map (edge_map; the built-in sector's two edges): a joint's two sides
+then need one spline of the signed sum of their nodal normal displacements and one lumping Sᵀ fpt,
+which each side takes with its sign (exact).
+
+Cost (titan4-flight, 744 modes, 907 query points per joint until the rivets fail): the two passes
+over Φ (`nodal_displacements`, `modal_forces`) and, while the rivets hold, the rivet law and the
+per-query loops dominate; each kernel call costs ~60 ns per argument in numba's dispatcher, so
+`run.simulate` makes two calls per step (forces_and_loads, advance) besides rigid_increment.
 
 Bellows rules (`BELLOWS_LATCHED`, the default since issue 13, and `BELLOWS_V1`, the earlier rule
 kept for the regression record):
@@ -153,8 +163,8 @@ def kinematics(q, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, po
         z[:, :] = 0.0
         maps = (edge_map[side_edge[2 * j]], edge_map[side_edge[2 * j + 1]])
         for h in range(2):
-            pn[h] = _side_kinematics(2 * j + h, p, R, R0, Y, normals[j], side_sector, side_edge, side_sign, nn,
-                                     elastic, nb[h], nbs[2 * j + h], z[0 if maps[h] == maps[0] else 1])
+            pn[h] = _side_kinematics(2 * j + h, p, R, R0, Y, normals[j], side_sector, side_edge, side_sign,
+                                     nn, elastic, nb[h], nbs[2 * j + h], z[0 if maps[h] == maps[0] else 1])
         n_fields = 0
         if elastic:
             n_fields = 1 if maps[1] == maps[0] else 2
@@ -193,7 +203,8 @@ def _side_kinematics(s, p, R, R0, Y, n, side_sector, side_edge, side_sign, nn, e
         nbs_s[a] = R0[k, 0, a] * nb[0] + R0[k, 1, a] * nb[1] + R0[k, 2, a] * nb[2]
     if elastic:
         for i in range(nn[e]):
-            z[i] += g * (nbs_s[0] * Y[e, 3 * i, k] + nbs_s[1] * Y[e, 3 * i + 1, k] + nbs_s[2] * Y[e, 3 * i + 2, k])
+            z[i] += g * (nbs_s[0] * Y[e, 3 * i, k] + nbs_s[1] * Y[e, 3 * i + 1, k]
+                         + nbs_s[2] * Y[e, 3 * i + 2, k])
     return p[k, 0] * n[0] + p[k, 1] * n[1] + p[k, 2] * n[2]
 
 
@@ -288,15 +299,15 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
             for i in range(n_r):
                 f_rivet[j, i] = 0.0
                 fpt[j, n_cells + i] = 0.0
-    return loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, points, cg0, edge_map, bands, B,
-                 B_start, q_index, q_weight, queries, n_queries, R, Y, nbs, F, M, f_local, m_local, f_modal, impulse,
-                 angular_impulse, info)
+    return loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, points, cg0, edge_map,
+                 bands, B, B_start, q_index, q_weight, queries, n_queries, R, Y, nbs, F, M, f_local, m_local,
+                 f_modal, impulse, angular_impulse, info)
 
 
 @njit(cache=True, error_model="numpy")
-def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, points, cg0, edge_map, bands, B,
-          B_start, q_index, q_weight, queries, n_queries, R, Y, nbs, F, M, f_local, m_local, f_modal, impulse,
-          angular_impulse, info):
+def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, points, cg0, edge_map,
+          bands, B, B_start, q_index, q_weight, queries, n_queries, R, Y, nbs, F, M, f_local, m_local,
+          f_modal, impulse, angular_impulse, info):
     """Loads of the net separating point forces fpt (3 joints, queries; N, positive apart), acting as
     +fpt n_j on the plus side and -fpt n_j on the minus side: F, M (world, about each c.g.),
     f_local / m_local (sector frames), f_modal = Φᵀ Sᵀ f (3, m); impulses accumulated over dt.
@@ -335,10 +346,10 @@ def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, p
             if elastic and h == 1 and mp == edge_map[side_edge[2 * j]]:
                 g[1, :] = g[0, :]
             elif elastic:
-                spline_adjoint_at(bands[mp], B[mp], B_start[mp], q_index[mp], q_weight[mp], nn[e], live, n_live,
-                                  fpt[j], g[h])
-            _side_loads(2 * j + h, total, lever, R0, cg0, nn, side_sector, side_edge, side_sign, normals[j], R, Y,
-                        nbs, g[h], elastic, F, M, G)
+                spline_adjoint_at(bands[mp], B[mp], B_start[mp], q_index[mp], q_weight[mp], nn[e], live,
+                                  n_live, fpt[j], g[h])
+            _side_loads(2 * j + h, total, lever, R0, cg0, nn, side_sector, side_edge, side_sign, normals[j],
+                        R, Y, nbs, g[h], elastic, F, M, G)
     if elastic:
         modal_forces(G, Phi, f_modal)
     for k in range(F.shape[0]):
@@ -351,7 +362,8 @@ def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, p
 
 
 @njit(cache=True, error_model="numpy")
-def _side_loads(s, total, lever, R0, cg0, nn, side_sector, side_edge, side_sign, n, R, Y, nbs, g, elastic, F, M, G):
+def _side_loads(s, total, lever, R0, cg0, nn, side_sector, side_edge, side_sign, n, R, Y, nbs, g, elastic,
+                F, M, G):
     """Side s's share of loads(): its resultant g Σ fpt n and moment about its c.g. into F, M
     (lever Σ fpt x0 of the joint's material points x0, world at t = 0) and its nodal forces
     g (Sᵀ fpt) nbs into G."""
@@ -443,9 +455,8 @@ def bellows_gas_opening(rule, steps, dt, n_cells, delta, delta_prev, engaged, f_
 @njit(cache=True, error_model="numpy")
 def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, twozw,
             Qf, Vf, f_modal, R0, Phi, nn, side_sector, side_edge, side_sign, normals, points, cg0,
-            edge_map, bands, B, B_start, q_index, q_weight, queries, n_queries, p, R, Y, nbs, delta, delta_prev, engaged,
-            f_bellows,
-            engage_limit, min_gas_opening, d_gas,
+            edge_map, bands, B, B_start, q_index, q_weight, queries, n_queries, p, R, Y, nbs, delta,
+            delta_prev, engaged, f_bellows, engage_limit, min_gas_opening, d_gas,
             gpar, gipar, gcells, link_ab, link_cda, gm, gU, gopening, gignited, gledger, gwall, wk, lw,
             ledger, info, omega, amp, order, shapes, flex, limit):
     """Everything after the rigid step: v_n+1, the modes, the openings at t_n+1, the gas from t_n to
@@ -505,8 +516,8 @@ def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, 
     rate = np.empty(nj * n_cells)
     bellows_gas_opening(rule, steps, dt, n_cells, delta, delta_prev, engaged, f_bellows, engage_limit,
                         min_gas_opening, d_gas, d0, rate, ledger)
-    status = gas_step(gpar, gipar, gcells, link_ab, link_cda, gm, gU, gopening, gignited, gledger, gwall, wk, lw,
-                      t, dt, d0, rate, info)
+    status = gas_step(gpar, gipar, gcells, link_ab, link_cda, gm, gU, gopening, gignited, gledger, gwall, wk,
+                      lw, t, dt, d0, rate, info)
     if status != S.OK:
         return status
     return elastic_displacement_check(t + dt, Qf, omega, amp, order, shapes, flex, limit, info)

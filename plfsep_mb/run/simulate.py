@@ -102,8 +102,8 @@ class CoupledModel:
     Phi: np.ndarray                  # (2 edges, 3 n_nodes, m) joint-node mode shapes, structural frame
     n_nodes: np.ndarray              # (2,) joint nodes per edge
     joint_s: tuple                   # (2 edges,) arc lengths of the joint nodes (m): FE nodes, then cap nodes
-    spline: tuple                    # (edge_map, bands, B, B_start, q_index, q_weight): the distinct spline maps
-    #                                  stacked, edge_map (2,) the map of each edge (core.push)
+    spline: tuple                    # (edge_map, bands, B, B_start, q_index, q_weight): the distinct spline
+    #                                  maps stacked, edge_map (2,) the map of each edge (core.push)
     cell_s: np.ndarray               # (n_cells,) m
     rivet_s: np.ndarray              # (n_rivets,) m
     cell_length: float               # m
@@ -210,7 +210,7 @@ def build_coupled(case, *, modal: ModalModel | None = None, elastic: bool = True
     side_sector, side_edge, side_sign = side_table()
     s_query = np.concatenate([cell_s, rivet_s])
     r_q, z_q = profile.rz(s_query)
-    points = np.stack([np.stack([r_q * math.cos(th), r_q * math.sin(th), z_q], axis=1) for th in JOINT_ANGLES])
+    points = np.stack([np.stack([r_q * math.cos(t), r_q * math.sin(t), z_q], axis=1) for t in JOINT_ANGLES])
     n_modes = mm.omega.size if elastic else 0
     rigid_cap = case.structure.model == "builtin" and case.structure.nose_cap == "rigid"
     joint_s, joint_shapes = joint_node_fields(mm, profile, rigid_cap)
@@ -236,7 +236,8 @@ def build_coupled(case, *, modal: ModalModel | None = None, elastic: bool = True
     # edges with the same joint nodes (the built-in sector is symmetric) share one spline map
     edge_map = np.array([0, 0 if np.array_equal(joint_s[1], joint_s[0]) else 1], dtype=np.int64)
     maps = [maps[i] for i in sorted(set(edge_map.tolist()))]
-    spline = (edge_map, stack("bands", 1), stack("B", 0), stack("B_start", 0), stack("q_index"), stack("q_weight"))
+    spline = (edge_map, stack("bands", 1), stack("B", 0), stack("B_start", 0), stack("q_index"),
+              stack("q_weight"))
     sol = case.solver
     omega = mm.omega if elastic else np.zeros(0)
     zeta = mm.zeta if elastic else np.zeros(0)
@@ -341,16 +342,16 @@ class PushState:
 def _kinematics(cm: CoupledModel, st: PushState) -> None:
     """Openings (at the live query points), poses and joint-node displacements of st at its
     configuration (core.push.kinematics)."""
-    core.kinematics(st.q, st.Q.reshape(3, -1), *_joint_args(cm), st.queries, st.n_queries, st.p, st.R, st.Y, st.nbs,
-                    st.delta)
+    core.kinematics(st.q, st.Q.reshape(3, -1), *_joint_args(cm), st.queries, st.n_queries, st.p, st.R, st.Y,
+                    st.nbs, st.delta)
 
 
 def rivet_openings(cm: CoupledModel, st: PushState) -> np.ndarray:
     """(3, n_rivets) openings at every rivet, failed ones included, at st's configuration (m)."""
     nq = st.delta.shape[1]
     scratch = (st.p.copy(), st.R.copy(), st.Y.copy(), st.nbs.copy(), st.delta.copy())
-    core.kinematics(st.q, st.Q.reshape(3, -1), *_joint_args(cm), np.tile(np.arange(nq), (3, 1)), np.full(3, nq),
-                    *scratch)
+    core.kinematics(st.q, st.Q.reshape(3, -1), *_joint_args(cm), np.tile(np.arange(nq), (3, 1)),
+                    np.full(3, nq), *scratch)
     return scratch[-1][:, cm.n_cells:]
 
 
@@ -394,8 +395,8 @@ class _Work:
             self.fext.append(pin.Force.Zero())
         self.twozw = np.ascontiguousarray(2.0 * cm.rec_push.zeta * cm.rec_push.omega)
         # core.modal.elastic_displacement_check's arrays (empty for rigid sectors: nothing to check)
-        self.vertex_check = ((cm.modal.omega, *cm.vertex_check) if cm.elastic else
-                             (np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros((0, 3, 0)), np.zeros(0)))
+        none = (np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros((0, 3, 0)), np.zeros(0))
+        self.vertex_check = (cm.modal.omega, *cm.vertex_check) if cm.elastic else none
         # each sector's Pinocchio force and the rows of f_local / m_local it takes (views made once)
         self.fext_rows = [(self.fext[jid], self.f_local[k], self.m_local[k]) for k, jid in enumerate(self.jids)]
         self._bound = None
@@ -414,20 +415,22 @@ def _forces_args(cm: CoupledModel, st: PushState, w: _Work) -> tuple:
     gs = st.gas
     par, _, cells, _, _ = cm.gas.model.packed
     r = st.rivets
-    return (cm.dt, cm.bellows_rule, cm.n_cells, st.delta, st.delta_prev, st.engaged, par, cells, gs.U.reshape(-1),
-            gs.opening.reshape(-1), cm.bellows_width * cm.cell_length, cm.p_amb, cm.contact_stiffness,
-            cm.min_gas_opening, *curve_arrays(cm.rivet_curve), r.opening, r.plastic, r.max_opening, r.failed, r.work,
-            cm.rivet_scale, cm.rivets_enabled, st.rivet_failure_time, *_joint_args(cm), st.queries, st.n_queries,
-            st.R, st.Y, st.nbs, st.f_bellows, st.f_rivet, w.F, w.M, w.f_local, w.m_local, w.f_modal, st.impulse,
-            st.angular_impulse, st.ledger, w.info, cm.fold_par, st.fold_plastic, st.f_fold)
+    return (cm.dt, cm.bellows_rule, cm.n_cells, st.delta, st.delta_prev, st.engaged, par, cells,
+            gs.U.reshape(-1), gs.opening.reshape(-1), cm.bellows_width * cm.cell_length, cm.p_amb,
+            cm.contact_stiffness, cm.min_gas_opening, *curve_arrays(cm.rivet_curve), r.opening, r.plastic,
+            r.max_opening, r.failed, r.work, cm.rivet_scale, cm.rivets_enabled, st.rivet_failure_time,
+            *_joint_args(cm), st.queries, st.n_queries, st.R, st.Y, st.nbs, st.f_bellows, st.f_rivet, w.F,
+            w.M, w.f_local, w.m_local, w.f_modal, st.impulse, st.angular_impulse, st.ledger, w.info,
+            cm.fold_par, st.fold_plastic, st.f_fold)
 
 
 def _advance_args(cm: CoupledModel, st: PushState, w: _Work) -> tuple:
     """core.push.advance's arguments after (t, dt, rule, steps, n_cells, q)."""
     gm, gs = cm.gas.model, st.gas
-    return (st.v, w.v_w, w.w, cm.masses, cm.gravity, cm.coef_push, w.twozw, st.Q, st.V, w.f_modal, *_joint_args(cm),
-            st.queries, st.n_queries, st.p, st.R, st.Y, st.nbs, st.delta, st.delta_prev, st.engaged, st.f_bellows,
-            cm.engage_limit, cm.min_gas_opening, st.d_gas, *gm.packed, gs.m.reshape(-1), gs.U.reshape(-1),
+    return (st.v, w.v_w, w.w, cm.masses, cm.gravity, cm.coef_push, w.twozw, st.Q, st.V, w.f_modal,
+            *_joint_args(cm), st.queries, st.n_queries, st.p, st.R, st.Y, st.nbs, st.delta, st.delta_prev,
+            st.engaged, st.f_bellows, cm.engage_limit, cm.min_gas_opening, st.d_gas, *gm.packed,
+            gs.m.reshape(-1), gs.U.reshape(-1),
             gs.opening.reshape(-1), gs.ignited.reshape(-1), gs.ledger, gs.wall, *gasnet.work_arrays(gm, gs),
             st.ledger, w.info, *w.vertex_check, cm.max_elastic_displacement)
 
@@ -435,8 +438,8 @@ def _advance_args(cm: CoupledModel, st: PushState, w: _Work) -> tuple:
 def _joint_args(cm: CoupledModel) -> tuple:
     """The joint coupling arrays of the core.push kernels: R0, Phi, nn, the side table, the normals,
     the material points, the c.g.s and the spline maps."""
-    return (cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign, cm.normals, cm.joint_points,
-            cm.cg0, *cm.spline)
+    return (cm.R0, cm.Phi, cm.n_nodes, cm.side_sector, cm.side_edge, cm.side_sign, cm.normals,
+            cm.joint_points, cm.cg0, *cm.spline)
 
 
 def _raise(cm: CoupledModel, status: int, info, note: str = "") -> None:
