@@ -10,6 +10,7 @@ import gc
 import json
 import re
 import sys
+import time
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -184,11 +185,24 @@ def cmd_run(case: CaseArg = DEFAULT_CASE,
         with Progress(TextColumn("[bold]{task.description:12s}"), BarColumn(), TextColumn("{task.fields[t]}"),
                       TimeElapsedColumn(), console=console, transient=False) as bar:
             tasks: dict[str, int] = {}
+            last = {"shown": 0.0, "pending": None}  # perf_counter of the last update; the update held back
+
+            def show(phase: str, t: float) -> None:
+                bar.update(tasks[phase], completed=t, t=f"t = {t * 1e3:9.3f} ms")
 
             def progress(phase: str, t: float, t_end: float) -> None:
+                # the bar redraws at 10 Hz: updates between two redraws are never seen, and one per
+                # free-flight step cost ~30 ms of a run (measured); a phase's last one is always shown
+                now = time.perf_counter()
+                if phase in tasks and now - last["shown"] < 0.05 and t < t_end:
+                    last["pending"] = (phase, t)
+                    return
+                if last["pending"] and last["pending"][0] != phase:
+                    show(*last["pending"])
+                last["shown"], last["pending"] = now, None
                 if phase not in tasks:
                     tasks[phase] = bar.add_task(phase, total=t_end, t="")
-                bar.update(tasks[phase], completed=t, t=f"t = {t * 1e3:9.3f} ms")
+                show(phase, t)
 
             # no garbage collection during the run: it leaves only ~2500 objects of cyclic garbage, while
             # the collector's full passes over numba's objects took 0.3 s CPU of it (measured)
@@ -197,6 +211,8 @@ def cmd_run(case: CaseArg = DEFAULT_CASE,
                 run_case(c, out, progress=progress)
             finally:
                 gc.enable()
+                if last["pending"]:
+                    show(*last["pending"])
         outputs = [out / "summary.json", out / "timeseries.nc"]
         if views is not None:
             build_replay, make_plots = views

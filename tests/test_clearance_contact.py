@@ -125,9 +125,9 @@ def _check_from_states(t, P, quat, Q, X, modes, V=None, n_push=None, omega=None,
     c.q = [np.concatenate([np.concatenate([P[n, k], quat[n, k]]) for k in range(3)]) for n in range(len(t))]
     c.Q = list(Q)
     c.n_push = len(t) if n_push is None else n_push
-    c.ff_v, c.ff_V = [], []
+    c.ff_twist, c._ff_v, c.ff_V = [], {}, []
     if V is not None:
-        c.ff_v = [np.zeros((3, 3))] * (len(t) - c.n_push + 1)
+        c.ff_twist = [np.zeros(18)] * (len(t) - c.n_push + 1)
         c.ff_V = list(V[c.n_push - 1:])
     c._arrays()
     return c

@@ -161,17 +161,26 @@ def _mode_bounds(QQ, h, ff0, ffV, omega, k, C, D, phi_max, n0, n1, x, xn, u_max)
         xn[r] = math.sqrt(sx)
 
 
-class _Rows:
-    """Equal-shape arrays appended one by one into one growing array (capacity doubled when full), so
-    that the record is an array without a copy at the end; np.asarray and slices give views."""
+#: the most memory a _Rows reserves up front (bytes); beyond it, it grows by doubling
+ROWS_RESERVE_BYTES = 1 << 28
 
-    def __init__(self):
-        self._a, self._n = None, 0
+
+class _Rows:
+    """Equal-shape arrays appended one by one into one growing array, so that the record is an array
+    without a copy at the end; np.asarray and slices give views. `capacity` (rows, e.g. the most
+    states a run can have) is reserved at the first append, up to ROWS_RESERVE_BYTES: the pages the
+    rows never reach are never touched, while growing by doubling copies and faults in about four
+    times the memory the rows fill (0.1-0.2 s of a titan4-flight run, measured); past the reserve
+    the capacity doubles when full."""
+
+    def __init__(self, capacity: int = 64):
+        self._a, self._n, self._capacity = None, 0, max(int(capacity), 1)
 
     def append(self, row) -> None:
         row = np.asarray(row, dtype=float)
         if self._a is None:
-            self._a = np.empty((64,) + row.shape)
+            rows = min(self._capacity, max(ROWS_RESERVE_BYTES // max(row.nbytes, 1), 64))
+            self._a = np.empty((rows,) + row.shape)
         elif self._n == len(self._a):
             grown = np.empty((2 * len(self._a),) + self._a.shape[1:])
             grown[:self._n] = self._a
@@ -189,6 +198,14 @@ class _Rows:
         return self.__array__()[k]
 
 
+def max_states(cm) -> tuple[int, int]:
+    """Upper bounds of the states a run hands the check: push phase (t = 0 and every step up to
+    push_t_max) and free flight (every step to t_end, and the push's last state that starts it)."""
+    n_push = int(math.ceil(cm.push_t_max / cm.dt - 1e-9)) + 1
+    n_free = int(math.ceil(cm.t_end / cm.free_dt)) + 2
+    return n_push, n_free
+
+
 class ClearanceCheck:
     """Observer of one run: collects every integrator state, certifies the clearance at the end."""
 
@@ -202,11 +219,13 @@ class ClearanceCheck:
         self.set_speed_weights(self.verts, self.modes)
         self.t: list[float] = []
         self.q: list[np.ndarray] = []      # (21,) pinocchio configuration (3 free flyers)
-        self.Q = _Rows()                   # (3, m) modal coordinates
+        n_push, n_free = max_states(cm)
+        self.Q = _Rows(n_push + n_free)    # (3, m) modal coordinates
         self.n_push = 0                    # states of the push phase (including t = 0)
-        self.ff_v: list[np.ndarray] = []   # per free-flight state: (3, 3) c.g. velocity (world)
-        self.ff_V = _Rows()                # per free-flight state: (3, m) modal velocities
-        self.last_push_V = None
+        self.ff_twist: list[np.ndarray] = []  # per free-flight state: (18,) generalized velocity
+        self._ff_v: dict[int, np.ndarray] = {}  # world c.g. velocities of the free-flight states asked for
+        self.ff_V = _Rows(n_free)          # per free-flight state: (3, m) modal velocities
+        self.last_push_V = None            # the caller's array (the push's last state is not changed after)
         self.g_rel = cm.gravity - np.array([0.0, 0.0, cm.vehicle.acceleration])
         self.result = None
 
@@ -227,25 +246,34 @@ class ClearanceCheck:
         """State after a push-phase integrator step (and the initial state at t = 0)."""
         self.t.append(float(t))
         self.q.append(np.array(q, dtype=float))
-        self.Q.append(np.reshape(Q, (3, -1)))
-        self.last_push_V = None if V is None else np.array(V, dtype=float).reshape(3, -1)
+        self.Q.append(np.asarray(Q).reshape(3, -1))
+        self.last_push_V = V
         self.n_push = len(self.t)
 
     def on_free_flight_step(self, t: float, q, v, Q, V) -> None:
         """State after a free-flight step (run_free_flight's on_sample)."""
-        if len(self.ff_v) == 0 and self.n_push:
+        if len(self.ff_twist) == 0 and self.n_push:
             # the push's last state starts the first free-flight segment
-            self.ff_v.append(self._world_velocity(self.q[-1], self._v_push_end))
-            self.ff_V.append(self.last_push_V if self.last_push_V is not None else np.zeros_like(self.Q[-1]))
+            self.ff_twist.append(self._v_push_end)
+            V0 = self.last_push_V
+            self.ff_V.append(np.asarray(V0).reshape(3, -1) if V0 is not None else np.zeros_like(self.Q[-1]))
         self.t.append(float(t))
         self.q.append(np.array(q, dtype=float))
-        self.Q.append(np.reshape(Q, (3, -1)))
-        self.ff_v.append(self._world_velocity(q, v))
-        self.ff_V.append(np.reshape(V, (3, -1)))
+        self.Q.append(np.asarray(Q).reshape(3, -1))
+        self.ff_twist.append(np.array(v, dtype=float))
+        self.ff_V.append(np.asarray(V).reshape(3, -1))
 
     def push_finished(self, v_end) -> None:
         """The push phase ended with generalized velocity v_end (and the free flight starts)."""
         self._v_push_end = np.array(v_end, dtype=float)
+
+    def ff_velocity(self, i: int) -> np.ndarray:
+        """World c.g. velocities (3, 3) of free-flight state i (made when first asked for: the check
+        asks for a few hundred of the thousands of states)."""
+        v = self._ff_v.get(i)
+        if v is None:
+            v = self._ff_v[i] = self._world_velocity(self.q[max(self.n_push - 1, 0) + i], self.ff_twist[i])
+        return v
 
     @staticmethod
     def _world_velocity(q, v) -> np.ndarray:
@@ -274,10 +302,10 @@ class ClearanceCheck:
         s = 0.0 if h <= 0 else min(max((t - T[n]) / h, 0.0), 1.0)
         p = (1 - s) * self.P[n] + s * self.P[n + 1]
         R = np.stack([_slerp(self.quat[n, k], self.quat[n + 1, k], s) for k in range(3)])
-        free = n >= self.ff0 and len(self.ff_v) > 0
+        free = n >= self.ff0 and len(self.ff_twist) > 0
         if free:
             Qt = self._free_modes(self.QQ[n], self.ff_V[n - self.ff0], s * h)
-            v_rel = self.ff_v[n - self.ff0] + self.cm.gravity * s * h - self.cm.vehicle.velocity(t)
+            v_rel = self.ff_velocity(n - self.ff0) + self.cm.gravity * s * h - self.cm.vehicle.velocity(t)
         else:
             Qt, v_rel = (1 - s) * self.QQ[n] + s * self.QQ[n + 1], None
         return State(sector_R=R, sector_p=p, vehicle_p=self.cm.vehicle.position(t),
@@ -300,7 +328,7 @@ class ClearanceCheck:
         va, vb = veh.velocity(T[:-1])[:, None, :], veh.velocity(T[1:])[:, None, :]
         v_rig = np.maximum(np.linalg.norm(vel - va, axis=2), np.linalg.norm(vel - vb, axis=2))
         theta = geodesic_angle(self.quat[:-1], self.quat[1:])
-        free = (self.ff0, self.ff_V[:-1], self.omega) if self.ff_v else ()
+        free = (self.ff0, self.ff_V[:-1], self.omega) if self.ff_twist else ()
         u_max, udot = elastic_speed_bounds(self.QQ, h[:, 0], self.W, self.F, self.phi_max, self.C, self.D, *free)
         return v_rig + theta / h * (self.r_max + u_max) + udot
 
@@ -339,13 +367,13 @@ class ClearanceCheck:
                                               mode_norms2=self._norms2 if self.cm.elastic else None)
         t_end = float(self.T[-1])
         reach = 0.0
-        if self.cm.elastic and self.ff_v:
+        if self.cm.elastic and self.ff_twist:
             Q, V = self.QQ[self.ff0], self.ff_V[0]
             # |u| for all later times: each mode's amplitude stays within √(Q² + (Q̇/Ω)²)
             amp = np.sqrt(Q ** 2 + (V / self.omega) ** 2)
             reach = np.minimum(self.D * np.sqrt((V ** 2 + (self.omega * Q) ** 2).sum(1)), (amp * self.phi_max).sum(1))
         res = certify(self.model, self.state_at, 0.0, t_end, self.speed_bound, dt=0.05, refine_budget=4000,
-                      relative_acceleration=self.g_rel if self.ff_v else None, reach_margin=reach)
+                      relative_acceleration=self.g_rel if self.ff_twist else None, reach_margin=reach)
         self.result = res
         summary = res.summary()
         w_s, w_b = res.witness()

@@ -202,24 +202,24 @@ def write_summary(summary: dict, out_dir: Path) -> Path:
     return write_text_atomic(out_dir / SUMMARY_FILE, json.dumps(_jsonable(summary), indent=2) + "\n")
 
 
-def write_timeseries(data: Series | xr.Dataset, out_dir: Path) -> Path:
-    """Write timeseries.nc with h5netcdf (float data variables of more than 64 values zlib level 4),
-    atomically."""
+def write_timeseries(data: Series | xr.Dataset, out_dir: Path, compress: bool = True) -> Path:
+    """Write timeseries.nc with h5netcdf (float data variables of more than 64 values zlib level 4,
+    unless `compress` is False), atomically."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / TIMESERIES_FILE
     series = data if isinstance(data, Series) else Series.from_xarray(data)
     with atomic_path(path) as tmp:
-        _write_netcdf(series, tmp)
+        _write_netcdf(series, tmp, compress)
     return path
 
 
-def _write_netcdf(series: Series, path: Path) -> None:
+def _write_netcdf(series: Series, path: Path, compress: bool = True) -> None:
     """netCDF-4 as xarray writes it through h5netcdf (see `_encoded`)."""
     import h5netcdf
 
     entries = [(name, *_encoded(path, name, *entry, is_data=False)) for name, entry in series.coords.items()]
-    entries += [(name, *_encoded(path, name, *entry, is_data=True)) for name, entry in series.variables.items()]
+    entries += [(name, *_encoded(path, name, *entry, is_data=compress)) for name, entry in series.variables.items()]
     sizes: dict[str, int] = {}
     for name, dims, values, *_ in entries:
         for dim, n in zip(dims, values.shape, strict=True):
@@ -234,8 +234,8 @@ def _write_netcdf(series: Series, path: Path) -> None:
 
 def _encoded(path: Path, name: str, dims, values, attrs=None, *, is_data: bool):
     """(dims, values, dtype, create_variable options, attrs) of one variable, encoded as xarray does:
-    floats with _FillValue NaN (data variables of more than 64 values zlib level 4), strings as
-    variable-length UTF-8, booleans as int8 with dtype = "bool"."""
+    floats with _FillValue NaN (`is_data`: the data variables of more than 64 values zlib level 4),
+    strings as variable-length UTF-8, booleans as int8 with dtype = "bool"."""
     import h5py
 
     dims = (dims,) if isinstance(dims, str) else tuple(dims)
@@ -266,14 +266,15 @@ def clear_run_dir(out_dir: Path) -> None:
         png.unlink()
 
 
-def save(result: Result, out_dir: Path) -> None:
+def save(result: Result, out_dir: Path, compress: bool = True) -> None:
     """Save a Result as summary.json + timeseries.nc (SIGINT/SIGTERM are held until both are written;
-    the summary goes last, so a summary on disk always has its time series)."""
+    the summary goes last, so a summary on disk always has its time series). `compress` False: the
+    time series without compression (a file soon replaced, e.g. the intermediate one of a run)."""
     series = result.series
     series = Series(series.variables, series.coords,
                     {**series.attrs, "summary_json": json.dumps(_jsonable(result.summary))})
     with deferred_interrupt():
-        write_timeseries(series, out_dir)
+        write_timeseries(series, out_dir, compress)
         write_summary(result.summary, out_dir)
 
 

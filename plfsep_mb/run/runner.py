@@ -2,7 +2,8 @@
 
 Writes into the run directory (every file atomically, DESIGN 4): `summary.json` and `timeseries.nc`
 at the end of the push phase as an intermediate result ("intermediate": true, "status":
-"interrupted", so that a run killed outright leaves a file that says what it is), then again at the
+"interrupted", so that a run killed outright leaves a file that says what it is; the time series
+uncompressed), then again at the
 end with the clearance and "status": "complete". A SimulationError (a located numerical fault)
 writes what was computed with "status": "failed" and the message, then propagates; SIGINT or
 SIGTERM during the time loop stops the run at the next step and writes what was computed with
@@ -253,10 +254,11 @@ def _run(case, out_dir, progress, elastic, free_flight, clearance, modal, sector
         solver.update({"steps": info["steps"], "wall_s": time.perf_counter() - t_start,
                        "push_wall_s": info["wall_s"]})
         if free_flight and out_dir is not None:
-            # intermediate: the separation results survive a run killed in the free flight, and say what they are
+            # intermediate: the separation results survive a run killed in the free flight, and say what they
+            # are; uncompressed, as the final write replaces it within a second (0.08 s less)
             summary = build_summary(cm, case, rec, st, push_index, e_push, None, solver, "interrupted",
                                     intermediate=True, t_reached_s=float(rec.t[push_index]))
-            results.save(results.Result(summary, results_series(cm, case, rec, st)), out_dir)
+            results.save(results.Result(summary, results_series(cm, case, rec, st)), out_dir, compress=False)
         clearance_summary, clearance_series = None, None
         if free_flight:
             cb = (lambda t, tend: progress("free flight", t, tend)) if progress else None

@@ -20,19 +20,22 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import importlib.metadata
 import math
 import warnings
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from plfsep_mb.physics.geometry import SECTOR_SPANS, frame_heights, profile_from_case
 from . import cache as _cache
-from .external import load_external
 from .fe import RIGID_CAP_FACTOR, SectorFEParams, build_sector_fe
 from .modes import RigidModeError, modal_model
-from .nastran import NastranError, NastranSpec, load_nastran
+
+if TYPE_CHECKING:  # the external and NASTRAN readers (scipy) only where such a model is read
+    from .nastran import NastranSpec
 
 #: mass and c.g. of an imported model against the case geometry: warn beyond these
 MASS_WARN_FRACTION = 0.05          # of the geometry's sector mass
@@ -99,6 +102,8 @@ def nastran_spec_from_case(case) -> NastranSpec:
     """Plain :class:`~plfsep_mb.physics.structure.nastran.NastranSpec` of the case's NASTRAN
     model (``structure.model`` table): units converted to SI factors here, once."""
     from plfsep_mb.inputs.units import unit_system
+
+    from .nastran import NastranSpec
     nm = case.structure.model
     L, F, T = unit_system(nm.units)
     fr = nm.frame
@@ -128,11 +133,11 @@ def _inputs(case):
                 **common}, spec
     if st.model == "builtin":
         p = fe_params_from_case(case)
-        import pyfe3d
         fields = dataclasses.asdict(p)
         if not fields["cap_factor"]:      # the free cap keeps the key it had before the field
             del fields["cap_factor"]
-        return {"builtin": fields, "pyfe3d": pyfe3d.__version__, **common}, p
+        # the installed version without importing pyfe3d (and the scipy it imports) on a cache hit
+        return {"builtin": fields, "pyfe3d": importlib.metadata.version("pyfe3d"), **common}, p
     path = Path(st.model)
     if not (path.is_file() or (path / "model.npz").is_file()):
         from plfsep_mb.inputs.case import CaseError
@@ -145,6 +150,8 @@ def _inputs(case):
 
 
 def _load_external(case, path):
+    from .external import load_external
+
     try:
         return load_external(path)
     except (ValueError, KeyError) as exc:  # a malformed user file is bad input (exit 2)
@@ -194,6 +201,8 @@ def modal_model_and_hit(case, use_cache=True, cache_dir=None):
             return _timed(modal_model(build_sector_fe(src), st.cutoff, st.damping_ratio,
                                       theta_span=SECTOR_SPANS["S1"]), t0)
         from plfsep_mb.inputs.case import CaseError
+
+        from .nastran import NastranError, NastranSpec, load_nastran
         where = f"{getattr(case, 'name', 'case')}: structure.model"
         try:
             fe = load_nastran(src) if isinstance(src, NastranSpec) else _load_external(case, src)

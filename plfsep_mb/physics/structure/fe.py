@@ -26,14 +26,15 @@ by one; it runs once per model build (about 0.1-0.5 s for 10-20k DOF), never per
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 
-import pyfe3d
-from pyfe3d import BeamC, BeamCData, BeamCProbe, Quad4, Quad4Data, Quad4Probe
-from pyfe3d.beamprop import BeamProp
-from pyfe3d.shellprop_utils import isotropic_plate
+if TYPE_CHECKING:
+    import scipy.sparse as sp
+
+# pyfe3d and scipy.sparse (0.1-0.2 s of import with the scipy they pull in) only where a model is
+# built: a run whose modal model comes from the cache never imports them
 
 DOF = 6
 
@@ -54,6 +55,8 @@ def smeared_shell_prop(E, nu, t_membrane, t_bending, areal_mass):
     A44 = A55 = 5/6 G t_m                                   (transverse shear, N/m)
     intrho = areal_mass (kg/m^2); intrhoz2 = areal_mass t_b^2/12 (rotary inertia, kg).
     """
+    from pyfe3d.shellprop_utils import isotropic_plate
+
     prop = isotropic_plate(thickness=t_membrane, E=E, nu=nu, rho=areal_mass / t_membrane)
     d = E * t_bending**3 / (12.0 * (1.0 - nu**2))
     prop.D11 = d
@@ -74,6 +77,8 @@ def beam_prop(E, nu, area, inertia, line_mass, torsion=None):
     (default: ``inertia``, an open-section estimate); line mass ``line_mass`` (kg/m) with
     rotary inertia line_mass*I/A about each axis (consistent with the section).
     """
+    from pyfe3d.beamprop import BeamProp
+
     p = BeamProp()
     p.A = area
     p.E = E
@@ -98,6 +103,10 @@ def assemble(coords, quads, quad_prop_index, shell_props, beams=None, beam_prop_
     (nb,) index into ``beam_props``. nsm_nodes/nsm_mass: lumped translational masses (kg).
     Returns (K, M) as CSR matrices of size 6n (Eq 8).
     """
+    import pyfe3d
+    import scipy.sparse as sp
+    from pyfe3d import BeamC, BeamCData, BeamCProbe, Quad4, Quad4Data, Quad4Probe
+
     coords = np.ascontiguousarray(coords, dtype=float)
     n = coords.shape[0]
     x = coords.ravel().copy()

@@ -26,9 +26,9 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg as sla
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
+
+# scipy (0.1-0.2 s of import) only in the functions that compute modes: a run whose modal model
+# comes from the cache never imports it (plfsep_mb.physics.multibody.flexible keeps its expm on disk)
 
 DOF = 6
 
@@ -96,6 +96,9 @@ def sturm_count(K, M, sigma):
 def factor_symmetric(A):
     """SuperLU factors of a symmetric sparse matrix with a symmetric fill-reducing ordering
     and diagonal pivots only (LDL^T-like; fast and inertia-preserving)."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
     return spla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                      options={"SymmetricMode": True, "Equil": False})
 
@@ -120,6 +123,8 @@ def first_elastic(lam):
 
 
 def _eigsh(K, M, k, sigma):
+    import scipy.sparse.linalg as spla
+
     k = min(k, K.shape[0] - 2)
     ncv = min(K.shape[0] - 1, max(2 * k + 1, k + 40))
     # our own symmetric-ordering factorization of K - sigma M (several times faster than
@@ -165,6 +170,8 @@ def clamp_dofs(Phi_r, n_nodes, dofs=None):
     if dofs is None:
         c = int(n_nodes // 2)
         return np.arange(DOF * c, DOF * c + DOF)
+    import scipy.linalg as sla
+
     _, _, piv = sla.qr(np.asarray(Phi_r).T, mode="economic", pivoting=True)
     return np.sort(piv[:6])
 
@@ -344,6 +351,8 @@ def reduce_model(K, M, Phi_n, lam_n, psi_a):
     Mr = T.T @ (M @ T)
     Kr = 0.5 * (Kr + Kr.T)
     Mr = 0.5 * (Mr + Mr.T)
+    import scipy.linalg as sla
+
     w2, Phi = sla.eigh(Kr, Mr)
     Psi, sign = _sign_convention(T @ Phi, with_signs=True)
     return w2, Psi, (Kr, Mr, Phi * sign)
