@@ -6,6 +6,7 @@ overrides. Bad input exits with code 2 and one message (file, key, expected, giv
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import re
@@ -174,49 +175,41 @@ def cmd_run(case: CaseArg = DEFAULT_CASE,
     SIGINT / SIGTERM (what was computed is written, "status": "interrupted")."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    with _gc_paused(to_exit=True):  # the imports, the case and the run
+        from plfsep_mb.run.runner import run_case
+
+        c = resolve(case, set_)
+        out = out or Path("runs") / c.name
+        with _run_errors(out):
+            views = None if no_replay else _view_builders()  # before the run: a missing part must not cost one
+            with Progress(TextColumn("[bold]{task.description:12s}"), BarColumn(), TextColumn("{task.fields[t]}"),
+                          TimeElapsedColumn(), console=console, transient=False) as bar:
+                progress, flush = _progress_callback(bar)
+                try:
+                    run_case(c, out, progress=progress)
+                finally:
+                    flush()
+    outputs = [out / "summary.json", out / "timeseries.nc"]
+    if views is not None:
+        build_replay, make_plots = views
+        with _run_errors(out):
+            outputs += [build_replay(out)] + _plots(make_plots, out)
+    from plfsep_mb.outputs.report import show_summary
+
+    show_summary(out, console=console)
+    for f in outputs:
+        console.print(f"wrote {f}", highlight=False)
+
+
+@contextlib.contextmanager
+def _run_errors(out: Path):
+    """The errors of a run (and of its views) as one line and their exit code (cmd_run's docstring)."""
     from plfsep_mb.outputs.results import Interrupted
-    from plfsep_mb.run.runner import MissingPartError, run_case
+    from plfsep_mb.run.runner import MissingPartError
     from plfsep_mb.run.simulate import SimulationError
 
-    c = resolve(case, set_)
-    out = out or Path("runs") / c.name
     try:
-        views = None if no_replay else _view_builders()  # before the run: a missing part must not cost one
-        with Progress(TextColumn("[bold]{task.description:12s}"), BarColumn(), TextColumn("{task.fields[t]}"),
-                      TimeElapsedColumn(), console=console, transient=False) as bar:
-            tasks: dict[str, int] = {}
-            last = {"shown": 0.0, "pending": None}  # perf_counter of the last update; the update held back
-
-            def show(phase: str, t: float) -> None:
-                bar.update(tasks[phase], completed=t, t=f"t = {t * 1e3:9.3f} ms")
-
-            def progress(phase: str, t: float, t_end: float) -> None:
-                # the bar redraws at 10 Hz: updates between two redraws are never seen, and one per
-                # free-flight step cost ~30 ms of a run (measured); a phase's last one is always shown
-                now = time.perf_counter()
-                if phase in tasks and now - last["shown"] < 0.05 and t < t_end:
-                    last["pending"] = (phase, t)
-                    return
-                if last["pending"] and last["pending"][0] != phase:
-                    show(*last["pending"])
-                last["shown"], last["pending"] = now, None
-                if phase not in tasks:
-                    tasks[phase] = bar.add_task(phase, total=t_end, t="")
-                show(phase, t)
-
-            # no garbage collection during the run: it leaves only ~2500 objects of cyclic garbage, while
-            # the collector's full passes over numba's objects took 0.3 s CPU of it (measured)
-            gc.disable()
-            try:
-                run_case(c, out, progress=progress)
-            finally:
-                gc.enable()
-                if last["pending"]:
-                    show(*last["pending"])
-        outputs = [out / "summary.json", out / "timeseries.nc"]
-        if views is not None:
-            build_replay, make_plots = views
-            outputs += [build_replay(out)] + _plots(make_plots, out)
+        yield
     except SimulationError as exc:
         _fail(EXIT_NUMERICAL_FAULT, f"numerical fault: {exc}; what was computed is in {out} (\"status\": \"failed\")")
     except MissingPartError as exc:
@@ -225,11 +218,58 @@ def cmd_run(case: CaseArg = DEFAULT_CASE,
         written = (f"{out}/summary.json says what was written (\"status\": \"interrupted\" with t_reached_s, "
                    f"or \"complete\")") if (out / "summary.json").exists() else "nothing was written"
         _fail(128 + exc.signum, f"interrupted by {exc}; {written}")
-    from plfsep_mb.outputs.report import show_summary
 
-    show_summary(out, console=console)
-    for f in outputs:
-        console.print(f"wrote {f}", highlight=False)
+
+#: set by main(): the process ends when the command returns (see _gc_paused)
+_PROCESS_ENDS_WITH_COMMAND = False
+
+
+@contextlib.contextmanager
+def _gc_paused(to_exit: bool = False):
+    """No garbage collection inside the block: a run leaves only ~2500 objects of cyclic garbage,
+    while the collector's full passes over the objects of numba, scipy and pinocchio took 0.3 s CPU
+    of the run and 0.1 s of the imports and the case load before it (measured). The collector's
+    state is restored after the block, unless `to_exit` and the process ends with the command
+    (main): then its first pass would scan every object made in the block (0.1 s), for memory
+    freed at exit anyway."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled and not (to_exit and _PROCESS_ENDS_WITH_COMMAND):
+            gc.enable()
+
+
+def _progress_callback(bar):
+    """(progress(phase, t, t_end), flush()) for run_case's progress on the rich Progress `bar`.
+
+    The bar redraws at 10 Hz: updates between two redraws are never seen, and one per free-flight
+    step cost ~30 ms of a run (measured), so they are held back to one per 0.05 s; a phase's last
+    update is shown when the next phase starts, or by flush()."""
+    tasks: dict[str, int] = {}
+    last = {"shown": 0.0, "pending": None}  # perf_counter of the last update; the update held back
+
+    def show(phase: str, t: float) -> None:
+        bar.update(tasks[phase], completed=t, t=f"t = {t * 1e3:9.3f} ms")
+
+    def progress(phase: str, t: float, t_end: float) -> None:
+        now = time.perf_counter()
+        if phase in tasks and now - last["shown"] < 0.05 and t < t_end:
+            last["pending"] = (phase, t)
+            return
+        flush()
+        last["shown"] = now
+        if phase not in tasks:
+            tasks[phase] = bar.add_task(phase, total=t_end, t="")
+        show(phase, t)
+
+    def flush() -> None:
+        if last["pending"]:
+            show(*last["pending"])
+            last["pending"] = None
+
+    return progress, flush
 
 
 def _fail(code: int, message: str) -> None:
@@ -490,7 +530,10 @@ def _show_model_warnings() -> None:
 
 def main() -> None:
     """Console entry point: turn CaseError / UsageError into exit code 2 with one message."""
-    _show_model_warnings()
+    global _PROCESS_ENDS_WITH_COMMAND
+    _PROCESS_ENDS_WITH_COMMAND = True
+    with _gc_paused():  # it imports the structure package (numba ...)
+        _show_model_warnings()
     try:
         app(standalone_mode=True)
     except (CaseError, UsageError) as exc:
