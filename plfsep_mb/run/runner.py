@@ -101,10 +101,23 @@ def energy_partition(energy: np.ndarray):
     yield "transfer_bellows_work", e["bellows_work"], "work of the bellows thrust on the rails"
 
 
+def snapshot_variables(cm: CoupledModel, rec: Recorder, snapshots: int = 8) -> dict:
+    """snapshot_time and snapshot_displacement of the results (the elastic displacement of the mesh
+    vertices at `snapshots` push-phase samples); {} for a rigid run or no push sample."""
+    push = np.flatnonzero(np.asarray(rec.phase) == 0)
+    if not (cm.elastic and push.size):
+        return {}
+    pick = np.unique(np.linspace(0, push[-1], snapshots).round().astype(int))
+    disp = np.stack([np.einsum("vim,km->kvi", cm.modal.vertex_shapes, rec.Q[i]) for i in pick])
+    return {"snapshot_time": ("snapshot", np.asarray(rec.t)[pick], {"units": "s"}),
+            "snapshot_displacement": (("snapshot", "sector", "vertex", "xyz"), disp, {"units": "m"})}
+
+
 def results_series(cm: CoupledModel, case, rec: Recorder, st: PushState | None, snapshots: int = 8,
-                   clearance: results.Series | None = None) -> results.Series:
+                   clearance: results.Series | None = None, snapshot: dict | None = None) -> results.Series:
     """The results dataset of a run (layout: plfsep_mb.outputs.results), as a Series; `st` None (a
-    push phase that failed): without rivet_failure_time."""
+    push phase that failed): without rivet_failure_time. `snapshot`: snapshot_variables made before
+    (the push samples they come from do not change after the push phase: 0.025 s a run saves)."""
     mm = cm.modal
     n_stations = len(case.outputs.stations)
     labels = [lab.split("@")[1] for lab in cm.gas.station_labels[:n_stations]]
@@ -135,12 +148,7 @@ def results_series(cm: CoupledModel, case, rec: Recorder, st: PushState | None, 
     }
     for name, values, note in energy_partition(energy):
         data[name] = ("time", values, {"units": "J", "note": note})
-    push = np.flatnonzero(np.asarray(rec.phase) == 0)
-    if cm.elastic and push.size:
-        pick = np.unique(np.linspace(0, push[-1], snapshots).round().astype(int))
-        disp = np.stack([np.einsum("vim,km->kvi", mm.vertex_shapes, rec.Q[i]) for i in pick])
-        data["snapshot_time"] = ("snapshot", t[pick], {"units": "s"})
-        data["snapshot_displacement"] = (("snapshot", "sector", "vertex", "xyz"), disp, {"units": "m"})
+    data.update(snapshot_variables(cm, rec, snapshots) if snapshot is None else snapshot)
     series = results.Series(
         data, coords={"time": ("time", t, {"units": "s"}), "joint": list(JOINTS), "station": labels,
                       "sector": list(SECTORS), "xyz": ["x", "y", "z"], "quat": ["qx", "qy", "qz", "qw"]},
@@ -245,12 +253,13 @@ def _run(case, out_dir, progress, elastic, free_flight, clearance, modal, sector
             checker.on_free_flight_step(t, q, v, Q, V)
 
     solver = {"dt_s": cm.dt, "steps": 0, "wall_s": 0.0, "push_wall_s": None, "free_flight_dt_s": cm.free_dt}
-    st, e_push, push_index = None, None, None
+    st, e_push, push_index, snapshot = None, None, None, None
     stop.live = True
     try:
         st, data, info = run_push(cm, rec, cb, on_step=on_push_step)
         push_index = len(rec.t) - 1
         e_push = energies(cm, data, st)
+        snapshot = snapshot_variables(cm, rec)
         solver.update({"steps": info["steps"], "wall_s": time.perf_counter() - t_start,
                        "push_wall_s": info["wall_s"]})
         if free_flight and out_dir is not None:
@@ -258,7 +267,8 @@ def _run(case, out_dir, progress, elastic, free_flight, clearance, modal, sector
             # are; uncompressed, as the final write replaces it within a second (0.08 s less)
             summary = build_summary(cm, case, rec, st, push_index, e_push, None, solver, "interrupted",
                                     intermediate=True, t_reached_s=float(rec.t[push_index]))
-            results.save(results.Result(summary, results_series(cm, case, rec, st)), out_dir, compress=False)
+            results.save(results.Result(summary, results_series(cm, case, rec, st, snapshot=snapshot)), out_dir,
+                         compress=False)
         clearance_summary, clearance_series = None, None
         if free_flight:
             cb = (lambda t, tend: progress("free flight", t, tend)) if progress else None
@@ -284,7 +294,7 @@ def _run(case, out_dir, progress, elastic, free_flight, clearance, modal, sector
         raise
     solver["wall_s"] = time.perf_counter() - t_start
     summary = build_summary(cm, case, rec, st, push_index, e_push, clearance_summary, solver)
-    result = results.Result(summary, results_series(cm, case, rec, st, clearance=clearance_series))
+    result = results.Result(summary, results_series(cm, case, rec, st, clearance=clearance_series, snapshot=snapshot))
     if out_dir is not None:
         results.save(result, out_dir)
     return result
