@@ -531,7 +531,7 @@ def _show_model_warnings() -> None:
 def main() -> None:
     """Console entry point: turn CaseError / UsageError into exit code 2 with one message."""
     global _PROCESS_ENDS_WITH_COMMAND
-    _PROCESS_ENDS_WITH_COMMAND = True
+    gc_enabled, _PROCESS_ENDS_WITH_COMMAND = gc.isenabled(), True
     with _gc_paused():  # it imports the structure package (numba ...)
         _show_model_warnings()
     try:
@@ -542,8 +542,12 @@ def main() -> None:
     finally:
         # the process ends here: spare the interpreter's last full garbage collection over the
         # objects of numba, scipy and pinocchio (0.3-0.9 s at exit on a loaded machine, measured;
-        # every output is written and closed by now, and memory is freed all the same)
+        # every output is written and closed by now, and memory is freed all the same); the
+        # collector as it was (for a caller in the same process, e.g. a test)
         gc.freeze()
+        _PROCESS_ENDS_WITH_COMMAND = False
+        if gc_enabled:
+            gc.enable()
 
 
 if __name__ == "__main__":  # pragma: no cover

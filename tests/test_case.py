@@ -166,13 +166,15 @@ def test_unit_registry_from_pint_disk_cache_converts_alike(tmp_path, monkeypatch
 
 def test_plfsep_run_imports_no_optional_heavy_package():
     """`plfsep run` (the CLI, the runner, the clearance check, the summary tables) imports neither
-    xarray/pandas, dask (also not through pint), the study stack (scipy.special) nor the views
-    (matplotlib, trimesh, meshcat): each costs import time on every run (benchmarks/bench_run.py)."""
+    xarray/pandas, dask (also not through pint), the study stack (scipy.special), the views
+    (matplotlib, trimesh, meshcat), h5netcdf (timeseries.nc is written with h5py) nor what only
+    builds a modal model (pyfe3d, scipy.sparse, scipy.io): each costs import time on every run
+    (benchmarks/bench_run.py)."""
     code = ("import sys; import plfsep_mb.cli, plfsep_mb.run.runner, plfsep_mb.clearance.run_check, "
             "plfsep_mb.outputs.report; print(' '.join(sorted(sys.modules)))")
     loaded = set(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                                 cwd=os.path.dirname(__file__)).stdout.split())
     heavy = {"xarray", "pandas", "dask", "distributed", "scipy.special", "matplotlib", "trimesh", "meshcat",
-             "plfsep_mb.studies.montecarlo"}
+             "plfsep_mb.studies.montecarlo", "h5netcdf", "pyfe3d", "scipy.sparse", "scipy.io"}
     assert not heavy & loaded
     assert "pint" in loaded and "numba" in loaded  # the check sees the real import set
