@@ -47,11 +47,10 @@ notes for the replay and the plots:
 attributes: case (name), strands, case_json (the resolved case), summary_json
 
 A run hands its dataset over as a `Series` (plain NumPy arrays in this layout) and `save` writes
-timeseries.nc from it with h5py directly, so that `plfsep run` never imports xarray (with
-pandas and dask, 0.5-0.7 s CPU of a 3 s run) nor h5netcdf; `Result.dataset` builds the
-xarray.Dataset on first use, and `load` reads one (xarray, h5netcdf). The file is the one xarray's
-`to_netcdf(engine="h5netcdf")` writes: the same variables, attributes, _FillValue NaN on floats and
-compression, and the same netCDF-4 objects (`_write_netcdf`).
+timeseries.nc from it with h5netcdf directly, so that `plfsep run` never imports xarray (with
+pandas and dask, 0.5-0.7 s CPU of a 3 s run); `Result.dataset` builds the xarray.Dataset on first
+use, and `load` reads one. The file is the one xarray's `to_netcdf(engine="h5netcdf")` writes:
+the same variables, attributes, _FillValue NaN on floats and compression.
 """
 
 from __future__ import annotations
@@ -204,8 +203,8 @@ def write_summary(summary: dict, out_dir: Path) -> Path:
 
 
 def write_timeseries(data: Series | xr.Dataset, out_dir: Path, compress: bool = True) -> Path:
-    """Write timeseries.nc (float data variables of more than 64 values zlib level 4, unless
-    `compress` is False), atomically."""
+    """Write timeseries.nc with h5netcdf (float data variables of more than 64 values zlib level 4,
+    unless `compress` is False), atomically."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / TIMESERIES_FILE
@@ -215,80 +214,22 @@ def write_timeseries(data: Series | xr.Dataset, out_dir: Path, compress: bool = 
     return path
 
 
-#: the NAME of the dimension scale of a dimension without a coordinate variable (netCDF-4), + the size
-NOT_A_VARIABLE = b"This is a netCDF dimension but not a netCDF variable."
-
-
 def _write_netcdf(series: Series, path: Path, compress: bool = True) -> None:
-    """netCDF-4 as xarray writes it through h5netcdf (see `_encoded`), written with h5py directly:
-    the objects, attributes and dataset properties h5netcdf 1.x writes (tests/test_results_io.py
-    compares them with xarray's file), without its bookkeeping, which took 0.13 of the 0.2 s per
-    write of a run (~100 variables, measured). The netCDF-4 layout: every dimension is an HDF5
-    dimension scale with _Netcdf4Dimid (in order of first use), the coordinate variable of its name
-    or, without one, a '>f4' dataset named NOT_A_VARIABLE + its size; every variable carries
-    _Netcdf4Coordinates (its dimensions' ids), _Netcdf4Dimid (its first dimension's) and is attached
-    to its scales; floats carry _FillValue; creation order is tracked; the root has _NCProperties."""
-    import h5py
+    """netCDF-4 as xarray writes it through h5netcdf (see `_encoded`)."""
+    import h5netcdf
 
     entries = [(name, *_encoded(path, name, *entry, is_data=False)) for name, entry in series.coords.items()]
     entries += [(name, *_encoded(path, name, *entry, is_data=compress)) for name, entry in series.variables.items()]
-    sizes, coords = _dimensions(path, entries)
-    dimid = {dim: np.int32(i) for i, dim in enumerate(sizes)}
-    with h5py.File(path, "w", track_order=True) as f:
-        for dim, n in sizes.items():  # as h5netcdf orders them: the scales without a variable first
-            if dim not in coords:
-                scale = f.create_dataset(dim, (n,), dtype=">f4", track_order=True)
-                scale.attrs["_Netcdf4Dimid"] = dimid[dim]
-                scale.make_scale(NOT_A_VARIABLE + f"{n:10}".encode())
-        for entry in entries:
-            _write_variable(f, *entry, is_coord=entry[0] in coords, dimid=dimid)
-        _set_attrs(f, series.attrs)
-        nc_properties = f"version=2,h5py={h5py.__version__},hdf5={h5py.version.hdf5_version}"
-        f.attrs["_NCProperties"] = np.array(nc_properties, dtype=h5py.string_dtype("ascii", len(nc_properties)))
-
-
-def _dimensions(path: Path, entries) -> tuple[dict[str, int], set[str]]:
-    """The dimensions' sizes in order of first use, and the coordinate variables (named as their one
-    dimension); a variable named as a dimension that is not its coordinate is refused."""
     sizes: dict[str, int] = {}
     for name, dims, values, *_ in entries:
         for dim, n in zip(dims, values.shape, strict=True):
             if sizes.setdefault(dim, n) != n:
                 raise ValueError(f"{path}: dimension {dim!r} of {name!r} has {n} values, expected {sizes[dim]}")
-    coords = {name for name, dims, *_ in entries if dims == (name,)}
-    for name, dims, *_ in entries:
-        if name in sizes and name not in coords:
-            raise ValueError(f"{path}: variable {name!r} is named as a dimension but has dimensions {dims}; "
-                             f"timeseries.nc does not hold that")
-    return sizes, coords
-
-
-def _write_variable(f, name, dims, values, dtype, options, attrs, *, is_coord: bool, dimid: dict) -> None:
-    """One variable (a coordinate variable is its dimension's scale) with its netCDF-4 attributes, in
-    the order h5netcdf writes them."""
-    var = f.create_dataset(name, data=values, dtype=dtype, track_order=True, **options)
-    if is_coord:
-        var.attrs["_Netcdf4Dimid"] = dimid[name]
-        var.make_scale(name)
-    else:
-        for i, dim in enumerate(dims):
-            var.dims[i].attach_scale(f[dim])
-    if dims:
-        var.attrs["_Netcdf4Coordinates"] = np.array([dimid[d] for d in dims], dtype=np.int32)
-    if dims and (not is_coord or dimid[name] == 0):
-        # h5netcdf sets it (again) where it is missing or 0: the attribute order it leaves
-        var.attrs["_Netcdf4Dimid"] = dimid[dims[0]]
-    if "fillvalue" in options:
-        var.attrs["_FillValue"] = np.atleast_1d(values.dtype.type(options["fillvalue"]))
-    _set_attrs(var, attrs)
-
-
-def _set_attrs(obj, attrs: dict) -> None:
-    """Attributes as h5netcdf writes them: non-string scalars as 1-element arrays (as netCDF-C does)."""
-    for key, value in attrs.items():
-        if np.isscalar(value) and np.asarray(value).dtype.kind not in "SU":
-            value = np.atleast_1d(value)
-        obj.attrs[key] = value
+    with h5netcdf.File(path, "w") as f:
+        f.dimensions = sizes
+        for name, dims, values, dtype, options, attrs in entries:
+            f.create_variable(name, dims, dtype, data=values, **options).attrs.update(attrs)
+        f.attrs.update(series.attrs)
 
 
 def _encoded(path: Path, name: str, dims, values, attrs=None, *, is_data: bool):
