@@ -167,7 +167,7 @@ def test_unit_registry_from_pint_disk_cache_converts_alike(tmp_path, monkeypatch
 def test_plfsep_run_imports_no_optional_heavy_package():
     """`plfsep run` (the CLI, the runner, the clearance check, the summary tables) imports neither
     xarray/pandas, dask (also not through pint), the study stack (scipy.special), the views
-    (matplotlib, trimesh, meshcat), h5netcdf (timeseries.nc is written with h5py) nor what only
+    (matplotlib, trimesh, meshcat), h5netcdf (imported when timeseries.nc is written) nor what only
     builds a modal model (pyfe3d, scipy.sparse, scipy.io): each costs import time on every run
     (benchmarks/bench_run.py)."""
     code = ("import sys; import plfsep_mb.cli, plfsep_mb.run.runner, plfsep_mb.clearance.run_check, "
