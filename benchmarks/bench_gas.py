@@ -126,9 +126,9 @@ def _loop_rates(n, par, link_ab, m, U, wk, lw, dm, dU):
 
 
 @njit
-def _loop_conductance(n, hp, T, wall, V_A, mdot, delta, hA):
+def _loop_conductance(n, hp, T, wall, V_A, mdot, delta, hA, work):
     for _ in range(n):
-        H.wall_conductance(hp, T, wall, V_A, mdot, delta, hA)
+        H.wall_conductance(hp, T, wall, V_A, mdot, delta, hA, work)
 
 
 @njit
@@ -139,8 +139,15 @@ def _loop_surface(n, hp, wall, T_w0, out):
 
 @njit
 def _loop_update(n, par, m, U, dm, dU, h, heat, warm, wk):
+    """The update pass before session 6 (`_update_with_wall_heat`): for --old comparisons in its tree."""
     for _ in range(n):
         G._update_with_wall_heat(par, m, U, dm, dU, h, heat, warm, wk)
+
+
+@njit
+def _loop_advance_cells(n, par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, delta):
+    for _ in range(n):
+        G._advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, delta, 0, delta.size)
 
 
 @njit
@@ -178,15 +185,20 @@ def parts(cm, before, scratch, t, dt, d0, rate, n):
     dm, dU = wk[G.WDM], wk[G.WDU]
     out["rates (orifice flows)"] = _per_call_us(_loop_rates, n, par, link_ab, m, U, wk, lw, dm, dU)
     out["wall conductance"] = _per_call_us(_loop_conductance, n, hp, wk[G.WT], wk[G.WWALL], cells[G.V_A], lw[2], d1,
-                                           wk[G.WHA])
+                                           wk[G.WHA], np.zeros((H.N_SCRATCH, wk.shape[1])))
     out["surface temperatures"] = _per_call_us(_loop_surface, n, hp, gas.wall, par[G.T_WALL], wk[G.WTS])
     heat = hp[H.MULT] > 0.0
     warm = heat and hp[H.INV_EFFUSIVITY] > 0.0
-    out["update with wall heat"] = _per_call_us(_loop_update, n, par, m.copy(), U.copy(), dm * 0.0, dU * 0.0, dt,
-                                                heat, warm, wk)
     coef = np.empty((2, H.N_WALL))
     H.wall_coefficients(dt, coef)
-    out["wall absorb"] = _per_call_us(_loop_absorb, n, gas.wall.copy(), coef, wk[G.WFLUX])
+    if hasattr(G, "_advance_cells"):
+        out["advance cells (conductance, update, wall)"] = _per_call_us(
+            _loop_advance_cells, n, par, cells, m.copy(), U.copy(), dm * 0.0, dU * 0.0, dt, heat, warm,
+            gas.wall.copy(), coef, wk, lw, d1)
+    else:
+        out["update with wall heat"] = _per_call_us(_loop_update, n, par, m.copy(), U.copy(), dm * 0.0, dU * 0.0,
+                                                    dt, heat, warm, wk)
+        out["wall absorb"] = _per_call_us(_loop_absorb, n, gas.wall.copy(), coef, wk[G.WFLUX])
     return out
 
 
@@ -238,6 +250,20 @@ def _ulp(a, b) -> float:
     return float(np.nanmax(r)) if r.size else 0.0
 
 
+def _relative(a, b) -> float:
+    """max |a - b| / max |b| (an array's entries near 0, e.g. components of q and v, make ulp meaningless)."""
+    if a.dtype == bool or a.dtype.kind in "iu":
+        return 0.0 if np.array_equal(a, b) else np.inf
+    fin = np.isfinite(a) & np.isfinite(b)
+    if not np.array_equal(a[~fin], b[~fin], equal_nan=True):
+        return np.inf
+    if not fin.any():
+        return 0.0
+    d = np.max(np.abs(a[fin] - b[fin]))
+    scale = np.max(np.abs(b[fin]))
+    return float(d / scale) if scale > 0 else float(d)
+
+
 def end_state(path: str, save: bool, cases: list[str]) -> None:
     res = {}
     for name in cases:
@@ -251,15 +277,18 @@ def end_state(path: str, save: bool, cases: list[str]) -> None:
         print(f"saved {path}")
         return
     ref = np.load(path)
-    worst = 0.0
+    worst = worst_rel = 0.0
     for k, v in res.items():
         if k not in ref:
             continue
         same = v.shape == ref[k].shape and np.array_equal(v, ref[k])
         u = 0.0 if same else (_ulp(v, ref[k]) if v.shape == ref[k].shape else np.inf)
         worst = max(worst, u)
-        print(f"  {k:36s} {'identical' if same else f'differs, max {u:.3g} ulp'}")
-    print("ALL IDENTICAL" if worst == 0.0 else f"max difference {worst:.3g} ulp")
+        rel = _relative(v, ref[k]) if not same and v.shape == ref[k].shape else 0.0
+        worst_rel = max(worst_rel, rel)
+        print(f"  {k:36s} {'identical' if same else f'differs, max {u:.3g} ulp, {rel:.2e} of the array max'}")
+    print("ALL IDENTICAL" if worst == 0.0 else f"max difference {worst:.3g} ulp, {worst_rel:.2e} relative to the "
+          f"largest entry of its array")
 
 
 # --- network: the stand-alone network -----------------------------------------------------------------

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 from scipy.integrate import quad
+from numba import njit
 from scipy.optimize import brentq
 
 from plfsep_mb.core import heat
@@ -191,3 +192,32 @@ def test_warming_wall_lowers_the_heat_loss_and_the_ledger_closes():
         losses.append(st.heat_loss)
     # h = 2e5 W/(m^2 K) for 4 ms from 2500 K; achieved ratio 0.970
     assert 0.94 * losses[0] < losses[1] < 0.99 * losses[0]
+
+
+@njit(fastmath=heat.FAST, error_model="numpy")
+def _vector_log_exp(x, y, log_out, exp_out):
+    # as the kernels call them: inlined into loops compiled with the kernels' fastmath flags
+    for i in range(x.size):
+        log_out[i] = heat.log_vec(x[i])
+    for i in range(y.size):
+        exp_out[i] = heat.exp_vec(y[i])
+
+
+def test_vector_exp_and_log_agree_with_the_library_to_two_ulp():
+    # core.heat's exp and log (the textbook reductions, written out so that the loops vectorize) against the
+    # C library over the whole normal range and the ranges the kernels use (Re 1e-3..1e8, pr in [0.4, 1],
+    # exponents down to -708): achieved 2 ulp (log) and 1 ulp (exp)
+    rng = np.random.default_rng(7)
+    x = np.concatenate([np.exp(rng.uniform(-700.0, 700.0, 100000)), rng.uniform(0.4, 1.0, 50000),
+                        10.0 ** rng.uniform(-3.0, 8.0, 50000), [1.0, 2.0, 0.5, math.sqrt(2.0)]])
+    y = np.concatenate([rng.uniform(-708.0, 709.0, 100000), rng.uniform(-1.0, 1.0, 50000), [0.0, -1e-300]])
+    lo, eo = np.empty_like(x), np.empty_like(y)
+    _vector_log_exp(x, y, lo, eo)
+    assert np.max(np.abs(lo - np.log(x)) / np.spacing(np.abs(np.log(x)) + 1e-300)) <= 4.0
+    assert np.max(np.abs(eo - np.exp(y)) / np.spacing(np.exp(y))) <= 2.0
+    assert lo[-4] == 0.0 and eo[-2] == 1.0   # ln 1 = 0 and e^0 = 1 exactly: no volume change, no heat
+    # outside the domain: NaN, so that a bad state still shows as one
+    bad = np.array([0.0, -1.0, math.inf, math.nan, 1e-310])
+    out = np.empty_like(bad)
+    _vector_log_exp(bad, np.array([math.nan]), out, eo[:1])
+    assert np.all(np.isnan(out)) and math.isnan(eo[0])

@@ -30,8 +30,8 @@ ambient is node N = 3 J n):
   [cc_start, cc_stop) and C-ambient [vent_start, vent_stop) (areas follow the opening)
 * `ledger` (9,): vented mass, vented energy, heat loss, p dV work, charge mass, charge internal
   energy, chemical energy, substeps taken, next ignition time
-* work arrays: `wk` (19, N + 1) and `lw` (3, L: Cd A, limiter, signed orifice flow before the
-  limiter), owned by the state (scratch, not state). They also cache what does not change with the
+* work arrays: `wk` (N_WK, N + 1) and `lw` (N_LW, L: Cd A, limiter, signed orifice flow before the
+  limiter, and scratch), owned by the state (scratch, not state). They also cache what does not change with the
   opening (`_refresh`): A/B volumes and walls, the fixed links' areas, their share of the per-subcell
   Cd A sums and the A/B part of its max, and the limiter coefficients of the links between fixed
   volumes for the last substep h (all bit for bit what recomputing them gives).
@@ -45,8 +45,8 @@ import numpy as np
 from numba import njit
 
 from . import status as S
-from .heat import INV_EFFUSIVITY, MULT as HEAT_MULT, N_WALL, surface_temperatures, wall_absorb, wall_coefficients, \
-    wall_conductance
+from .heat import INV_EFFUSIVITY, MULT as HEAT_MULT, \
+    N_SCRATCH, N_WALL, absorb, conductance_cells, exp_vec, surface_temperature, wall_coefficients
 
 #: round-off-level freedoms that let the subcell and link loops vectorize (no finite-math assumption:
 #: the NaN checks stay valid)
@@ -66,12 +66,16 @@ V_A, V_B, V_C0, DVC, VENT_FULL, WALL_A, WALL_B, WALL_C0, DWALL_C, CHARGE_M, CHAR
 VENT_M, VENT_E, HEAT, WORK, CHG_M, CHG_U, CHG_CHEM, SUBSTEPS, NEXT_IGN = range(9)
 # wk rows (WD0, WD1: the openings at the start / end of a substep; WACC: per-subcell sum of Cd A, WACC0
 # the fixed links' share of it; WHA, WTS, WFLUX: core.heat's conductance, surface temperature and flux;
-# WDM1, WDU1: Heun's first rates; WKEY: what the cached parts of wk, lw were made for, `_refresh`)
-WP, WT, WVINV, WDM, WDU, WM2, WU2, WWALL, WRSQ, WD0, WD1, WACC, WHA, WTS, WFLUX, WACC0, WDM1, WDU1, WKEY = range(19)
-N_WK = 19
+# WDM1, WDU1: Heun's first rates; WKEY: what the cached parts of wk, lw were made for, `_refresh`;
+# WIRT, WIP: 1 / (R T) and 1 / p of the subcells, for the link loop of `_rates`; WDECAY: the wall heat
+# relaxation factors of `_advance_cells`; from WCOND the N_SCRATCH rows of core.heat.conductance_cells)
+WP, WT, WVINV, WDM, WDU, WM2, WU2, WWALL, WRSQ, WD0, WD1, WACC, WHA, WTS, WFLUX, WACC0, WDM1, WDU1, WKEY, WIRT, \
+    WIP, WDECAY, WCOND = range(23)
+N_WK = WCOND + N_SCRATCH
 # WKEY entries: opening-independent parts made (1.0), the substep h, limiter and gamma of the cached
 # limiter coefficients, the A and B subcells' max of sum Cd A / V (`_g_max`)
 KEY_FIXED, KEY_H, KEY_LIMITER, KEY_GAMMA, KEY_G_AB = range(5)
+N_LW = 3  # lw rows: Cd A, limiter coefficient, unlimited orifice flow (documented above)
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
@@ -168,47 +172,70 @@ def _g_max(link_ab, wk, lw, nsub, start):
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
-def _rates(par, link_ab, m, U, wk, lw, dm, dU):
-    """dm/dt, dU/dt (N + 1 with the ambient last): paper Eqs 16-19 with DESIGN 2.3 energy."""
-    N = m.size
+def _subcell_state(par, m, U, wk, q0, q1):
+    """p = (gamma - 1) U / V (paper Eq 24 written with U = m cv T), T = U / (m cv), 1 / (R T), its square
+    root and 1 / p of subcells q0..q1-1 into wk (the per-link divisions and roots of `_link_flows` done
+    once per subcell)."""
     g = par[GAMMA]
-    p, T, Vinv, rsq = wk[WP], wk[WT], wk[WVINV], wk[WRSQ]
     R = par[R_]
-    for k in range(N):
-        p[k] = U[k] * Vinv[k] * (g - 1.0)       # paper Eq 24 written with U = m cv T
-        T[k] = U[k] / (m[k] * par[CV] + TINY)
-        rsq[k] = 1.0 / math.sqrt(R * T[k] + TINY)
-    p[N] = par[P_AMB]
-    T[N] = par[T_AMB]
-    rsq[N] = 1.0 / math.sqrt(R * T[N] + TINY)
-    dm[:] = 0.0
-    dU[:] = 0.0
+    cv = par[CV]
+    U_ = U
+    for k in range(q0, q1):
+        pk = U_[k] * wk[WVINV, k] * (g - 1.0)
+        Tk = U_[k] / (m[k] * cv + TINY)
+        irt = 1.0 / (R * Tk + TINY)
+        wk[WP, k] = pk
+        wk[WT, k] = Tk
+        wk[WIRT, k] = irt
+        wk[WRSQ, k] = math.sqrt(irt)
+        wk[WIP, k] = 1.0 / (pk + TINY)
+
+
+@njit(cache=True, fastmath=FAST, error_model="numpy")
+def _ambient_state(par, wk, N):
+    """The ambient node N in the rows of `_subcell_state`."""
+    wk[WP, N] = par[P_AMB]
+    wk[WT, N] = par[T_AMB]
+    wk[WIRT, N] = 1.0 / (par[R_] * par[T_AMB] + TINY)
+    wk[WRSQ, N] = math.sqrt(wk[WIRT, N])
+    wk[WIP, N] = 1.0 / (par[P_AMB] + TINY)
+
+
+@njit(cache=True, fastmath=FAST, error_model="numpy")
+def _link_flows(par, link_ab, wk, lw, dm, dU, l0, l1):
+    """Add the orifice flows of links l0..l1-1 to dm/dt, dU/dt (paper Eqs 16-19 with DESIGN 2.3 energy),
+    from the subcell state of `_subcell_state`; their unlimited orifice flows into lw[2]. (The loop
+    gathers and scatters by link ends, so it does not vectorize: the library's power is the faster
+    there, `core.heat.exp_vec` is for vector loops.)"""
+    g = par[GAMMA]
+    p, T, irt, rsq, ip = wk[WP], wk[WT], wk[WIRT], wk[WRSQ], wk[WIP]
     cda, lim, flow = lw[0], lw[1], lw[2]
+    la, lb = link_ab[0], link_ab[1]
     k_unch = 2.0 * g / (g - 1.0)
     inv_g = 1.0 / g
     # psi^2 = k s (s - pr) >= k pr (s - pr), and s - pr = pr^(1/g) - pr is concave, so on [pr*, 1] it
     # lies above its chord: psi >= sqrt(k_lb pr (1 - pr)). Where the limiter is below that, it binds
     # and the power need not be evaluated (the result is the same number).
-    f_crit = par[PR_CRIT] ** inv_g - par[PR_CRIT]
-    k_lb = k_unch * f_crit / (1.0 - par[PR_CRIT])
+    pr_crit = par[PR_CRIT]
+    f_crit = pr_crit ** inv_g - pr_crit
+    k_lb = k_unch * f_crit / (1.0 - pr_crit)
     c_e = par[C_E]
-    for l in range(cda.size):
-        a = link_ab[0, l]
-        b = link_ab[1, l]
+    for l in range(l0, l1):
+        a = la[l]
+        b = lb[l]
         pa, pb = p[a], p[b]
         dp = pa - pb
         if cda[l] == 0.0 or dp == 0.0:
             flow[l] = 0.0
             continue
-        if dp >= 0.0:
-            hi, lo, Tu, rTu = pa, pb, T[a], rsq[a]
-        else:
-            hi, lo, Tu, rTu = pb, pa, T[b], rsq[b]
-        pr = lo / (hi + TINY)                    # paper Eq 16
-        mlim = abs(dp) * lim[l] * (rTu * rTu)
-        if pr < par[PR_CRIT]:
+        u = a if dp >= 0.0 else b
+        hi = max(pa, pb)
+        pr = min(pa, pb) * ip[u]                 # paper Eq 16
+        mlim = abs(dp) * lim[l] * irt[u]
+        m_or = cda[l] * hi * rsq[u]              # the orifice flow / psi
+        if pr < pr_crit:
             psi = par[PSI_CRIT]                  # paper Eq 18, choked
-        elif mlim * mlim <= (cda[l] * hi * rTu) ** 2 * (k_lb * pr * (1.0 - pr)):
+        elif mlim * mlim <= m_or * m_or * (k_lb * pr * (1.0 - pr)):
             psi = -1.0                           # the limiter binds below even the lower bound of psi
         else:
             s = pr ** inv_g                      # paper Eq 17: pr^(2/g) - pr^((g+1)/g) = s (s - pr)
@@ -218,28 +245,27 @@ def _rates(par, link_ab, m, U, wk, lw, dm, dU):
             mdot = mlim
         else:
             psi_h = psi
-            mdot = cda[l] * hi * psi * rTu
-            if mlim < mdot:
-                mdot = mlim
-        if dp < 0.0:
-            mdot = -mdot                         # signed, positive a -> b
+            mdot = min(m_or * psi, mlim)
         # the flow that drives the wall heat transfer (core.heat): the orifice law at these pressures; the
         # limited flux of an equalising link scales as 1/h and would make h a property of the step
-        flow[l] = math.copysign(cda[l] * hi * psi_h * rTu, dp)
-        e = (mdot * Tu) * c_e
+        flow[l] = math.copysign(m_or * psi_h, dp)
+        mdot = math.copysign(mdot, dp)           # signed, positive a -> b
+        e = (mdot * T[u]) * c_e
         dm[a] -= mdot
         dm[b] += mdot
         dU[a] -= e
         dU[b] += e
 
 
-@njit(cache=True, error_model="numpy")
-def _exp_neg(x):
-    """exp(-x) for x >= 0; below 1e-3 the Taylor series to x^5 (error < x^6/720 < 1.4e-21, i.e.
-    round-off), which is most subcells in a step, and far cheaper than the library call."""
-    if x < 1e-3:
-        return 1.0 - x * (1.0 - x * (0.5 - x * (1.0 / 6.0 - x * (1.0 / 24.0 - x * (1.0 / 120.0)))))
-    return math.exp(-x)
+@njit(cache=True, fastmath=FAST, error_model="numpy")
+def _rates(par, link_ab, m, U, wk, lw, dm, dU):
+    """dm/dt, dU/dt (N + 1 with the ambient last): paper Eqs 16-19 with DESIGN 2.3 energy."""
+    N = m.size
+    _subcell_state(par, m, U, wk, 0, N)
+    _ambient_state(par, wk, N)
+    dm[:] = 0.0
+    dU[:] = 0.0
+    _link_flows(par, link_ab, wk, lw, dm, dU, 0, link_ab.shape[1])
 
 
 @njit(cache=True, error_model="numpy")
@@ -359,28 +385,46 @@ def _heun_average(par, link_ab, m, U, m2, U2, wk, lw, dm, dU, h):
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
-def _update_with_wall_heat(par, m, U, dm, dU, h, heat, warm, wk):
-    """(heat lost J, bad): m, U advanced by h along dm, dU, then the wall heat loss Q = h_A (T - T_w)
-    as the exact relaxation at fixed mass, U <- U_eq + (U - U_eq) exp(-h_A h / (m cv)) (stable for any
-    h_A; T_w the wall surface, core.heat), its flux per wall area in wk[WFLUX]; one fused pass that
-    also flags a negative or non-finite state."""
+def _advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, delta, c0, c1):
+    """(heat lost J, bad) of cells c0..c1-1: their subcells' m, U advanced by h along dm, dU, then the
+    wall heat loss Q = h_A (T - T_s) as the exact relaxation at fixed mass,
+    U <- U_eq + (U - U_eq) exp(-h_A h / (m cv)) (stable for any h_A), h_A from `core.heat`'s
+    correlations at the rates' temperatures and flows (wk[WT], lw[2]), T_s the wall surface
+    (`core.heat`, before this substep's flux) or T_wall, and the wall modes advanced by the flux; the
+    update also flags a negative or non-finite state. (Separate loops: each is simple enough to
+    compile well; one fused loop over the subcells measured slower.)"""
+    hp = par[HEAT0:]
+    q0, q1 = 3 * c0, 3 * c1
+    T, area, hA, T_s, flux = wk[WT], wk[WWALL], wk[WHA], wk[WTS], wk[WFLUX]
+    if heat:
+        conductance_cells(hp, T, area, cells[V_A], lw[2], delta, hA, wk[WCOND:], c0, c1)
+    if warm:
+        for q in range(q0, q1):
+            T_s[q] = surface_temperature(hp, wall, q, par[T_WALL])
     lost = 0.0
     bad = False
-    T_s = wk[WTS]
-    for q in range(m.size):
+    cv, T_wall = par[CV], par[T_WALL]
+    if heat:
+        # the relaxation factors first, in a loop of few arrays that the compiler vectorizes
+        decay = wk[WDECAY]
+        for q in range(q0, q1):
+            decay[q] = exp_vec(-h * hA[q] / ((m[q] + h * dm[q]) * cv + TINY))
+    for q in range(q0, q1):
         mq = m[q] + h * dm[q]
         uq = U[q] + h * dU[q]
         if heat:
-            mcv = mq * par[CV]
-            U_eq = mcv * (T_s[q] if warm else par[T_WALL])
-            u_new = U_eq + (uq - U_eq) * _exp_neg(h * wk[WHA, q] / (mcv + TINY))
+            U_eq = mq * cv * (T_s[q] if warm else T_wall)
+            u_new = U_eq + (uq - U_eq) * decay[q]
             lost += uq - u_new
-            wk[WFLUX, q] = (uq - u_new) / (h * wk[WWALL, q])
+            flux[q] = (uq - u_new) / (h * area[q])
             uq = u_new
         m[q] = mq
         U[q] = uq
         if not (mq >= 0.0 and uq >= 0.0 and mq < math.inf and uq < math.inf):
             bad = True
+    if warm:
+        for q in range(q0, q1):
+            absorb(wall, q, coef, flux[q])
     return lost, bad
 
 
@@ -428,7 +472,6 @@ def gas_step(par, ipar, cells, link_ab, link_cda, m, U, opening, ignited, ledger
     warm = heat and par[HEAT0 + INV_EFFUSIVITY] > 0.0   # the walls' surface warms (core.heat)
     coef = np.empty((2, N_WALL))
     wall_coefficients(h, coef)
-    hpar = par[HEAT0:]
     for sub in range(k):
         tau1 = (sub + 1) * h
         if moving:
@@ -444,14 +487,8 @@ def gas_step(par, ipar, cells, link_ab, link_cda, m, U, opening, ignited, ledger
             _heun_average(par, link_ab, m, U, m2, U2, wk, lw, dm, dU, h)
         ledger[VENT_M] += h * dm[N]
         ledger[VENT_E] += h * dU[N]
-        if heat:
-            wall_conductance(hpar, wk[WT], wk[WWALL], cells[V_A], lw[2], d_prev, wk[WHA])
-        if warm:
-            surface_temperatures(hpar, wall, par[T_WALL], wk[WTS])
-        lost, bad = _update_with_wall_heat(par, m, U, dm, dU, h, heat, warm, wk)
+        lost, bad = _advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, d_prev, 0, nc)
         ledger[HEAT] += lost
-        if warm:
-            wall_absorb(wall, coef, wk[WFLUX])
         if bad:
             return _check(m, U, t + tau1, info)
     for c in range(nc):
@@ -468,6 +505,6 @@ def bellows_pressure(par, cells, U, opening, out):
 
 
 def new_work_arrays(n_subcells: int, n_links: int) -> tuple[np.ndarray, np.ndarray]:
-    """Scratch arrays (wk (N_WK, N + 1), lw (3, L)) for `gas_step`; they belong to one network model
+    """Scratch arrays (wk (N_WK, N + 1), lw (N_LW, L)) for `gas_step`; they belong to one network model
     (they cache its opening-independent parts, `_refresh`)."""
-    return np.zeros((N_WK, n_subcells + 1)), np.zeros((3, n_links))
+    return np.zeros((N_WK, n_subcells + 1)), np.zeros((N_LW, n_links))

@@ -56,7 +56,87 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
+
+# --- exp and log written out for loops the compiler can vectorize ------------------------------------
+# The library's exp, log and pow are calls that stop a loop from being vectorized (no vector math library
+# here) and cost 4-11 ns each; these are the textbook reductions (x = 2^e m, ln m = 2 atanh z,
+# z = (m - 1)/(m + 1); exp y = 2^k exp r, |r| <= ln2 / 2) with Taylor polynomials truncated below 1e-17,
+# ~1 ns each in a vector loop; within 2 ulp of the library (tests/test_gas_heat.py). Compiled without
+# `reassoc` so that the split ln 2 = LN2_HI + LN2_LO keeps its accuracy, so not inlined by numba (that would
+# give them the caller's flags: 100 ulp at e^-700) but by LLVM, which keeps each instruction's flags. In
+# a scalar loop with branches the library is faster (their Horner chains are long).
+
+@intrinsic
+def _float_bits(typingctx, x):
+    """The IEEE 754 bits of a float64, as int64."""
+    if x != types.float64:
+        return None
+
+    def codegen(context, builder, sig, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+    return types.int64(types.float64), codegen
+
+
+@intrinsic
+def _bits_float(typingctx, b):
+    """The float64 whose IEEE 754 bits are b."""
+    if b != types.int64:
+        return None
+
+    def codegen(context, builder, sig, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+    return types.float64(types.int64), codegen
+
+
+LN2_HI = 6.93147180369123816490e-01   # ln 2 to 32 bits: k LN2_HI is exact for |k| < 2^20 (fdlibm's split)
+LN2_LO = 1.90821492927058770002e-10
+INV_LN2 = 1.44269504088896338700e+00
+SQRT2 = 1.4142135623730951
+MIN_NORMAL = 2.2250738585072014e-308
+MAX_FLOAT = 1.7976931348623157e308
+LOG_SERIES = tuple(1.0 / (2 * k + 1) for k in range(11, 0, -1))     # 1/23, 1/21, ..., 1/3
+EXP_SERIES = tuple(1.0 / math.factorial(n) for n in range(13, -1, -1))   # 1/13!, ..., 1/1!, 1/0!
+
+
+@njit(cache=True, fastmath={"contract"}, error_model="numpy")
+def _horner(x, coefs):
+    """sum_i coefs[i] x^(n - 1 - i) (highest power first)."""
+    p = 0.0
+    for c in coefs:
+        p = c + x * p
+    return p
+
+
+@njit(cache=True, fastmath={"contract"}, error_model="numpy")
+def log_vec(x):
+    """ln x (x positive, normal, finite; NaN otherwise): x = 2^e m, m in [sqrt(1/2), sqrt 2),
+    ln m = 2 (z + z^3/3 + ... + z^23/23), |z| <= 0.172 (next term < 1e-19 relative)."""
+    b = _float_bits(x)
+    e = (b >> 52) - 1023
+    m = _bits_float((b & 0x000FFFFFFFFFFFFF) | 0x3FF0000000000000)   # [1, 2)
+    big = m > SQRT2
+    m = 0.5 * m if big else m
+    fe = float(e + 1 if big else e)
+    z = (m - 1.0) / (m + 1.0)        # m - 1 exact
+    w = z * z
+    p = _horner(w, LOG_SERIES)       # ln m = 2 z + 2 z w p
+    r = fe * LN2_HI + (fe * LN2_LO + (2.0 * z + 2.0 * z * (w * p)))
+    return r if (x >= MIN_NORMAL and x <= MAX_FLOAT) else math.nan
+
+
+@njit(cache=True, fastmath={"contract"}, error_model="numpy")
+def exp_vec(y):
+    """e^y for y in [-708, 709] (held there outside; NaN gives NaN): y = k ln 2 + r, |r| <= ln2 / 2,
+    e^r by its Taylor polynomial to r^13/13! (next term < 5e-18 relative)."""
+    y = min(max(y, -708.0), 709.0)
+    k = math.floor(y * INV_LN2 + 0.5)
+    r = (y - k * LN2_HI) - k * LN2_LO
+    p = _horner(r, EXP_SERIES)
+    return p * _bits_float((np.int64(k) + 1023) << 52)
+
 
 NU_LAMINAR = 3.66            # fully developed laminar pipe flow, uniform wall temperature (Incropera Eq 8.55)
 RE_GNIELINSKI_ZERO = 1000.0  # the Gnielinski numerator vanishes here; below it the laminar floor holds
@@ -109,105 +189,175 @@ def heat_parameters(*, mode, multiplier, h_constant, cp, inner_bore, inner_tube_
     return hp
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def gas_viscosity(T, mu_ref, exponent):
     """mu (Pa s) = mu_ref (T / 300 K)^exponent (power law, White Table 1-2)."""
     x = T * (1.0 / VISCOSITY_T_REF)
-    if exponent == 0.75:   # the PETN value: two square roots, a third of the cost of a power in the time step
+    if exponent == 0.75:   # the PETN value: two square roots
         r = math.sqrt(x)
         return mu_ref * r * math.sqrt(r)
-    return mu_ref * x ** exponent
+    return mu_ref * exp_vec(exponent * log_vec(x))
+
+
+#: round-off-level freedoms (as core.gas.FAST)
+FAST = {"reassoc", "nsz", "contract"}
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _nu_pipe(Re, Pr, c_pr):
+    """Gnielinski floored at 3.66. With y = 0.790 ln Re - 1.64 (> 0 where the formula applies,
+    Re > 1000), f/8 = 1/(8 y^2) and sqrt(f/8) = 1/(sqrt(8) y), so Nu = (Re - 1000) Pr / (8 y (y + c_pr)),
+    c_pr = 12.7 (Pr^(2/3) - 1) / sqrt(8) (`_pipe_constant`): one log and one division. Written as a
+    selection, not a branch, so that a loop over cells vectorizes."""
+    y = 0.790 * log_vec(Re) - 1.64
+    nu = max((Re - 1000.0) * Pr / (8.0 * y * (y + c_pr)), NU_LAMINAR)
+    return NU_LAMINAR if Re <= RE_GNIELINSKI_ZERO else nu
 
 
 @njit(cache=True, error_model="numpy")
-def _nu_pipe(Re, Pr, Pr23):
-    if Re <= RE_GNIELINSKI_ZERO:
-        return NU_LAMINAR
-    f8 = 0.125 / (0.790 * math.log(Re) - 1.64) ** 2
-    nu = f8 * (Re - 1000.0) * Pr / (1.0 + 12.7 * math.sqrt(f8) * (Pr23 - 1.0))
-    return max(nu, NU_LAMINAR)
+def _pipe_constant(Pr23):
+    return 12.7 * (Pr23 - 1.0) / math.sqrt(8.0)
 
 
 @njit(cache=True, error_model="numpy")
 def nusselt_pipe(Re, Pr):
     """Nu of fully developed pipe flow: Gnielinski (1976) floored at the laminar 3.66 (module docstring)."""
-    return _nu_pipe(Re, Pr, Pr ** (2.0 / 3.0))
+    return _nu_pipe(Re, Pr, _pipe_constant(Pr ** (2.0 / 3.0)))
 
 
-@njit(cache=True, error_model="numpy")
-def _nu_jet(Re, Pr042, H_D, r_D):
+@njit(cache=True, error_model="numpy", inline="always")
+def _jet_geometry(H_D, r_D):
+    """Martin's geometry factor (D/r)(1 - 1.1 D/r)/(1 + 0.1 (H/D - 6) D/r), H/D and r/D held to the range."""
+    return _jet_geometry_dr(H_D, 1.0 / min(max(r_D, 2.5), 7.5))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _jet_geometry_dr(H_D, d_r):
+    """`_jet_geometry` with D/r (already held to the range) given."""
     H_D = min(max(H_D, 2.0), 12.0)
-    d_r = 1.0 / min(max(r_D, 2.5), 7.5)
-    geom = d_r * (1.0 - 1.1 * d_r) / (1.0 + 0.1 * (H_D - 6.0) * d_r)
-    return geom * 2.0 * math.sqrt(Re * (1.0 + 0.005 * Re ** 0.55)) * Pr042
+    return d_r * (1.0 - 1.1 * d_r) / (1.0 + 0.1 * (H_D - 6.0) * d_r)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _jet_reynolds_factor(Re):
+    """Martin's Re factor 2 Re^0.5 (1 + 0.005 Re^0.55)^0.5 (Re > 0)."""
+    return 2.0 * math.sqrt(Re * (1.0 + 0.005 * exp_vec(0.55 * log_vec(Re))))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _nu_jet(Re, Pr042, geom):
+    """Martin's Nu = geom 2 Re^0.5 (1 + 0.005 Re^0.55)^0.5 Pr^0.42 (Re > 0)."""
+    return geom * _jet_reynolds_factor(Re) * Pr042
 
 
 @njit(cache=True, error_model="numpy")
 def nusselt_jet(Re, Pr, H_D, r_D):
     """Area-mean Nu = h D / k of a single round impinging jet (Martin 1977; module docstring)."""
-    return _nu_jet(Re, Pr ** 0.42, H_D, r_D)
+    return _nu_jet(Re, Pr ** 0.42, _jet_geometry(H_D, r_D))
 
 
 @njit(cache=True, error_model="numpy")
-def _h_pipe(hp, G, D, mu, k):
-    return _nu_pipe(G * D / mu, hp[PR], hp[PR23]) * k / D
+def conductance_constants(hp):
+    """The per-model constants of `conductance_cells`: f_h, cp / Pr, Gnielinski's c_pr (`_nu_pipe`), the
+    A -> B jets' geometry factor (H/D and r/D fixed by the tube geometry) and the B -> C jets' D/r held to
+    the range (their H is the bellows height, which follows the opening); r is the radius of the circle of facing
+    wall one hole serves (facing width x pitch)."""
+    r_ab = math.sqrt(hp[FACE_B] * hp[JET_PITCH_AB] / math.pi)
+    r_bc = math.sqrt(hp[WIDTH_C] * hp[JET_PITCH_BC] / math.pi)
+    return (hp[MULT], hp[CP] / hp[PR], _pipe_constant(hp[PR23]),
+            _jet_geometry(hp[JET_H_AB] / hp[JET_D_AB], r_ab / hp[JET_D_AB]),
+            1.0 / min(max(r_bc / hp[JET_D_BC], 2.5), 7.5))
 
 
-@njit(cache=True, error_model="numpy")
-def _h_jet(hp, mdot_link, ell, D, pitch, H, face, mu, k):
-    """Jet h on the facing wall: mdot of one hole = |mdot_link| pitch / ell (the link smears ell/pitch holes)."""
-    Re = 4.0 * abs(mdot_link) * pitch / (ell * math.pi * D * mu)
-    r = math.sqrt(face * pitch / math.pi)
-    return _nu_jet(Re, hp[PR042], H / D, r / D) * k / D
+#: rows of the scratch of `conductance_cells` (per subcell): pipe Re and h / Nu, jet Re and h / (its Re factor)
+#: (0 where no jet flows), the facing-wall area that takes the larger of the jet and the pipe h
+RE_PIPE, H_PIPE, RE_JET, H_JET, FACING = range(5)
+N_SCRATCH = 5
 
 
-@njit(cache=True, fastmath={"reassoc", "nsz", "contract"}, error_model="numpy")
-def wall_conductance(hp, T, wall, V_A, mdot, delta, hA):
+@njit(cache=True, fastmath=FAST, error_model="numpy")
+def conductance_cells(hp, T, wall, V_A, mdot, delta, hA, work, c0, c1):
+    """hA (W/K) of the subcells of cells c0..c1-1 into `hA` (arguments as `wall_conductance`; work
+    (N_SCRATCH, >= 3 c1) scratch). Per subcell, the module docstring's Re = G D_h / mu, h = Nu k / D_h
+    with k = mu cp / Pr, f_h (h_pipe (A - F) + max(h_pipe, h_jet) F) with F the facing wall (0 in A);
+    the per-model constants taken out (`conductance_constants`). Two loops: the geometry and flows per
+    cell, then the correlations per subcell, which has no branch and vectorizes."""
+    nc = delta.size
+    q0, q1 = 3 * c0, 3 * c1
+    if hp[MODE] == CONSTANT:
+        for q in range(q0, q1):
+            hA[q] = hp[MULT] * hp[H_CONST] * wall[q]
+        return
+    f, cpr, c_pr, geom_ab, dr_bc = conductance_constants(hp)
+    re_p, h_p, re_j, h_j, face = work[RE_PIPE], work[H_PIPE], work[RE_JET], work[H_JET], work[FACING]
+    mu_ref, mu_exp = hp[MU_REF], hp[MU_EXP]
+    for q in range(q0, q1):
+        mu = gas_viscosity(T[q], mu_ref, mu_exp)
+        h_p[q] = mu          # for now: mu and 1 / mu
+        re_p[q] = 1.0 / mu
+    pr042 = hp[PR042]
+    w = hp[WIDTH_C]
+    inv_w = 1.0 / w
+    inv_area_a = 1.0 / hp[AREA_A]
+    g_a = 0.5 * inv_area_a * hp[D_A]                 # Re_A = g_a m_ab / mu
+    g_b = 0.25 / hp[AREA_B] * hp[D_B]                # Re_B = g_b (m_ab + m_bc) / mu
+    k_a, k_b = cpr / hp[D_A], cpr / hp[D_B]          # h / (Nu mu)
+    j_ab, j_bc = 4.0 / (math.pi * hp[JET_D_AB]), 4.0 / (math.pi * hp[JET_D_BC])   # Re_jet = j m_hole / mu
+    kj_ab = geom_ab * pr042 * cpr / hp[JET_D_AB]
+    kj_bc = pr042 * cpr / hp[JET_D_BC]
+    inv_dj_bc = 1.0 / hp[JET_D_BC]
+    for c in range(c0, c1):
+        q = 3 * c
+        ell = V_A[c] * inv_area_a
+        inv_ell = 1.0 / ell
+        # mass flow of one vent hole (the link smears ell / pitch of them); half of it flows along the
+        # passage from each side of the hole
+        m_ab = abs(mdot[c]) * hp[JET_PITCH_AB] * inv_ell
+        m_bc = abs(mdot[nc + c]) * hp[JET_PITCH_BC] * inv_ell
+        # A: the inner tube, G = m_ab / 2 over its bore
+        mu, inv_mu = h_p[q], re_p[q]
+        re_p[q] = g_a * m_ab * inv_mu
+        h_p[q] = k_a * mu
+        re_j[q] = 1.0
+        h_j[q] = 0.0
+        face[q] = 0.0
+        # B: the annulus, G = (m_ab + m_bc) / 4 over its cross-section; A -> B jets hit the outer tube
+        mu, inv_mu = h_p[q + 1], re_p[q + 1]
+        re_p[q + 1] = g_b * (m_ab + m_bc) * inv_mu
+        h_p[q + 1] = k_b * mu
+        re_j[q + 1] = j_ab * m_ab * inv_mu
+        h_j[q + 1] = kj_ab * mu if mdot[c] > 0.0 else 0.0
+        face[q + 1] = hp[OUTER_FRAC_B] * wall[q + 1]
+        # C: the w x height bellows channel, D_h = 4 A / P = 2 area / (w + height), G = m_bc / 2 over its
+        # area, so Re = m_bc / ((w + height) mu), h / Nu = k (w + height) / (2 area); B -> C jets cross it
+        # to its far wall
+        mu, inv_mu = h_p[q + 2], re_p[q + 2]
+        area = hp[AREA_C0] + w * max(delta[c], 0.0)
+        height = area * inv_w
+        r = 1.0 / ((w + height) * area)
+        re_p[q + 2] = m_bc * inv_mu * area * r
+        h_p[q + 2] = 0.5 * mu * cpr * (w + height) * (w + height) * r
+        re_j[q + 2] = j_bc * m_bc * inv_mu
+        h_j[q + 2] = _jet_geometry_dr(height * inv_dj_bc, dr_bc) * kj_bc * mu if mdot[nc + c] > 0.0 else 0.0
+        face[q + 2] = min(w * ell, wall[q + 2])
+    Pr = hp[PR]
+    for q in range(q0, q1):
+        hpipe = _nu_pipe(re_p[q], Pr, c_pr) * h_p[q]
+        Re = re_j[q]
+        hjet = h_j[q] * _jet_reynolds_factor(Re)
+        hjet = hjet if h_j[q] > 0.0 else 0.0   # (no jet: Re may be 0, its log NaN)
+        hA[q] = f * (hpipe * (wall[q] - face[q]) + max(hpipe, hjet) * face[q])
+
+
+@njit(cache=True, fastmath=FAST, error_model="numpy")
+def wall_conductance(hp, T, wall, V_A, mdot, delta, hA, work):
     """hA (W/K) of every subcell into `hA` (3 nc): f_h h A_wall, h from the module docstring.
 
     T: subcell temperatures (K); wall: wall areas (m^2); V_A: inner-tube volumes (m^3, gives the cell
     length); mdot: the signed mass flows of the links (kg/s; links 0..nc-1 are A_c-B_c, nc..2nc-1
-    are B_c-C_c); delta: opening (m) per cell.
+    are B_c-C_c); delta: opening (m) per cell; work: scratch (N_SCRATCH, 3 nc).
     """
-    nc = delta.size
-    N = 3 * nc
-    f = hp[MULT]
-    if hp[MODE] == CONSTANT:
-        for q in range(N):
-            hA[q] = f * hp[H_CONST] * wall[q]
-        return
-    cpr = hp[CP] / hp[PR]
-    for c in range(nc):
-        ell = V_A[c] / hp[AREA_A]
-        # mass flow of one vent hole (the link smears ell / pitch of them); half of it flows along the
-        # passage from each side of the hole
-        m_ab = abs(mdot[c]) * hp[JET_PITCH_AB] / ell
-        m_bc = abs(mdot[nc + c]) * hp[JET_PITCH_BC] / ell
-        for sub in range(3):
-            q = 3 * c + sub
-            mu = gas_viscosity(T[q], hp[MU_REF], hp[MU_EXP])
-            k = mu * cpr
-            if sub == 0:
-                hA[q] = _h_pipe(hp, 0.5 * m_ab / hp[AREA_A], hp[D_A], mu, k) * wall[q]
-            elif sub == 1:
-                hp_ = _h_pipe(hp, 0.25 * (m_ab + m_bc) / hp[AREA_B], hp[D_B], mu, k)
-                hj = 0.0
-                if mdot[c] > 0.0:   # A -> B: the jets hit the outer tube
-                    hj = _h_jet(hp, mdot[c], ell, hp[JET_D_AB], hp[JET_PITCH_AB], hp[JET_H_AB], hp[FACE_B], mu, k)
-                fo = hp[OUTER_FRAC_B]
-                hA[q] = (hp_ * (1.0 - fo) + max(hp_, hj) * fo) * wall[q]
-            else:
-                w = hp[WIDTH_C]
-                area = hp[AREA_C0] + w * max(delta[c], 0.0)
-                height = area / w
-                Dh = 2.0 * area / (w + height)          # 4 A / P of the w x height channel
-                hp_ = _h_pipe(hp, 0.5 * m_bc / area, Dh, mu, k)
-                hj = 0.0
-                if mdot[nc + c] > 0.0:   # B -> C: the jets cross the bellows to its far wall
-                    hj = _h_jet(hp, mdot[nc + c], ell, hp[JET_D_BC], hp[JET_PITCH_BC], height, w, mu, k)
-                face = min(w * ell, wall[q])
-                hA[q] = hp_ * (wall[q] - face) + max(hp_, hj) * face
-            hA[q] *= f
+    conductance_cells(hp, T, wall, V_A, mdot, delta, hA, work, 0, delta.size)
 
 
 @njit(cache=True, error_model="numpy")
@@ -220,21 +370,31 @@ def wall_coefficients(h, coef):
         coef[1, i] = -math.expm1(-WALL_RATES[i] * h) / WALL_RATES[i]
 
 
-@njit(cache=True, fastmath={"reassoc", "nsz", "contract"}, error_model="numpy")
+@njit(cache=True, fastmath=FAST, error_model="numpy", inline="always")
+def surface_temperature(hp, wall, q, T_w0):
+    """T_s (K) of subcell q's wall: T_w0 + (1/e) sum_i w_i y_i (module docstring)."""
+    acc = 0.0
+    for i in range(N_WALL):
+        acc += WALL_WEIGHTS[i] * wall[q, i]
+    return T_w0 + hp[INV_EFFUSIVITY] * acc
+
+
+@njit(cache=True, fastmath=FAST, error_model="numpy", inline="always")
+def absorb(wall, q, coef, flux):
+    """Advance subcell q's wall modes over a substep in which the gas gave it `flux` (W/m^2)."""
+    for i in range(N_WALL):
+        wall[q, i] = wall[q, i] * coef[0, i] + flux * coef[1, i]
+
+
+@njit(cache=True, fastmath=FAST, error_model="numpy")
 def surface_temperatures(hp, wall, T_w0, out):
-    """T_s (K) of every subcell's wall into out (N): T_w0 + (1/e) sum_i w_i y_i (module docstring)."""
-    f = hp[INV_EFFUSIVITY]
+    """T_s (K) of every subcell's wall into out (N): `surface_temperature`."""
     for q in range(wall.shape[0]):
-        acc = 0.0
-        for i in range(N_WALL):
-            acc += WALL_WEIGHTS[i] * wall[q, i]
-        out[q] = T_w0 + f * acc
+        out[q] = surface_temperature(hp, wall, q, T_w0)
 
 
-@njit(cache=True, fastmath={"reassoc", "nsz", "contract"}, error_model="numpy")
+@njit(cache=True, fastmath=FAST, error_model="numpy")
 def wall_absorb(wall, coef, flux):
     """Advance every subcell's wall modes over a substep in which the gas gave it flux[q] (W/m^2)."""
     for q in range(wall.shape[0]):
-        fq = flux[q]
-        for i in range(N_WALL):
-            wall[q, i] = wall[q, i] * coef[0, i] + fq * coef[1, i]
+        absorb(wall, q, coef, flux[q])
