@@ -49,7 +49,6 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from plfsep_mb.core.threads import single_thread
 from plfsep_mb.inputs.case import Case, CaseError, _format_validation, load_case
 from plfsep_mb.inputs.units import UnitError, to_si
 from plfsep_mb.outputs.results import write_text_atomic
@@ -526,7 +525,6 @@ def _init_worker(model: ModelFn, parent_pid: int) -> None:
     from the parent itself: the worker may be orphaned before this runs)."""
     global _WORKER_MODEL
     _WORKER_MODEL = model
-    single_thread()   # the calibration is parallel across its worker processes (core.threads)
     threading.Thread(target=_exit_with_parent, args=(parent_pid,), daemon=True).start()
 
 

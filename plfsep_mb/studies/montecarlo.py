@@ -46,7 +46,6 @@ from typing import Any, Callable
 
 import numpy as np
 
-from plfsep_mb.core.threads import threads_per_run
 from plfsep_mb.inputs.case import Case, CaseError, case_to_dict, load_case
 from plfsep_mb.studies.dispersions import Dispersions, Sample, load_dispersions, locate_dispersions
 from plfsep_mb.physics.geometry import SECTORS
@@ -128,13 +127,8 @@ def surrogate_summary(case: Case, modal, sector_mass_scale, sector_cg_offset) ->
     }
 
 
-def _run_task(index: int, case: Case, modal, sector_mass_scale, sector_cg_offset, run_fn: RunFn,
-              threads: int = 1) -> dict:
-    """Worker side: run one sample on `threads` kernel threads (core.threads); an exception becomes a
-    value (recorded, never retried by dask)."""
-    from plfsep_mb.core.threads import use_threads
-
-    use_threads(threads)
+def _run_task(index: int, case: Case, modal, sector_mass_scale, sector_cg_offset, run_fn: RunFn) -> dict:
+    """Worker side: run one sample; an exception becomes a value (recorded, never retried by dask)."""
     t0, c0 = time.perf_counter(), time.process_time()
     out: dict = {"index": index, "summary": None, "error": None}
     try:
@@ -699,7 +693,6 @@ class _Batch:
     task: Any
     on_row: Callable[[dict], None] | None
     modal_f: Any = None
-    threads: int = 1
     futures: dict = field(default_factory=dict)
     samples: dict = field(default_factory=dict)
 
@@ -726,7 +719,7 @@ class _Batch:
                 continue
             self.samples[i] = sample
             fut = self.client.submit(_run_task, i, case_i, self.modal_f, sample.sector_mass_scale,
-                                     sample.sector_cg_offset, self.run_fn, self.threads,
+                                     sample.sector_cg_offset, self.run_fn,
                                      key=f"plfsep-run-{self.tag}-s{self.seed}-{i}", pure=False)
             self.futures[fut.key] = fut
             ac.add(fut)
@@ -799,13 +792,11 @@ def run_study(case: str | Path, n: int, out: str | Path, *, seed: int = 0, worke
             from plfsep_mb.physics.structure.build import modal_model_from_case
 
             modal = modal_model_from_case(base)  # structural inputs are not dispersed: one model for all
-        n_workers = workers if workers is not None else (os.cpu_count() or 1)
-        client, cluster = _open_client(n_workers, scheduler, processes)
+        client, cluster = _open_client(workers if workers is not None else (os.cpu_count() or 1),
+                                       scheduler, processes)
         bar, task = _progress_bar(progress, n, n - len(pending), f"{base.name} Monte Carlo")
         batch = _Batch(client, base, disp, snapshot, seed, ident["case_sha256"][:8], schema, run_fn, outcome,
                        bar, task, on_row)
-        # a remote cluster's cores are unknown here: one thread per run, the study is parallel across runs
-        batch.threads = 1 if scheduler else threads_per_run(os.cpu_count() or 1, n_workers)
         try:
             batch.run(pending, modal, window)
         except KeyboardInterrupt:
