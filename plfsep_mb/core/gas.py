@@ -75,6 +75,7 @@ N_WK = WCOND + N_SCRATCH
 # WKEY entries: opening-independent parts made (1.0), the substep h, limiter and gamma of the cached
 # limiter coefficients, the A and B subcells' max of sum Cd A / V (`_g_max`)
 KEY_FIXED, KEY_H, KEY_LIMITER, KEY_GAMMA, KEY_G_AB = range(5)
+N_KEY = 5
 N_LW = 3  # lw rows: Cd A, limiter coefficient, unlimited orifice flow (documented above)
 
 
@@ -505,6 +506,7 @@ def bellows_pressure(par, cells, U, opening, out):
 
 
 def new_work_arrays(n_subcells: int, n_links: int) -> tuple[np.ndarray, np.ndarray]:
-    """Scratch arrays (wk (N_WK, N + 1), lw (N_LW, L)) for `gas_step`; they belong to one network model
+    """Scratch arrays (wk (N_WK, >= N + 1), lw (N_LW, L)) for `gas_step`; they belong to one network model
     (they cache its opening-independent parts, `_refresh`)."""
-    return np.zeros((N_WK, n_subcells + 1)), np.zeros((N_LW, n_links))
+    # at least N_KEY columns: the WKEY row of a one-cell network would be too short for its entries
+    return np.zeros((N_WK, max(n_subcells + 1, N_KEY))), np.zeros((N_LW, n_links))
