@@ -46,7 +46,7 @@ from numba import njit
 
 from . import status as S
 from .heat import INV_EFFUSIVITY, MULT as HEAT_MULT, \
-    N_SCRATCH, N_WALL, absorb, conductance_cells, exp_vec, surface_temperature, wall_coefficients
+    N_SCRATCH, N_WALL, absorb, conductance_cells, exp_vec, log_vec, surface_temperature, wall_coefficients
 
 #: round-off-level freedoms that let the subcell and link loops vectorize (no finite-math assumption:
 #: the NaN checks stay valid)
@@ -76,7 +76,11 @@ N_WK = WCOND + N_SCRATCH
 # limiter coefficients, the A and B subcells' max of sum Cd A / V (`_g_max`)
 KEY_FIXED, KEY_H, KEY_LIMITER, KEY_GAMMA, KEY_G_AB = range(5)
 N_KEY = 5
-N_LW = 3  # lw rows: Cd A, limiter coefficient, unlimited orifice flow (documented above)
+# lw rows: Cd A, limiter coefficient, unlimited orifice flow (documented above), and `_link_flows`' scratch:
+# the signed mass flow and upstream temperature of each link, and for the list of unchoked links their
+# pressure ratio (then psi), link index, orifice flow / psi, limiter flow and p_a - p_b
+LCDA, LLIM, LFLOW, LMDOT, LTUP, LC_PR, LC_LINK, LC_MOR, LC_MLIM, LC_DP = range(10)
+N_LW = 10
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
@@ -92,7 +96,7 @@ def _refresh_fixed(ipar, cells, link_ab, link_cda, wk, lw):
         wk[WWALL, 3 * c] = cells[WALL_A, c]
         wk[WWALL, 3 * c + 1] = cells[WALL_B, c]
     wk[WVINV, N] = 0.0  # the ambient is an infinite reservoir
-    cda = lw[0]
+    cda = lw[LCDA]
     acc = wk[WACC0]
     acc[:] = 0.0
     for l in range(ipar[CC_START]):
@@ -126,7 +130,7 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
     nc = delta.size
     if wk[WKEY, KEY_FIXED] != 1.0:
         _refresh_fixed(ipar, cells, link_ab, link_cda, wk, lw)
-    cda, lim = lw[0], lw[1]
+    cda, lim = lw[LCDA], lw[LLIM]
     for c in range(nc):
         wk[WVINV, 3 * c + 2] = 1.0 / (cells[V_C0, c] + cells[DVC, c] * delta[c])  # DESIGN 2.3
         if full:
@@ -162,7 +166,7 @@ def _g_max(link_ab, wk, lw, nsub, start):
     they join, already maxed in wk[WKEY, KEY_G_AB]; the rest are added in link order."""
     acc = wk[WACC]
     acc[:] = wk[WACC0]
-    cda = lw[0]
+    cda = lw[LCDA]
     for l in range(start, cda.size):
         acc[link_ab[0, l]] += cda[l]
         acc[link_ab[1, l]] += cda[l]
@@ -205,57 +209,83 @@ def _ambient_state(par, wk, N):
 @njit(cache=True, fastmath=FAST, error_model="numpy")
 def _link_flows(par, link_ab, wk, lw, dm, dU, l0, l1):
     """Add the orifice flows of links l0..l1-1 to dm/dt, dU/dt (paper Eqs 16-19 with DESIGN 2.3 energy),
-    from the subcell state of `_subcell_state`; their unlimited orifice flows into lw[2]. (The loop
-    gathers and scatters by link ends, so it does not vectorize: the library's power is the faster
-    there, `core.heat.exp_vec` is for vector loops.)"""
+    from the subcell state of `_subcell_state`; their unlimited orifice flows into lw[LFLOW]. Four passes:
+    the links by their ends' state (gathers, branches), the unchoked links' psi (the power, in a loop
+    the compiler vectorizes: `core.heat`'s exp_vec / log_vec over a contiguous list of them), their
+    flows, and the sums by link ends in link order."""
     g = par[GAMMA]
-    p, T, irt, rsq, ip = wk[WP], wk[WT], wk[WIRT], wk[WRSQ], wk[WIP]
-    cda, lim, flow = lw[0], lw[1], lw[2]
-    la, lb = link_ab[0], link_ab[1]
     k_unch = 2.0 * g / (g - 1.0)
     inv_g = 1.0 / g
+    n = _classify_links(par, link_ab, wk, lw, k_unch, inv_g, l0, l1)
+    psi = lw[LC_PR]
+    for j in range(n):
+        pr = psi[j]
+        s = exp_vec(inv_g * log_vec(pr))         # paper Eq 17: pr^(2/g) - pr^((g+1)/g) = s (s - pr)
+        psi[j] = math.sqrt(max(k_unch * s * (s - pr), 0.0))
+    flow, mflux, tup = lw[LFLOW], lw[LMDOT], lw[LTUP]
+    link, m_or, mlim, dp = lw[LC_LINK], lw[LC_MOR], lw[LC_MLIM], lw[LC_DP]
+    for j in range(n):
+        l = int(link[j])
+        flow[l] = math.copysign(m_or[j] * psi[j], dp[j])
+        mflux[l] = math.copysign(min(m_or[j] * psi[j], mlim[j]), dp[j])
+    la, lb = link_ab[0], link_ab[1]
+    c_e = par[C_E]
+    for l in range(l0, l1):
+        a = la[l]
+        b = lb[l]
+        mdot = mflux[l]
+        e = (mdot * tup[l]) * c_e
+        dm[a] -= mdot
+        dm[b] += mdot
+        dU[a] -= e
+        dU[b] += e
+
+
+@njit(cache=True, fastmath=FAST, error_model="numpy")
+def _classify_links(par, link_ab, wk, lw, k_unch, inv_g, l0, l1):
+    """The signed mass flow (kg/s, positive a -> b; lw[LMDOT]), the orifice flow before the limiter
+    (lw[LFLOW]) and the upstream temperature (lw[LTUP]) of the closed, choked and limiter-bound links
+    among l0..l1-1; the others (unchoked, paper Eq 17) listed in the LC_ rows for `_link_flows`, their
+    count returned. lw[LFLOW] drives the wall heat transfer (core.heat): the orifice law at these
+    pressures, as the limited flux of an equalising link scales as 1/h and would make h a property of
+    the step."""
+    p, T, irt, rsq, ip = wk[WP], wk[WT], wk[WIRT], wk[WRSQ], wk[WIP]
+    cda, lim, flow, mflux, tup = lw[LCDA], lw[LLIM], lw[LFLOW], lw[LMDOT], lw[LTUP]
+    c_pr, c_link, c_mor, c_mlim, c_dp = lw[LC_PR], lw[LC_LINK], lw[LC_MOR], lw[LC_MLIM], lw[LC_DP]
+    la, lb = link_ab[0], link_ab[1]
     # psi^2 = k s (s - pr) >= k pr (s - pr), and s - pr = pr^(1/g) - pr is concave, so on [pr*, 1] it
     # lies above its chord: psi >= sqrt(k_lb pr (1 - pr)). Where the limiter is below that, it binds
-    # and the power need not be evaluated (the result is the same number).
+    # and the power need not be evaluated.
     pr_crit = par[PR_CRIT]
     f_crit = pr_crit ** inv_g - pr_crit
     k_lb = k_unch * f_crit / (1.0 - pr_crit)
-    c_e = par[C_E]
+    n = 0
     for l in range(l0, l1):
         a = la[l]
         b = lb[l]
         pa, pb = p[a], p[b]
         dp = pa - pb
         if cda[l] == 0.0 or dp == 0.0:
-            flow[l] = 0.0
+            flow[l] = mflux[l] = tup[l] = 0.0
             continue
         u = a if dp >= 0.0 else b
-        hi = max(pa, pb)
         pr = min(pa, pb) * ip[u]                 # paper Eq 16
         mlim = abs(dp) * lim[l] * irt[u]
-        m_or = cda[l] * hi * rsq[u]              # the orifice flow / psi
+        m_or = cda[l] * max(pa, pb) * rsq[u]     # the orifice flow / psi
+        tup[l] = T[u]
         if pr < pr_crit:
             psi = par[PSI_CRIT]                  # paper Eq 18, choked
+            flow[l] = math.copysign(m_or * psi, dp)
+            mflux[l] = math.copysign(min(m_or * psi, mlim), dp)
         elif mlim * mlim <= m_or * m_or * (k_lb * pr * (1.0 - pr)):
-            psi = -1.0                           # the limiter binds below even the lower bound of psi
+            # the limiter binds below even the lower bound of psi; for lw[LFLOW] the chord bound, 6-13 % low,
+            # is enough
+            flow[l] = math.copysign(m_or * math.sqrt(k_lb * pr * (1.0 - pr)), dp)
+            mflux[l] = math.copysign(mlim, dp)
         else:
-            s = pr ** inv_g                      # paper Eq 17: pr^(2/g) - pr^((g+1)/g) = s (s - pr)
-            psi = math.sqrt(max(k_unch * s * (s - pr), 0.0))
-        if psi < 0.0:
-            psi_h = math.sqrt(k_lb * pr * (1.0 - pr))   # the chord bound above: 6-13 % low, enough for h
-            mdot = mlim
-        else:
-            psi_h = psi
-            mdot = min(m_or * psi, mlim)
-        # the flow that drives the wall heat transfer (core.heat): the orifice law at these pressures; the
-        # limited flux of an equalising link scales as 1/h and would make h a property of the step
-        flow[l] = math.copysign(m_or * psi_h, dp)
-        mdot = math.copysign(mdot, dp)           # signed, positive a -> b
-        e = (mdot * T[u]) * c_e
-        dm[a] -= mdot
-        dm[b] += mdot
-        dU[a] -= e
-        dU[b] += e
+            c_pr[n], c_link[n], c_mor[n], c_mlim[n], c_dp[n] = pr, l, m_or, mlim, dp
+            n += 1
+    return n
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
@@ -390,7 +420,7 @@ def _advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, 
     """(heat lost J, bad) of cells c0..c1-1: their subcells' m, U advanced by h along dm, dU, then the
     wall heat loss Q = h_A (T - T_s) as the exact relaxation at fixed mass,
     U <- U_eq + (U - U_eq) exp(-h_A h / (m cv)) (stable for any h_A), h_A from `core.heat`'s
-    correlations at the rates' temperatures and flows (wk[WT], lw[2]), T_s the wall surface
+    correlations at the rates' temperatures and flows (wk[WT], lw[LFLOW]), T_s the wall surface
     (`core.heat`, before this substep's flux) or T_wall, and the wall modes advanced by the flux; the
     update also flags a negative or non-finite state. (Separate loops: each is simple enough to
     compile well; one fused loop over the subcells measured slower.)"""
@@ -398,7 +428,7 @@ def _advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, 
     q0, q1 = 3 * c0, 3 * c1
     T, area, hA, T_s, flux = wk[WT], wk[WWALL], wk[WHA], wk[WTS], wk[WFLUX]
     if heat:
-        conductance_cells(hp, T, area, cells[V_A], lw[2], delta, hA, wk[WCOND:], c0, c1)
+        conductance_cells(hp, T, area, cells[V_A], lw[LFLOW], delta, hA, wk[WCOND:], c0, c1)
     if warm:
         for q in range(q0, q1):
             T_s[q] = surface_temperature(hp, wall, q, par[T_WALL])
