@@ -138,6 +138,51 @@ def test_work_is_path_integral_and_step_size_independent(curve):
     assert st_c.work[0] > backbone_work(curve, 0.7e-3)
 
 
+def _state(opening, plastic, max_opening, failed=None):
+    n = len(opening)
+    st = RivetState.zeros(n)
+    st.opening[:], st.plastic[:], st.max_opening[:] = opening, plastic, max_opening
+    if failed is not None:
+        st.failed[:] = failed
+    return st
+
+
+def test_elastic_pass_agrees_with_the_full_law_across_its_bounds(curve):
+    # core.rivets.rivet_step takes the elastic rivets (delta, delta_max <= d_1, |trial| <= F_1) in a
+    # branch-free pass, the others through every branch of the law: each pair below straddles one bound
+    # by one ulp (first of the pair in the elastic pass, second in the full law), so the two must agree
+    # to round-off (achieved: <= 2e-16 of F_1, W_b(d_1), d_1; tolerance 1e-14).
+    d1, df = curve.yield_displacement, curve.failure_displacement
+    up = np.nextafter(d1, np.inf)
+    opening = [0.3 * d1, 0.3 * d1, 0.0, 0.0, d1, d1, 0.5 * d1]
+    max_opening = [d1, up, 0.0, 0.0, d1, up, 0.5 * d1]
+    delta = np.array([0.5 * d1, 0.5 * d1, d1, up, -d1, -d1, np.nextafter(df, 0.0)])
+    st = _state(opening, np.zeros(7), max_opening)
+    f, new = rivet_step(curve, st, delta)
+    # (the plastic set is zero but for the round-off of delta - F / k, ~1e-21 m: measured against d_1)
+    for a, scale in ((f, curve.yield_force), (st.work, curve.cumulative_work[1]), (st.plastic, d1),
+                     (st.opening, d1)):
+        np.testing.assert_allclose(a[[0, 2, 4]], a[[1, 3, 5]], rtol=0.0, atol=1e-14 * scale)
+    assert f[0] == curve.stiffness * 0.5 * d1 and not new.any()
+    # a batch in mixed states (elastic, past d_1, yielding, failing, failed) gives each rivet exactly
+    # what it gets alone
+    opening = [0.3 * d1, 2 * d1, 0.5 * df, 0.2 * df, 0.0, -0.5 * d1]
+    plastic = [0.0, 0.5 * d1, 0.4 * df, 0.0, 0.0, 0.0]
+    max_opening = [0.3 * d1, 3 * d1, 0.5 * df, 0.2 * df, 0.0, 0.2 * d1]
+    failed = [False, False, False, False, True, False]
+    delta = np.array([0.9 * d1, 1.5 * d1, 0.6 * df, 1.1 * df, 0.1 * d1, -2.0 * d1])
+    batch = _state(opening, plastic, max_opening, failed)
+    f, new = rivet_step(curve, batch, delta)
+    for i in range(delta.size):
+        alone = _state(opening[i:i + 1], plastic[i:i + 1], max_opening[i:i + 1], failed[i:i + 1])
+        fi, ni = rivet_step(curve, alone, delta[i:i + 1])
+        assert (fi[0], ni[0]) == (f[i], new[i])
+        for a, b in zip((alone.opening, alone.plastic, alone.max_opening, alone.failed, alone.work),
+                        (batch.opening, batch.plastic, batch.max_opening, batch.failed, batch.work)):
+            assert a[0] == b[i]
+    assert new.tolist() == [False, False, False, True, False, False] and f[4] == 0.0
+
+
 def test_strength_scale(curve):
     st1, st2 = RivetState.zeros(2), RivetState.zeros(2)
     s = np.array([0.8, 1.2])

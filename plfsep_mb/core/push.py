@@ -270,29 +270,31 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
                       L_FOLD_WORK)
     if rivets_on and n_r > 0:
         d_r = np.empty(n_r)
-        force = np.empty(n_r)
         newly = np.empty(n_r, dtype=np.bool_)
         for j in range(n_j):
             if n_queries[j] == n_cells:
                 continue      # all failed: f_rivet[j] is zero, the rivets are no longer live queries
             o = j * n_r
+            force = f_rivet[j]
+            # a copy: the row slice delta[j, n_cells:] is typed non-contiguous in here, and rivet_step
+            # compiled for that layout ran ~4x slower (measured in situ, step 1000 of titan4-flight)
             for i in range(n_r):
                 d_r[i] = delta[j, n_cells + i]
             st = rivet_step(rv_d, rv_F, rv_W, rv_k, rv_d1, rv_F1, rv_df, rv_open[o:o + n_r], rv_plastic[o:o + n_r],
-                            rv_max[o:o + n_r], rv_failed[o:o + n_r], rv_work[o:o + n_r], d_r, rv_scale[o:o + n_r],
-                            force, newly, info)
+                            rv_max[o:o + n_r], rv_failed[o:o + n_r], rv_work[o:o + n_r], d_r,
+                            rv_scale[o:o + n_r], force, newly, info)
             if st != S.OK:
                 info[0] = t
                 info[1] += o
                 return st
             failures = False
             for i in range(n_r):
-                f_rivet[j, i] = force[i]
                 fpt[j, n_cells + i] = -force[i]
-                if newly[i]:
-                    failure_time[j, i] = t
-                    failures = True
+                failures |= newly[i]
             if failures:
+                for i in range(n_r):
+                    if newly[i]:
+                        failure_time[j, i] = t
                 n_queries[j] = live_queries(n_cells, rv_failed[o:o + n_r], queries[j])
     else:
         for j in range(n_j):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 from . import status as S
@@ -68,15 +69,20 @@ def rivet_step(d, F, W, k, d1, F1, d_f, opening, plastic, max_opening, failed, w
     max(delta_max, d_1) else Y; latched failure at |delta| >= d_f; exact work increment
     s [(F_new^2 - F_old^2) / 2k + plastic dissipation] for delta linear within the step.
     force (N, positive pulls the rails together) and newly (failed in this step) are outputs.
-    Returns a status (non-finite displacement: located in info[1]).
+    Two passes with the same numbers as one: the elastic rivets (most of them, most of the time) in a
+    branch-free pass over all, then the law's branches for the others (yielding, failing, past
+    d_1). Returns a status (non-finite displacement: located in info[1]; the rivets after it may then
+    be advanced already: the push stops there).
     """
     # reciprocals once: the law is otherwise bound by its divisions
     inv_k = 1.0 / k
     inv_2k = 0.5 * inv_k
+    slow = np.empty(delta.size, dtype=np.bool_)
+    _elastic_pass(k, inv_k, inv_2k, d1, F1, d_f, opening, plastic, max_opening, failed, work, delta, scale,
+                  force, newly, slow)
+    # the law, every branch, for the rest (a call per rivet would cost more than the law)
     for i in range(delta.size):
-        newly[i] = False
-        if failed[i]:
-            force[i] = 0.0
+        if not slow[i]:
             continue
         d_new = delta[i]
         if not math.isfinite(d_new):
@@ -120,3 +126,28 @@ def rivet_step(d, F, W, k, d1, F1, d_f, opening, plastic, max_opening, failed, w
         else:
             force[i] = s * f
     return S.OK
+
+
+@njit(cache=True, error_model="numpy")
+def _elastic_pass(k, inv_k, inv_2k, d1, F1, d_f, opening, plastic, max_opening, failed, work, delta, scale,
+                  force, newly, slow):
+    """rivet_step's elastic rivets, without branches (selects): intact, |delta| < d_f, delta and
+    delta_max at most d_1 and |k (delta - delta_p)| <= F_1. The law then reduces to F = s k (delta -
+    delta_p) with no dissipation (Y = upper = F_1, nothing clipped). The failed rivets get force 0;
+    slow flags the other intact ones (and a non-finite delta) for the full law. newly is cleared."""
+    for i in range(delta.size):
+        d_new = delta[i]
+        d_old, dp_old, dmax_old = opening[i], plastic[i], max_opening[i]
+        trial = k * (d_new - dp_old)
+        el = (not failed[i]) & (abs(d_new) < d_f) & (d_new <= d1) & (dmax_old <= d1) & (abs(trial) <= F1)
+        f_old = k * (d_old - dp_old)
+        s = scale[i]
+        w_el = work[i] + s * ((trial * trial - f_old * f_old) * inv_2k)
+        dp_el = d_new - trial * inv_k
+        work[i] = w_el if el else work[i]
+        plastic[i] = dp_el if el else dp_old
+        max_opening[i] = max(dmax_old, d_new) if el else dmax_old
+        opening[i] = d_new if el else d_old
+        force[i] = s * trial if el else 0.0
+        newly[i] = False
+        slow[i] = not (el or failed[i])
