@@ -10,7 +10,13 @@ import pytest
 from scipy.interpolate import CubicSpline
 
 from plfsep_mb.core import push as core
-from plfsep_mb.core.spline import build_spline_map, spline_adjoint, spline_forward, spline_matrix_from_map
+from plfsep_mb.core.spline import (
+    build_spline_map,
+    spline_adjoint,
+    spline_adjoint_at,
+    spline_forward,
+    spline_matrix_from_map,
+)
 from plfsep_mb.inputs.case import load_case
 from plfsep_mb.physics.geometry import profile_from_case
 from plfsep_mb.physics.structure.interp import rigid_extension
@@ -66,6 +72,27 @@ def test_lumping_is_the_exact_transpose():
     u = np.empty(q.size)
     spline_forward(sm.bands, sm.B, sm.B_start, sm.q_index, sm.q_weight, x.size, y, u)
     assert f @ u == pytest.approx(g @ y, rel=1e-13)
+
+
+def test_lumping_at_live_points_and_its_sums():
+    # Sᵀ f over a subset of the points (the others zero) is the full lumping of f zeroed there, and the
+    # sums fused into its loop are Σ f and Σ f x over that subset (reference: math.fsum, exactly rounded)
+    rng = np.random.default_rng(11)
+    x = _nodes()
+    q = np.sort(rng.uniform(x[0] - 0.5, x[-1] + 0.5, 300))
+    sm = build_spline_map(x, q)
+    f, pts = rng.normal(size=q.size), rng.normal(size=(q.size, 3))
+    live = np.flatnonzero(rng.random(q.size) < 0.6)
+    f_live = np.zeros(q.size)
+    f_live[live] = f[live]
+    g, g_ref, sums = np.empty(x.size), np.empty(x.size), np.empty(4)
+    spline_adjoint_at(sm.bands, sm.B, sm.B_start, sm.q_index, sm.q_weight, x.size, live, live.size, f, pts, g,
+                      sums)
+    spline_adjoint(sm.bands, sm.B, sm.B_start, sm.q_index, sm.q_weight, x.size, f_live, g_ref)
+    assert np.abs(g - g_ref).max() < 1e-14 * np.abs(g_ref).max()     # achieved 0 (the same sums)
+    ref = [math.fsum(f[live])] + [math.fsum(f[live] * pts[live, a]) for a in range(3)]
+    scale = math.fsum(np.abs(f[live]) * (1.0 + np.abs(pts[live]).max(axis=1)))
+    assert np.abs(sums - ref).max() < 1e-14 * scale                   # achieved 2.1e-17 of the scale
 
 
 @pytest.fixture(scope="module")

@@ -323,18 +323,27 @@ def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, p
     g = np.zeros((2, Y.shape[1] // 3 + 1))     # Sᵀ fpt_j for the map of each side of the joint
     G = np.zeros((Y.shape[0], F.shape[0], Y.shape[1]))   # nodal force vectors per edge and sector
     lever = np.empty(3)
+    sums = np.empty(4)
     for j in range(fpt.shape[0]):
         live = queries[j]
         n_live = n_queries[j]
         x0 = points[j]
-        total, lx, ly, lz = 0.0, 0.0, 0.0, 0.0
-        for t_ in range(n_live):
-            qi = live[t_]
-            f = fpt[j, qi]
-            total += f
-            lx += f * x0[qi, 0]
-            ly += f * x0[qi, 1]
-            lz += f * x0[qi, 2]
+        maps = (edge_map[side_edge[2 * j]], edge_map[side_edge[2 * j + 1]])
+        if elastic:
+            # the first side's lumping, with Σ fpt and Σ fpt x0 in the same loop over the points
+            mp, e = maps[0], side_edge[2 * j]
+            spline_adjoint_at(bands[mp], B[mp], B_start[mp], q_index[mp], q_weight[mp], nn[e], live, n_live,
+                              fpt[j], x0, g[0], sums)
+            total, lx, ly, lz = sums[0], sums[1], sums[2], sums[3]
+        else:
+            total, lx, ly, lz = 0.0, 0.0, 0.0, 0.0
+            for t_ in range(n_live):
+                qi = live[t_]
+                f = fpt[j, qi]
+                total += f
+                lx += f * x0[qi, 0]
+                ly += f * x0[qi, 1]
+                lz += f * x0[qi, 2]
         lever[0], lever[1], lever[2] = lx, ly, lz
         if not math.isfinite(total):
             for t_ in range(n_live):
@@ -342,14 +351,13 @@ def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, p
                 if not math.isfinite(fpt[j, qi]):
                     info[0], info[1], info[2] = t, j * nq + qi, fpt[j, qi]
                     return S.NONFINITE_FORCE
+        if elastic and maps[1] == maps[0]:
+            g[1, :] = g[0, :]
+        elif elastic:
+            mp, e = maps[1], side_edge[2 * j + 1]
+            spline_adjoint_at(bands[mp], B[mp], B_start[mp], q_index[mp], q_weight[mp], nn[e], live, n_live,
+                              fpt[j], x0, g[1], sums)
         for h in range(2):
-            e = side_edge[2 * j + h]
-            mp = edge_map[e]
-            if elastic and h == 1 and mp == edge_map[side_edge[2 * j]]:
-                g[1, :] = g[0, :]
-            elif elastic:
-                spline_adjoint_at(bands[mp], B[mp], B_start[mp], q_index[mp], q_weight[mp], nn[e], live,
-                                  n_live, fpt[j], g[h])
             _side_loads(2 * j + h, total, lever, R0, cg0, nn, side_sector, side_edge, side_sign, normals[j],
                         R, Y, nbs, g[h], elastic, F, M, G)
     if elastic:

@@ -158,9 +158,12 @@ def spline_forward(bands, B, B_start, q_index, q_weight, n, y, out):
 
 
 @njit(cache=True, error_model="numpy")
-def spline_adjoint_at(bands, B, B_start, q_index, q_weight, n, queries, n_queries, f, out):
+def spline_adjoint_at(bands, B, B_start, q_index, q_weight, n, queries, n_queries, f, x, out, sums):
     """g = Sᵀ f for point values f that are zero except at the query points queries[:n_queries]
-    (ascending; f is read only there): lumped to the n nodes (into out[:n]); same virtual work."""
+    (ascending; f is read only there): lumped to the n nodes (into out[:n]); same virtual work.
+    Also sums = (Σ f_q, Σ f_q x_q) over those points (x (q, 3): e.g. their positions, for the
+    resultant and moment of the forces): the loop over the points is bound by its chains of adds, so
+    these four more come nearly free here (each summed in ascending order of the points)."""
     gm = np.zeros(n)
     for i in range(n):
         out[i] = 0.0
@@ -168,6 +171,7 @@ def spline_adjoint_at(bands, B, B_start, q_index, q_weight, n, queries, n_querie
     # added to the interval's two nodes once (no store-to-load chain through out)
     i_run = q_index[queries[0]] if n_queries > 0 else 0
     a0, a1, a2, a3 = 0.0, 0.0, 0.0, 0.0
+    total, sx, sy, sz = 0.0, 0.0, 0.0, 0.0
     for t in range(n_queries + 1):
         i = q_index[queries[t]] if t < n_queries else -1
         if i != i_run:
@@ -184,6 +188,11 @@ def spline_adjoint_at(bands, B, B_start, q_index, q_weight, n, queries, n_querie
             a1 += q_weight[q, 1] * fq
             a2 += q_weight[q, 2] * fq
             a3 += q_weight[q, 3] * fq
+            total += fq
+            sx += fq * x[q, 0]
+            sy += fq * x[q, 1]
+            sz += fq * x[q, 2]
+    sums[0], sums[1], sums[2], sums[3] = total, sx, sy, sz
     lam = np.empty(n)
     _thomas(bands[3, :n], bands[4, :n], bands[5, :n], gm, lam)
     for i in range(n):
@@ -196,7 +205,9 @@ def spline_adjoint_at(bands, B, B_start, q_index, q_weight, n, queries, n_querie
 @njit(cache=True, error_model="numpy")
 def spline_adjoint(bands, B, B_start, q_index, q_weight, n, f, out):
     """g = Sᵀ f: the point values f lumped to the n nodes (into out[:n]); same virtual work."""
-    spline_adjoint_at(bands, B, B_start, q_index, q_weight, n, np.arange(q_index.size), q_index.size, f, out)
+    q = q_index.size
+    spline_adjoint_at(bands, B, B_start, q_index, q_weight, n, np.arange(q), q, f, np.zeros((q, 3)), out,
+                      np.empty(4))
 
 
 def spline_matrix_from_map(sm: SplineMap) -> np.ndarray:
