@@ -11,7 +11,9 @@
   non-gas = that push's total - its gas (the replay's extra kernel calls make it an upper bound).
 Windows: steps 1-1500 (every rivet intact; titan4-flight's fail by step ~1965) and 3000-4000 (all
 failed). Each figure is the minimum over --repeat pushes in one warm process (a first untimed push
-loads the numba cache), to take the least disturbed run on a shared machine.
+loads the numba cache), to take the least disturbed run on a shared machine; with --per-step-min,
+each step's minimum over the pushes, then their mean over the window (steadier under a varying load:
+a disturbance costs only the steps it hits in the push it hits).
 """
 from __future__ import annotations
 
@@ -61,11 +63,11 @@ def _advance_replayed(cm, st, w, out):
 
 
 def push_profile(cm, n_steps: int, replay: bool) -> dict:
-    """{window: {part: us/step}} of one push of n_steps."""
+    """{part: (n_steps,) us} of one push of n_steps, step by step."""
     st = sim.initial_push_state(cm)
     data = cm.pin_model.createData()
     w = sim._Work(cm)
-    acc = {name: {} for name in WINDOWS}
+    acc = {}
     for n in range(1, n_steps + 1):
         t = {"gas": 0.0}
         t0 = clock()
@@ -83,11 +85,14 @@ def push_profile(cm, n_steps: int, replay: bool) -> dict:
         t4 = clock()
         parts = {"forces": t1 - t0, "rigid": t2 - t1, "advance": t3 - t2, "check": t4 - t3,
                  "total": t4 - t0, "gas": t["gas"]}
-        for name, (a, b) in WINDOWS.items():
-            if a <= n <= b:
-                for k, v in parts.items():
-                    acc[name][k] = acc[name].get(k, 0.0) + v * 1e6 / (b - a + 1)
+        for k, v in parts.items():
+            acc.setdefault(k, np.empty(n_steps))[n - 1] = v * 1e6
     return acc
+
+
+def windows(per_step: dict) -> dict:
+    """{window: {part: mean us/step over the window}} of push_profile's step-by-step times."""
+    return {name: {k: float(v[a - 1:b].mean()) for k, v in per_step.items()} for name, (a, b) in WINDOWS.items()}
 
 
 def main(argv=None):
@@ -95,21 +100,26 @@ def main(argv=None):
     ap.add_argument("case", nargs="?", default="titan4-flight")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--steps", type=int, default=4000)
+    ap.add_argument("--per-step-min", action="store_true",
+                    help="each step's minimum over the pushes, then the window mean (else the minimum of the window means)")
     a = ap.parse_args(argv)
     cm = sim.build_coupled(load_case(a.case))
     push_profile(cm, 200, False)            # warm: numba cache loads
     best = {}
     for replay in (False, True):
-        for _ in range(a.repeat):
-            res = push_profile(cm, a.steps, replay)
-            for name, parts in res.items():
+        runs = [push_profile(cm, a.steps, replay) for _ in range(a.repeat)]
+        if a.per_step_min:
+            runs = [{k: np.min([r[k] for r in runs], axis=0) for k in runs[0]}]
+        for run in runs:
+            for name, parts in windows(run).items():
                 # the gas and the same push's total without it (the load is common to both) from the
                 # replay; the parts of the step from the real loop
                 parts = ({"gas": parts["gas"], "non-gas": parts["total"] - parts["gas"]} if replay
                          else {k: v for k, v in parts.items() if k != "gas"})
                 for k, v in parts.items():
                     best[(name, k)] = min(best.get((name, k), np.inf), v)
-    print(f"{a.case}: us/step (thread CPU, min of {a.repeat} pushes)")
+    how = "per-step min" if a.per_step_min else "min"
+    print(f"{a.case}: us/step (thread CPU, {how} of {a.repeat} pushes)")
     cols = ("forces", "rigid", "advance", "check", "total", "gas", "non-gas")
     print(f"{'window':16s}" + "".join(f"{c:>9s}" for c in cols))
     for name in WINDOWS:
