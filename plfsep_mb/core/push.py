@@ -270,29 +270,31 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
                       L_FOLD_WORK)
     if rivets_on and n_r > 0:
         d_r = np.empty(n_r)
-        force = np.empty(n_r)
         newly = np.empty(n_r, dtype=np.bool_)
         for j in range(n_j):
             if n_queries[j] == n_cells:
                 continue      # all failed: f_rivet[j] is zero, the rivets are no longer live queries
             o = j * n_r
+            force = f_rivet[j]
+            # a copy: the row slice delta[j, n_cells:] is typed non-contiguous in here, and rivet_step
+            # compiled for that layout ran ~4x slower (measured in situ, step 1000 of titan4-flight)
             for i in range(n_r):
                 d_r[i] = delta[j, n_cells + i]
             st = rivet_step(rv_d, rv_F, rv_W, rv_k, rv_d1, rv_F1, rv_df, rv_open[o:o + n_r], rv_plastic[o:o + n_r],
-                            rv_max[o:o + n_r], rv_failed[o:o + n_r], rv_work[o:o + n_r], d_r, rv_scale[o:o + n_r],
-                            force, newly, info)
+                            rv_max[o:o + n_r], rv_failed[o:o + n_r], rv_work[o:o + n_r], d_r,
+                            rv_scale[o:o + n_r], force, newly, info)
             if st != S.OK:
                 info[0] = t
                 info[1] += o
                 return st
             failures = False
             for i in range(n_r):
-                f_rivet[j, i] = force[i]
                 fpt[j, n_cells + i] = -force[i]
-                if newly[i]:
-                    failure_time[j, i] = t
-                    failures = True
+                failures |= newly[i]
             if failures:
+                for i in range(n_r):
+                    if newly[i]:
+                        failure_time[j, i] = t
                 n_queries[j] = live_queries(n_cells, rv_failed[o:o + n_r], queries[j])
     else:
         for j in range(n_j):
@@ -321,18 +323,27 @@ def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, p
     g = np.zeros((2, Y.shape[1] // 3 + 1))     # Sᵀ fpt_j for the map of each side of the joint
     G = np.zeros((Y.shape[0], F.shape[0], Y.shape[1]))   # nodal force vectors per edge and sector
     lever = np.empty(3)
+    sums = np.empty(4)
     for j in range(fpt.shape[0]):
         live = queries[j]
         n_live = n_queries[j]
         x0 = points[j]
-        total, lx, ly, lz = 0.0, 0.0, 0.0, 0.0
-        for t_ in range(n_live):
-            qi = live[t_]
-            f = fpt[j, qi]
-            total += f
-            lx += f * x0[qi, 0]
-            ly += f * x0[qi, 1]
-            lz += f * x0[qi, 2]
+        maps = (edge_map[side_edge[2 * j]], edge_map[side_edge[2 * j + 1]])
+        if elastic:
+            # the first side's lumping, with Σ fpt and Σ fpt x0 in the same loop over the points
+            mp, e = maps[0], side_edge[2 * j]
+            spline_adjoint_at(bands[mp], B[mp], B_start[mp], q_index[mp], q_weight[mp], nn[e], live, n_live,
+                              fpt[j], x0, g[0], sums)
+            total, lx, ly, lz = sums[0], sums[1], sums[2], sums[3]
+        else:
+            total, lx, ly, lz = 0.0, 0.0, 0.0, 0.0
+            for t_ in range(n_live):
+                qi = live[t_]
+                f = fpt[j, qi]
+                total += f
+                lx += f * x0[qi, 0]
+                ly += f * x0[qi, 1]
+                lz += f * x0[qi, 2]
         lever[0], lever[1], lever[2] = lx, ly, lz
         if not math.isfinite(total):
             for t_ in range(n_live):
@@ -340,14 +351,13 @@ def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, p
                 if not math.isfinite(fpt[j, qi]):
                     info[0], info[1], info[2] = t, j * nq + qi, fpt[j, qi]
                     return S.NONFINITE_FORCE
+        if elastic and maps[1] == maps[0]:
+            g[1, :] = g[0, :]
+        elif elastic:
+            mp, e = maps[1], side_edge[2 * j + 1]
+            spline_adjoint_at(bands[mp], B[mp], B_start[mp], q_index[mp], q_weight[mp], nn[e], live, n_live,
+                              fpt[j], x0, g[1], sums)
         for h in range(2):
-            e = side_edge[2 * j + h]
-            mp = edge_map[e]
-            if elastic and h == 1 and mp == edge_map[side_edge[2 * j]]:
-                g[1, :] = g[0, :]
-            elif elastic:
-                spline_adjoint_at(bands[mp], B[mp], B_start[mp], q_index[mp], q_weight[mp], nn[e], live,
-                                  n_live, fpt[j], g[h])
             _side_loads(2 * j + h, total, lever, R0, cg0, nn, side_sector, side_edge, side_sign, normals[j],
                         R, Y, nbs, g[h], elastic, F, M, G)
     if elastic:
