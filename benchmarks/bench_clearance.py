@@ -128,8 +128,9 @@ def replay(paths):
             blob = pickle.load(f)
         check = object.__new__(ClearanceCheck)
         check.__dict__.update(blob["check"])
-        if "W" not in blob["check"]:      # recorded before the banded speed bound
-            check.set_speed_weights(check.verts, check.modes)
+        if "ff_twist" not in blob["check"]:
+            raise SystemExit(f"{path}: recorded by an older check; re-record with "
+                             "benchmarks/record_clearance_inputs.py")
         t0, c0 = time.perf_counter(), time.process_time()
         s, _ = check.finish(blob["groups"], blob["t_run"])
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0

@@ -184,7 +184,7 @@ def parts(cm, before, scratch, t, dt, d0, rate, n):
                                        np.zeros(9), t, info)
     dm, dU = wk[G.WDM], wk[G.WDU]
     out["rates (orifice flows)"] = _per_call_us(_loop_rates, n, par, link_ab, m, U, wk, lw, dm, dU)
-    out["wall conductance"] = _per_call_us(_loop_conductance, n, hp, wk[G.WT], wk[G.WWALL], cells[G.V_A], lw[2], d1,
+    out["wall conductance"] = _per_call_us(_loop_conductance, n, hp, wk[G.WT], wk[G.WWALL], cells[G.V_A], lw[G.LFLOW], d1,
                                            wk[G.WHA], np.zeros((H.N_SCRATCH, wk.shape[1])))
     out["surface temperatures"] = _per_call_us(_loop_surface, n, hp, gas.wall, par[G.T_WALL], wk[G.WTS])
     heat = hp[H.MULT] > 0.0

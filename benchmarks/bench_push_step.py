@@ -41,7 +41,7 @@ def _advance_replayed(cm, st, w, out):
     par, ipar, cells, link_ab, link_cda = gm.packed
     fm = w.f_modal.ravel()
     Qf, Vf = st.Q.reshape(-1), st.V.reshape(-1)
-    core_modal.modal_step(cm.coef_push, Qf, Vf, fm, fm, Qf, Vf)
+    core_modal.modal_step(cm.rec_push.coef, Qf, Vf, fm, fm, Qf, Vf)
     st.delta_prev[:] = st.delta
     sim._kinematics(cm, st)
     for k in range(3):

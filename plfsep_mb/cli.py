@@ -542,8 +542,9 @@ def main() -> None:
     finally:
         # the process ends here: spare the interpreter's last full garbage collection over the
         # objects of numba, scipy and pinocchio (0.3-0.9 s at exit on a loaded machine, measured;
-        # every output is written and closed by now, and memory is freed all the same); the
-        # collector as it was (for a caller in the same process, e.g. a test)
+        # every output is written and closed by now, and memory is freed all the same). The collector
+        # is switched back on as it was for a caller in the same process (e.g. a test), but the frozen
+        # objects stay out of its reach for good (gc.freeze is permanent)
         gc.freeze()
         _PROCESS_ENDS_WITH_COMMAND = False
         if gc_enabled:

@@ -202,8 +202,8 @@ def test_banded_elastic_speed_bound_lies_between_the_exact_sup_and_cauchy_schwar
     centre = rng.uniform(0.0, 1.0, m)
     basis = np.stack([np.sin((k + 1) * np.pi * z) * np.exp(-((z - centre[k]) / 0.15) ** 2) for k in range(m)], 1)
     modes = basis[:, None, :] * rng.standard_normal((1, 3, m)) / (1.0 + np.arange(m))
-    W, F = speed_weights(v, modes)
     norms2 = np.einsum("vim,vim->vm", modes, modes)
+    W, F = speed_weights(v, norms2)
     C = math.sqrt(float(norms2.sum(1).max()))
     n = 40
     Qdot = rng.standard_normal((n, m)) / (1.0 + np.arange(m)) * 10.0

@@ -89,10 +89,10 @@ def test_lumping_at_live_points_and_its_sums():
     spline_adjoint_at(sm.bands, sm.B, sm.B_start, sm.q_index, sm.q_weight, x.size, live, live.size, f, pts, g,
                       sums)
     spline_adjoint(sm.bands, sm.B, sm.B_start, sm.q_index, sm.q_weight, x.size, f_live, g_ref)
-    assert np.abs(g - g_ref).max() < 1e-14 * np.abs(g_ref).max()     # achieved 0 (the same sums)
+    assert np.array_equal(g, g_ref)                                  # the same sums in the same order
     ref = [math.fsum(f[live])] + [math.fsum(f[live] * pts[live, a]) for a in range(3)]
     scale = math.fsum(np.abs(f[live]) * (1.0 + np.abs(pts[live]).max(axis=1)))
-    assert np.abs(sums - ref).max() < 1e-14 * scale                   # achieved 2.1e-17 of the scale
+    assert np.abs(sums - ref).max() < 2e-16 * scale                   # achieved 2.1e-17 of the scale
 
 
 @pytest.fixture(scope="module")

@@ -96,18 +96,18 @@ def test_negative_mass_in_a_cell_is_located(tmp_path, monkeypatch, modal):
 
 
 def test_nan_in_the_free_flight_is_located(tmp_path, monkeypatch, modal):
-    real = simulate._free_modal_step
+    real = simulate.modal_step
     calls = []
 
-    def modal_step(coef, Q, V, f):
-        Q, V = real(coef, Q, V, f)
+    def modal_step(rec, Q, V, f0, f1=None):
+        Q, V = real(rec, Q, V, f0, f1)
         calls.append(1)
         if len(calls) == 3:  # the third free-flight step
             Q = Q.copy()
             Q.reshape(3, -1)[1, 4] = np.nan
         return Q, V
 
-    monkeypatch.setattr(simulate, "_free_modal_step", modal_step)
+    monkeypatch.setattr(simulate, "modal_step", modal_step)
     with pytest.raises(SimulationError) as err:
         run_case(load_case("titan4-flight", SHORT), tmp_path, modal=modal)
     msg = str(err.value)

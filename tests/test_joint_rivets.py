@@ -151,7 +151,7 @@ def test_elastic_pass_agrees_with_the_full_law_across_its_bounds(curve):
     # core.rivets.rivet_step takes the elastic rivets (delta, delta_max <= d_1, |trial| <= F_1) in a
     # branch-free pass, the others through every branch of the law: each pair below straddles one bound
     # by one ulp (first of the pair in the elastic pass, second in the full law), so the two must agree
-    # to round-off (achieved: <= 2e-16 of F_1, W_b(d_1), d_1; tolerance 1e-14).
+    # to round-off (achieved: <= 2e-16 of F_1, W_b(d_1), d_1; tolerance 2e-15).
     d1, df = curve.yield_displacement, curve.failure_displacement
     up = np.nextafter(d1, np.inf)
     opening = [0.3 * d1, 0.3 * d1, 0.0, 0.0, d1, d1, 0.5 * d1]
@@ -162,7 +162,7 @@ def test_elastic_pass_agrees_with_the_full_law_across_its_bounds(curve):
     # (the plastic set is zero but for the round-off of delta - F / k, ~1e-21 m: measured against d_1)
     for a, scale in ((f, curve.yield_force), (st.work, curve.cumulative_work[1]), (st.plastic, d1),
                      (st.opening, d1)):
-        np.testing.assert_allclose(a[[0, 2, 4]], a[[1, 3, 5]], rtol=0.0, atol=1e-14 * scale)
+        np.testing.assert_allclose(a[[0, 2, 4]], a[[1, 3, 5]], rtol=0.0, atol=2e-15 * scale)
     assert f[0] == curve.stiffness * 0.5 * d1 and not new.any()
     # a batch in mixed states (elastic, past d_1, yielding, failing, failed) gives each rivet exactly
     # what it gets alone
@@ -229,9 +229,7 @@ def test_segment_search_is_the_sorted_insertion_point(curve):
     d = curve.displacement
     x = np.concatenate([d, np.nextafter(d, -np.inf), np.nextafter(d, np.inf),
                         np.linspace(-d[-1], 2 * d[-1], 2001), [np.inf, -np.inf]])
-    ref = np.clip(np.searchsorted(d, x, side="right") - 1, 0, d.size - 2)
     for n in range(2, d.size + 1):         # every knot count, odd and even
         ref_n = np.clip(np.searchsorted(d[:n], x, side="right") - 1, 0, n - 2)
         assert [_seg(d[:n], v) for v in x] == ref_n.tolist()
-    assert [_seg(d, v) for v in x] == ref.tolist()
     assert _seg(d, np.nan) == 0

@@ -38,6 +38,7 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
+from plfsep_mb.clearance.bounds import modal_energy_envelope
 from plfsep_mb.clearance.certification import State, certify
 from plfsep_mb.clearance.distances import ClearanceModel
 from plfsep_mb.outputs.results import Series
@@ -99,13 +100,14 @@ def _slerp(qa: np.ndarray, qb: np.ndarray, s: float) -> np.ndarray:
 SPEED_BANDS = 32
 
 
-def speed_weights(X: np.ndarray, modes: np.ndarray, n_bands: int = SPEED_BANDS):
+def speed_weights(X: np.ndarray, norms2: np.ndarray, n_bands: int = SPEED_BANDS):
     """Per meridional band c of the vertices X (V, 3) (by body z, equal counts): W (n_c, m) = max_(v in c)
-    |φ_k(v)| and F (n_c,) = max_(v in c) √(Σ_k |φ_k(v)|²), of mode shapes (V, 3, m) (module docstring)."""
-    norms = np.sqrt(np.einsum("vim,vim->vm", modes, modes))
+    |φ_k(v)| and F (n_c,) = max_(v in c) √(Σ_k |φ_k(v)|²), from the squared mode-shape norms
+    norms2 (V, m) = |φ_k(v)|² (module docstring)."""
     bands = np.array_split(np.argsort(X[:, 2], kind="stable"), min(n_bands, len(X)))
-    W = np.stack([norms[b].max(axis=0) for b in bands])
-    F = np.array([math.sqrt(float((norms[b] ** 2).sum(axis=1).max())) for b in bands])
+    W = np.sqrt(np.stack([norms2[b].max(axis=0) for b in bands]))
+    total = norms2.sum(axis=1)
+    F = np.array([math.sqrt(float(total[b].max())) for b in bands])
     return W, F
 
 
@@ -213,7 +215,6 @@ class ClearanceCheck:
         self.cm, self.case = cm, case
         self.verts, self.faces, self.modes = collision_meshes(cm, case)
         self.r_max = np.array([np.linalg.norm(v, axis=1).max() for v in self.verts])
-        m = cm.rec_push.omega.size // 3 if cm.elastic else 0
         self.omega = cm.rec_push.omega.reshape(3, -1) if cm.elastic else np.zeros((3, 0))
         self.zeta = cm.rec_push.zeta.reshape(3, -1) if cm.elastic else np.zeros((3, 0))
         self.set_speed_weights(self.verts, self.modes)
@@ -238,7 +239,7 @@ class ClearanceCheck:
         self.D = np.array([math.sqrt(float((x / self.omega[k] ** 2).sum(1).max())) if m else 0.0
                            for k, x in enumerate(sq)])
         self.phi_max = np.array([np.sqrt(x.max(axis=0)) for x in sq]).reshape(3, m)
-        w = [speed_weights(X, mo) for X, mo in zip(verts, modes)]
+        w = [speed_weights(X, x) for X, x in zip(verts, sq)]
         self.W, self.F = np.array([a for a, _ in w]), np.array([b for _, b in w])
 
     # -- observing the run
@@ -272,7 +273,7 @@ class ClearanceCheck:
         asks for a few hundred of the thousands of states)."""
         v = self._ff_v.get(i)
         if v is None:
-            v = self._ff_v[i] = self._world_velocity(self.q[max(self.n_push - 1, 0) + i], self.ff_twist[i])
+            v = self._ff_v[i] = self._world_velocity(self.q[self.ff0 + i], self.ff_twist[i])
         return v
 
     @staticmethod
@@ -370,7 +371,7 @@ class ClearanceCheck:
         if self.cm.elastic and self.ff_twist:
             Q, V = self.QQ[self.ff0], self.ff_V[0]
             # |u| for all later times: each mode's amplitude stays within √(Q² + (Q̇/Ω)²)
-            amp = np.sqrt(Q ** 2 + (V / self.omega) ** 2)
+            amp, _ = modal_energy_envelope(Q, V, self.omega)
             reach = np.minimum(self.D * np.sqrt((V ** 2 + (self.omega * Q) ** 2).sum(1)), (amp * self.phi_max).sum(1))
         res = certify(self.model, self.state_at, 0.0, t_end, self.speed_bound, dt=0.05, refine_budget=4000,
                       relative_acceleration=self.g_rel if self.ff_twist else None, reach_margin=reach)

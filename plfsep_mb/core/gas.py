@@ -10,7 +10,7 @@ split, each part conservative; details in `physics.gas.network`'s docstring):
    choked psi = psi*; mdot = Cd A p_up psi / sqrt(R T_up); energy carried as c_e T_up mdot
    (c_e = cp: exact first law; cv: the paper's mixing rule, Eq 22); explicit Euler or Heun with the
    flux limiter (no link more than `limiter` x equalises its two pressures in one substep);
-3. wall heat loss Q = hA (T - T_s), hA per subcell from `core.heat.wall_conductance` (convective
+3. wall heat loss Q = hA (T - T_s), hA per subcell from `core.heat.conductance_cells` (convective
    correlations driven by the subcell's gas state and the vent-hole flows of step 2), T_s the wall
    surface temperature (`core.heat`, semi-infinite wall, or T_wall), exact exponential relaxation at
    fixed mass (stable for any h).
@@ -46,11 +46,8 @@ from numba import njit
 
 from . import status as S
 from .heat import INV_EFFUSIVITY, MULT as HEAT_MULT, \
-    N_SCRATCH, N_WALL, absorb, conductance_cells, exp_vec, log_vec, surface_temperature, wall_coefficients
-
-#: round-off-level freedoms that let the subcell and link loops vectorize (no finite-math assumption:
-#: the NaN checks stay valid)
-FAST = {"reassoc", "nsz", "contract"}
+    N_SCRATCH, N_WALL, absorb, conductance_cells, surface_temperature, wall_coefficients
+from .vecmath import FAST, exp_vec, log_vec
 
 TINY = 1e-300  # keeps U/(m cv) finite (= 0) in an empty subcell without a branch
 
@@ -184,10 +181,9 @@ def _subcell_state(par, m, U, wk, q0, q1):
     g = par[GAMMA]
     R = par[R_]
     cv = par[CV]
-    U_ = U
     for k in range(q0, q1):
-        pk = U_[k] * wk[WVINV, k] * (g - 1.0)
-        Tk = U_[k] / (m[k] * cv + TINY)
+        pk = U[k] * wk[WVINV, k] * (g - 1.0)
+        Tk = U[k] / (m[k] * cv + TINY)
         irt = 1.0 / (R * Tk + TINY)
         wk[WP, k] = pk
         wk[WT, k] = Tk
@@ -211,7 +207,7 @@ def _link_flows(par, link_ab, wk, lw, dm, dU, l0, l1):
     """Add the orifice flows of links l0..l1-1 to dm/dt, dU/dt (paper Eqs 16-19 with DESIGN 2.3 energy),
     from the subcell state of `_subcell_state`; their unlimited orifice flows into lw[LFLOW]. Four passes:
     the links by their ends' state (gathers, branches), the unchoked links' psi (the power, in a loop
-    the compiler vectorizes: `core.heat`'s exp_vec / log_vec over a contiguous list of them), their
+    the compiler vectorizes: `core.vecmath`'s exp_vec / log_vec over a contiguous list of them), their
     flows, and the sums by link ends in link order."""
     g = par[GAMMA]
     k_unch = 2.0 * g / (g - 1.0)

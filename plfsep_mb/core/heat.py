@@ -56,87 +56,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from llvmlite import ir
-from numba import njit, types
-from numba.extending import intrinsic
+from numba import njit
 
-# --- exp and log written out for loops the compiler can vectorize ------------------------------------
-# The library's exp, log and pow are calls that stop a loop from being vectorized (no vector math library
-# here) and cost 4-11 ns each; these are the textbook reductions (x = 2^e m, ln m = 2 atanh z,
-# z = (m - 1)/(m + 1); exp y = 2^k exp r, |r| <= ln2 / 2) with Taylor polynomials truncated below 1e-17,
-# ~1 ns each in a vector loop; within 2 ulp of the library (tests/test_gas_heat.py). Compiled without
-# `reassoc` so that the split ln 2 = LN2_HI + LN2_LO keeps its accuracy, so not inlined by numba (that would
-# give them the caller's flags: 100 ulp at e^-700) but by LLVM, which keeps each instruction's flags. In
-# a scalar loop with branches the library is faster (their Horner chains are long).
-
-@intrinsic
-def _float_bits(typingctx, x):
-    """The IEEE 754 bits of a float64, as int64."""
-    if x != types.float64:
-        return None
-
-    def codegen(context, builder, sig, args):
-        return builder.bitcast(args[0], ir.IntType(64))
-    return types.int64(types.float64), codegen
-
-
-@intrinsic
-def _bits_float(typingctx, b):
-    """The float64 whose IEEE 754 bits are b."""
-    if b != types.int64:
-        return None
-
-    def codegen(context, builder, sig, args):
-        return builder.bitcast(args[0], ir.DoubleType())
-    return types.float64(types.int64), codegen
-
-
-LN2_HI = 6.93147180369123816490e-01   # ln 2 to 32 bits: k LN2_HI is exact for |k| < 2^20 (fdlibm's split)
-LN2_LO = 1.90821492927058770002e-10
-INV_LN2 = 1.44269504088896338700e+00
-SQRT2 = 1.4142135623730951
-MIN_NORMAL = 2.2250738585072014e-308
-MAX_FLOAT = 1.7976931348623157e308
-LOG_SERIES = tuple(1.0 / (2 * k + 1) for k in range(11, 0, -1))     # 1/23, 1/21, ..., 1/3
-EXP_SERIES = tuple(1.0 / math.factorial(n) for n in range(13, -1, -1))   # 1/13!, ..., 1/1!, 1/0!
-
-
-@njit(cache=True, fastmath={"contract"}, error_model="numpy")
-def _horner(x, coefs):
-    """sum_i coefs[i] x^(n - 1 - i) (highest power first)."""
-    p = 0.0
-    for c in coefs:
-        p = c + x * p
-    return p
-
-
-@njit(cache=True, fastmath={"contract"}, error_model="numpy")
-def log_vec(x):
-    """ln x (x positive, normal, finite; NaN otherwise): x = 2^e m, m in [sqrt(1/2), sqrt 2),
-    ln m = 2 (z + z^3/3 + ... + z^23/23), |z| <= 0.172 (next term < 1e-19 relative)."""
-    b = _float_bits(x)
-    e = (b >> 52) - 1023
-    m = _bits_float((b & 0x000FFFFFFFFFFFFF) | 0x3FF0000000000000)   # [1, 2)
-    big = m > SQRT2
-    m = 0.5 * m if big else m
-    fe = float(e + 1 if big else e)
-    z = (m - 1.0) / (m + 1.0)        # m - 1 exact
-    w = z * z
-    p = _horner(w, LOG_SERIES)       # ln m = 2 z + 2 z w p
-    r = fe * LN2_HI + (fe * LN2_LO + (2.0 * z + 2.0 * z * (w * p)))
-    return r if (x >= MIN_NORMAL and x <= MAX_FLOAT) else math.nan
-
-
-@njit(cache=True, fastmath={"contract"}, error_model="numpy")
-def exp_vec(y):
-    """e^y for y in [-708, 709] (held there outside; NaN gives NaN): y = k ln 2 + r, |r| <= ln2 / 2,
-    e^r by its Taylor polynomial to r^13/13! (next term < 5e-18 relative)."""
-    y = min(max(y, -708.0), 709.0)
-    k = math.floor(y * INV_LN2 + 0.5)
-    r = (y - k * LN2_HI) - k * LN2_LO
-    p = _horner(r, EXP_SERIES)
-    return p * _bits_float((np.int64(k) + 1023) << 52)
-
+from .vecmath import FAST, exp_vec, log_vec
 
 NU_LAMINAR = 3.66            # fully developed laminar pipe flow, uniform wall temperature (Incropera Eq 8.55)
 RE_GNIELINSKI_ZERO = 1000.0  # the Gnielinski numerator vanishes here; below it the laminar floor holds
@@ -197,10 +119,6 @@ def gas_viscosity(T, mu_ref, exponent):
         r = math.sqrt(x)
         return mu_ref * r * math.sqrt(r)
     return mu_ref * exp_vec(exponent * log_vec(x))
-
-
-#: round-off-level freedoms (as core.gas.FAST)
-FAST = {"reassoc", "nsz", "contract"}
 
 
 @njit(cache=True, error_model="numpy", inline="always")

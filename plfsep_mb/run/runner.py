@@ -113,7 +113,7 @@ def snapshot_variables(cm: CoupledModel, rec: Recorder, snapshots: int = 8) -> d
             "snapshot_displacement": (("snapshot", "sector", "vertex", "xyz"), disp, {"units": "m"})}
 
 
-def results_series(cm: CoupledModel, case, rec: Recorder, st: PushState | None, snapshots: int = 8,
+def results_series(cm: CoupledModel, case, rec: Recorder, st: PushState | None,
                    clearance: results.Series | None = None, snapshot: dict | None = None) -> results.Series:
     """The results dataset of a run (layout: plfsep_mb.outputs.results), as a Series; `st` None (a
     push phase that failed): without rivet_failure_time. `snapshot`: snapshot_variables made before
@@ -148,7 +148,7 @@ def results_series(cm: CoupledModel, case, rec: Recorder, st: PushState | None, 
     }
     for name, values, note in energy_partition(energy):
         data[name] = ("time", values, {"units": "J", "note": note})
-    data.update(snapshot_variables(cm, rec, snapshots) if snapshot is None else snapshot)
+    data.update(snapshot_variables(cm, rec) if snapshot is None else snapshot)
     series = results.Series(
         data, coords={"time": ("time", t, {"units": "s"}), "joint": list(JOINTS), "station": labels,
                       "sector": list(SECTORS), "xyz": ["x", "y", "z"], "quat": ["qx", "qy", "qz", "qw"]},

@@ -59,7 +59,7 @@ from plfsep_mb.physics.gas.params import GasSetup, setup_from_case
 from plfsep_mb.physics.geometry import profile_from_case, sector_axes
 from plfsep_mb.physics.joint.bellows_fold import fold_parameters
 from plfsep_mb.physics.joint.rivets import RivetCurve, RivetState, curve_arrays, load_rivet_curve, rivet_stations
-from plfsep_mb.physics.multibody.flexible import ModalRecurrence, modal_recurrence, recurrence_coefficients
+from plfsep_mb.physics.multibody.flexible import ModalRecurrence, modal_recurrence, modal_step
 from plfsep_mb.physics.multibody.model import (VehicleMotion, build_sector_model, environment_gravity,
                                                initial_configuration, sector_joint_ids, sector_poses)
 from plfsep_mb.physics.structure.interp import rigid_extension
@@ -123,7 +123,6 @@ class CoupledModel:
     output_interval: float
     sector_axes: np.ndarray          # (3 sectors, 3 axes e_r/e_t/e_z, 3) world
     rec_push: ModalRecurrence = field(repr=False)
-    coef_push: np.ndarray = field(repr=False)   # (8, 3 m) core.modal coefficients
     elastic: bool = True
     max_elastic_displacement: float = math.inf  # m, validity limit of the linear modal model
     vertex_check: tuple = field(default=(), repr=False)  # core.modal.displacement_check_arrays (elastic only)
@@ -263,7 +262,7 @@ def build_coupled(case, *, modal: ModalModel | None = None, elastic: bool = True
         dt=sol.dt, push_t_max=sol.push_t_max, free_dt=sol.free_flight_dt, t_end=sol.t_end,
         output_interval=sol.output_interval,
         sector_axes=np.stack([np.stack(sector_axes(name)) for name in SECTORS]),
-        rec_push=rec, coef_push=np.ascontiguousarray(recurrence_coefficients(rec)), elastic=elastic,
+        rec_push=rec, elastic=elastic,
         max_elastic_displacement=case.structure.max_elastic_displacement,
         vertex_check=core_modal.displacement_check_arrays(mm.vertex_shapes, mm.omega) if elastic else (),
         fold_par=fold_parameters(case.joint.bellows, float(gas.model.cell_length[0])),
@@ -427,7 +426,7 @@ def _forces_args(cm: CoupledModel, st: PushState, w: _Work) -> tuple:
 def _advance_args(cm: CoupledModel, st: PushState, w: _Work) -> tuple:
     """core.push.advance's arguments after (t, dt, rule, steps, n_cells, q)."""
     gm, gs = cm.gas.model, st.gas
-    return (st.v, w.v_w, w.w, cm.masses, cm.gravity, cm.coef_push, w.twozw, st.Q, st.V, w.f_modal,
+    return (st.v, w.v_w, w.w, cm.masses, cm.gravity, cm.rec_push.coef, w.twozw, st.Q, st.V, w.f_modal,
             *_joint_args(cm), st.queries, st.n_queries, st.p, st.R, st.Y, st.nbs, st.delta, st.delta_prev,
             st.engaged, st.f_bellows, cm.engage_limit, cm.min_gas_opening, st.d_gas, *gm.packed,
             gs.m.reshape(-1), gs.U.reshape(-1),
@@ -778,14 +777,6 @@ def _apply_group(group: RigidGroup, q: np.ndarray, v: np.ndarray) -> None:
         v[6 * k + 3: 6 * k + 6] = Rk.T @ wg
 
 
-def _free_modal_step(coef, Q, V, f):
-    """(Q, V) after one free-flight step of the recurrence packed as coef (core.modal; the same
-    numbers as physics.multibody.flexible.modal_step, without repacking the coefficients each step)."""
-    Qn, Vn = np.empty_like(Q), np.empty_like(V)
-    core_modal.modal_step(coef, Q, V, f, f, Qn, Vn)
-    return Qn, Vn
-
-
 def run_free_flight(cm: CoupledModel, st: PushState, rec: Recorder | None = None, progress=None,
                     on_sample=None) -> dict:
     """Fly the sectors on from the end of the push phase to t_end: rigid (gravity only, Lie-group
@@ -814,19 +805,19 @@ def run_free_flight(cm: CoupledModel, st: PushState, rec: Recorder | None = None
     p_push, _ = sector_poses(q)
     t, steps, t0 = st.t, 0, time.perf_counter()
     zero_f = np.zeros_like(Q)
-    coef = recurrence_coefficients(modal_recurrence(cm.rec_push.omega, cm.rec_push.zeta, h)) if cm.elastic else None
+    rec_free = modal_recurrence(cm.rec_push.omega, cm.rec_push.zeta, h) if cm.elastic else None
     p_final = station_pressures(cm, st)
     info = core_status.new_info()
     while t < cm.t_end - 1e-12:
         step = min(h, cm.t_end - t)
         if step < h and cm.elastic:
-            coef = recurrence_coefficients(modal_recurrence(cm.rec_push.omega, cm.rec_push.zeta, step))
+            rec_free = modal_recurrence(cm.rec_push.omega, cm.rec_push.zeta, step)
         q, v = rigid_step(cm.pin_model, data, q, v, fext, step)
         for group in locked:
             group.q, group.v = rigid_step(group.model, group.data, group.q, group.v, zero_fext(group.model), step)
             _apply_group(group, q, v)
         if cm.elastic:
-            Q, V = _free_modal_step(coef, Q, V, zero_f)
+            Q, V = modal_step(rec_free, Q, V, zero_f)
         t += step
         steps += 1
         check_elastic_limit(cm, t, Q, info, "free flight")
