@@ -133,6 +133,31 @@ def test_low_mode_and_amplitude_bounds_bound_the_displacement(flexible):
         assert b.d[6] <= ex.d[6] + 1e-9
 
 
+
+def test_grouped_high_mode_bound_holds_with_several_modes_per_group(case, monkeypatch):
+    # the flexible fixture's 48 modes leave 16 high modes, one per group at N_HIGH_GROUPS = 16; with 4
+    # groups each bounds 4 modes at once, |sum_(k in g) phi_k q_k| <= sqrt(sum |phi_k|^2) |q_g|
+    # (Cauchy-Schwarz). Modes all along z and q_k = phi_k(v*) make it an equality at v*: the bound must
+    # hold there to round-off (achieved 4.0e-16 relative, tolerance 4e-15) and everywhere else.
+    monkeypatch.setattr(D, "N_HIGH_GROUPS", 4)
+    verts, faces, _ = sector_meshes_from_case(case)
+    x = verts[0] - verts[0].mean(0)
+    z = (x[:, 2] - x[:, 2].min()) / np.ptp(x[:, 2])
+    basis = np.stack([np.sin((k + 1) * np.pi * z) * np.cos((k % 5) * x[:, 0]) for k in range(48)], 1)
+    m0 = basis[:, None, :] * np.array([0.0, 0.0, 1.0])[None, :, None]
+    modes = [np.einsum("ij,vjm->vim", rz(2 * math.pi * k / 3), m0) for k in range(3)]
+    model = ClearanceModel.from_case(case, verts, faces, modes=modes)
+    _, edges, _ = model._split[0]
+    assert np.diff(edges).max() == 4
+    rng = np.random.default_rng(5)
+    for v_star in rng.choice(len(x), 5, replace=False):
+        q = np.zeros(48)
+        q[edges[1]:edges[2]] = basis[v_star, edges[1]:edges[2]]     # one group of four high modes
+        u = D.modal_displacement(model.modes[0], q)
+        true, bound = np.sqrt((u * u).sum(1)), D._Deformation(model, 0, q).norms()
+        assert np.all(true <= bound * (1.0 + 4e-15))
+        assert true[v_star] >= bound[v_star] * (1.0 - 4e-15)     # the equality case: the bound is sharp
+
 def test_tent_fills_of_lazy_midpoints_are_below_the_true_distance(case):
     """A certified run of one sector sliding past the payload cone and lifting off the booster: every
     tent fill is at or below the distance evaluated afresh at its time, and the verdict and minima
