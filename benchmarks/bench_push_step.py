@@ -8,9 +8,11 @@
   call of its own before issue 13's session 6, since then inside advance);
 * gas: the same push with `core.gas.gas_step` timed on its own (advance replayed as its kernels:
   the modes, kinematics, v, bellows_gas_opening, then gas_step), to split the gas off;
-  non-gas = that push's total - its gas (the replay's extra kernel calls make it an upper bound).
-Windows: steps 1-1500 (every rivet intact; titan4-flight's fail by step ~1965) and 3000-4000 (all
-failed). Each figure is the minimum over --repeat pushes in one warm process (a first untimed push
+  non-gas = the real loop's total - that gas (gas_step does the same work in both pushes);
+  replay non-gas = the replay's total - its gas, the figure before session 7 (its extra kernel
+  calls and NumPy steps make it an upper bound).
+Windows: steps 1-1500 (every rivet intact; titan4-flight's fail by step ~1965), 3000-4000 (all
+failed) and all the --steps (5596 by default: titan4-flight's whole push). Each figure is the minimum over --repeat pushes in one warm process (a first untimed push
 loads the numba cache), to take the least disturbed run on a shared machine; with --per-step-min,
 each step's minimum over the pushes, then their mean over the window (steadier under a varying load:
 a disturbance costs only the steps it hits in the push it hits).
@@ -30,7 +32,7 @@ from plfsep_mb.run import simulate as sim
 
 # before this change the push loop checked the elastic limit in a call of its own
 CHECK_SEPARATE = "check_elastic_limit(" in inspect.getsource(sim.push_step)
-WINDOWS = {"early 1-1500": (1, 1500), "late 3000-4000": (3000, 4000)}
+WINDOWS = {"early 1-1500": (1, 1500), "late 3000-4000": (3000, 4000), "all": (1, None)}
 clock = time.thread_time
 
 
@@ -91,7 +93,8 @@ def push_profile(cm, n_steps: int, replay: bool) -> dict:
 
 
 def windows(per_step: dict) -> dict:
-    """{window: {part: mean us/step over the window}} of push_profile's step-by-step times."""
+    """{window: {part: mean us/step over the window}} of push_profile's step-by-step times (WINDOWS and
+    the whole profile, "all")."""
     return {name: {k: float(v[a - 1:b].mean()) for k, v in per_step.items()} for name, (a, b) in WINDOWS.items()}
 
 
@@ -99,7 +102,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("case", nargs="?", default="titan4-flight")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--steps", type=int, default=4000)
+    ap.add_argument("--steps", type=int, default=5596)
     ap.add_argument("--per-step-min", action="store_true",
                     help="each step's minimum over the pushes, then the window mean (else the minimum of the window means)")
     a = ap.parse_args(argv)
@@ -114,16 +117,18 @@ def main(argv=None):
             for name, parts in windows(run).items():
                 # the gas and the same push's total without it (the load is common to both) from the
                 # replay; the parts of the step from the real loop
-                parts = ({"gas": parts["gas"], "non-gas": parts["total"] - parts["gas"]} if replay
+                parts = ({"gas": parts["gas"], "replay non-gas": parts["total"] - parts["gas"]} if replay
                          else {k: v for k, v in parts.items() if k != "gas"})
                 for k, v in parts.items():
                     best[(name, k)] = min(best.get((name, k), np.inf), v)
+    for name in WINDOWS:
+        best[(name, "non-gas")] = best[(name, "total")] - best[(name, "gas")]
     how = "per-step min" if a.per_step_min else "min"
     print(f"{a.case}: us/step (thread CPU, {how} of {a.repeat} pushes)")
-    cols = ("forces", "rigid", "advance", "check", "total", "gas", "non-gas")
-    print(f"{'window':16s}" + "".join(f"{c:>9s}" for c in cols))
+    cols = ("forces", "rigid", "advance", "check", "total", "gas", "non-gas", "replay non-gas")
+    print(f"{'window':16s}" + "".join(f"{c:>9s}" for c in cols[:-1]) + f"{cols[-1]:>16s}")
     for name in WINDOWS:
-        print(f"{name:16s}" + "".join(f"{best[(name, c)]:9.1f}" for c in cols))
+        print(f"{name:16s}" + "".join(f"{best[(name, c)]:9.1f}" for c in cols[:-1]) + f"{best[(name, cols[-1])]:16.1f}")
 
 
 if __name__ == "__main__":

@@ -373,3 +373,39 @@ def test_edges_on_separate_spline_maps_give_the_shared_map_result(model):
         out.append(res)
     for x, y in zip(*out):       # the lumping is the same map times the side's sign: exact
         assert np.array_equal(x, y)
+
+
+def _direct_step(cm, data, st, w):
+    """One push step with core.push's kernels called on the state's arrays (no structref, no entry
+    points): what simulate.push_step does through core.bound_args."""
+    fa, aa = w.kernel_args(cm, st)
+    assert core.forces_and_loads(st.t, *fa) == 0
+    for f, lin, ang in w.fext_rows:
+        f.linear, f.angular = lin, ang
+    acc = pin.aba(cm.pin_model, data, st.q, st.v, w.tau, w.fext)
+    core.rigid_increment(st.R, st.v, acc, cm.dt, w.v_w, w.w, w.dq)
+    st.q = pin.integrate(cm.pin_model, st.q, w.dq)
+    assert core.advance(st.t, cm.dt, cm.bellows_rule, st.steps, cm.n_cells, st.q, *aa) == 0
+    st.gas.t = st.t + cm.dt
+    st.t += cm.dt
+    st.steps += 1
+
+
+def test_bound_kernels_step_the_state_arrays_bit_for_bit(model):
+    # push_step reaches the kernels through one structref holding the very state arrays and the
+    # compiled entry points (core.bound_args, simulate.entry_point): a copy in the binding, a stale
+    # binding after pin.integrate rebinds q, or arguments in another order would show here
+    from plfsep_mb.run.simulate import _Work, push_step
+    cm = model
+    bound, direct = initial_push_state(cm), initial_push_state(cm)
+    wb, wd = _Work(cm), _Work(cm)
+    db, dd = cm.pin_model.createData(), cm.pin_model.createData()
+    for _ in range(300):
+        push_step(cm, db, bound, wb)
+        _direct_step(cm, dd, direct, wd)
+    assert np.any(bound.Q != 0.0) and np.any(bound.v != 0.0)      # the step moved things
+    for name in ("q", "v", "Q", "V", "delta", "ledger", "impulse", "angular_impulse", "d_gas", "f_rivet"):
+        assert np.array_equal(getattr(bound, name), getattr(direct, name)), name
+    for name in ("m", "U", "ledger"):
+        assert np.array_equal(getattr(bound.gas, name), getattr(direct.gas, name)), name
+    assert np.array_equal(bound.rivets.work, direct.rivets.work)

@@ -48,10 +48,13 @@ def bellows_unfolding(n_cells, delta, delta_prev, engaged, fold_par, plastic, f_
     separating point forces, reduced by it; ledger[slot] += f_n-1 (delta_n - delta_n-1) (J).
     """
     h0, H, c_len, k_e = fold_par[0], fold_par[1], fold_par[2], fold_par[3]
+    # the work summed in a register, in the cells' order (the same sum as adding into the ledger
+    # cell by cell, without a store-to-load chain through it)
+    work = ledger[slot]
     for j in range(f_fold.shape[0]):
         for i in range(n_cells):
             d = delta[j, i]
-            ledger[slot] += f_fold[j, i] * (d - delta_prev[j, i])
+            work += f_fold[j, i] * (d - delta_prev[j, i])
             f = 0.0
             if engaged[j, i] and d > plastic[j, i]:
                 y = unfolding_force_per_length(h0 + d, H, c_len)
@@ -59,6 +62,7 @@ def bellows_unfolding(n_cells, delta, delta_prev, engaged, fold_par, plastic, f_
                 plastic[j, i] = max(plastic[j, i], d - f / k_e) if k_e > 0.0 else d
             f_fold[j, i] = f
             fpt[j, i] -= f
+    ledger[slot] = work
 
 
 @njit(cache=True, error_model="numpy")

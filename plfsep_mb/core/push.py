@@ -28,8 +28,11 @@ which each side takes with its sign (exact).
 
 Cost (titan4-flight, 744 modes, 907 query points per joint until the rivets fail): the two passes
 over Φ (`nodal_displacements`, `modal_forces`) and, while the rivets hold, the rivet law and the
-per-query loops dominate; each kernel call costs ~60 ns per argument in numba's dispatcher, so
-`run.simulate` makes two calls per step (forces_and_loads, advance) besides rigid_increment.
+per-query loops dominate. A call from Python costs ~60 ns per argument (numba's dispatcher and
+unboxing), so `run.simulate` makes two calls per step (forces_and_loads_bound, advance_bound: their
+arguments bound once into a structref, core.bound_args) besides rigid_increment, each through its
+compiled entry point. Inside the core every array argument of a call costs an atomic reference
+count increment and decrement, and so does every array view: hot loops index in place.
 
 Bellows rules (`BELLOWS_LATCHED`, the default since issue 13, and `BELLOWS_V1`, the earlier rule
 kept for the regression record):
@@ -77,17 +80,17 @@ PHI_FASTMATH = {"reassoc", "contract"}
 def nodal_displacements(Phi, Q, Y):
     """Y[e, r, k] = Σ_i Φ[e, r, i] Q[k, i]: joint-node displacements (structural frame, rows r of
     (3 n_nodes)) of every edge for the three sectors; Φ is read once, four rows at a time."""
-    q0, q1, q2 = Q[0], Q[1], Q[2]
     m = Phi.shape[2]
     for e in range(Phi.shape[0]):
+        # Φ indexed in place: a row view per block would cost a reference count increment and
+        # decrement (atomic) each, ~1.5 us per pass (measured with perf, session 7)
         r = 0
         while r + 4 <= Phi.shape[1]:
-            P0, P1, P2, P3 = Phi[e, r], Phi[e, r + 1], Phi[e, r + 2], Phi[e, r + 3]
             s00, s01, s02, s10, s11, s12 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             s20, s21, s22, s30, s31, s32 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             for i in range(m):
-                a, b, c = q0[i], q1[i], q2[i]
-                p0, p1, p2, p3 = P0[i], P1[i], P2[i], P3[i]
+                a, b, c = Q[0, i], Q[1, i], Q[2, i]
+                p0, p1, p2, p3 = Phi[e, r, i], Phi[e, r + 1, i], Phi[e, r + 2, i], Phi[e, r + 3, i]
                 s00, s01, s02 = s00 + p0 * a, s01 + p0 * b, s02 + p0 * c
                 s10, s11, s12 = s10 + p1 * a, s11 + p1 * b, s12 + p1 * c
                 s20, s21, s22 = s20 + p2 * a, s21 + p2 * b, s22 + p2 * c
@@ -98,43 +101,40 @@ def nodal_displacements(Phi, Q, Y):
             Y[e, r + 3, 0], Y[e, r + 3, 1], Y[e, r + 3, 2] = s30, s31, s32
             r += 4
         for rr in range(r, Phi.shape[1]):
-            P0 = Phi[e, rr]
             s00, s01, s02 = 0.0, 0.0, 0.0
             for i in range(m):
-                s00 += P0[i] * q0[i]
-                s01 += P0[i] * q1[i]
-                s02 += P0[i] * q2[i]
+                s00 += Phi[e, rr, i] * Q[0, i]
+                s01 += Phi[e, rr, i] * Q[1, i]
+                s02 += Phi[e, rr, i] * Q[2, i]
             Y[e, rr, 0], Y[e, rr, 1], Y[e, rr, 2] = s00, s01, s02
 
 
 @njit(cache=True, error_model="numpy", fastmath=PHI_FASTMATH)
 def modal_forces(G, Phi, f_modal):
     """f_modal[k] = Σ_e Σ_r G[e, k, r] Φ[e, r]: the modal forces of the nodal force vectors G (2 edges,
-    3 sectors, 3 n_nodes); Φ is read once, four rows at a time, each row added along the modes."""
-    f0, f1, f2 = f_modal[0], f_modal[1], f_modal[2]
+    3 sectors, 3 n_nodes); Φ is read once, four rows at a time, each row added along the modes
+    (indexed in place, as in nodal_displacements)."""
     m = Phi.shape[2]
     for i in range(m):
-        f0[i], f1[i], f2[i] = 0.0, 0.0, 0.0
+        f_modal[0, i], f_modal[1, i], f_modal[2, i] = 0.0, 0.0, 0.0
     for e in range(Phi.shape[0]):
         r = 0
         while r + 4 <= Phi.shape[1]:
-            P0, P1, P2, P3 = Phi[e, r], Phi[e, r + 1], Phi[e, r + 2], Phi[e, r + 3]
             a0, a1, a2, a3 = G[e, 0, r], G[e, 0, r + 1], G[e, 0, r + 2], G[e, 0, r + 3]
             b0, b1, b2, b3 = G[e, 1, r], G[e, 1, r + 1], G[e, 1, r + 2], G[e, 1, r + 3]
             c0, c1, c2, c3 = G[e, 2, r], G[e, 2, r + 1], G[e, 2, r + 2], G[e, 2, r + 3]
             for i in range(m):
-                p0, p1, p2, p3 = P0[i], P1[i], P2[i], P3[i]
-                f0[i] += a0 * p0 + a1 * p1 + a2 * p2 + a3 * p3
-                f1[i] += b0 * p0 + b1 * p1 + b2 * p2 + b3 * p3
-                f2[i] += c0 * p0 + c1 * p1 + c2 * p2 + c3 * p3
+                p0, p1, p2, p3 = Phi[e, r, i], Phi[e, r + 1, i], Phi[e, r + 2, i], Phi[e, r + 3, i]
+                f_modal[0, i] += a0 * p0 + a1 * p1 + a2 * p2 + a3 * p3
+                f_modal[1, i] += b0 * p0 + b1 * p1 + b2 * p2 + b3 * p3
+                f_modal[2, i] += c0 * p0 + c1 * p1 + c2 * p2 + c3 * p3
             r += 4
         for rr in range(r, Phi.shape[1]):
-            P0 = Phi[e, rr]
             a0, b0, c0 = G[e, 0, rr], G[e, 1, rr], G[e, 2, rr]
             for i in range(m):
-                f0[i] += a0 * P0[i]
-                f1[i] += b0 * P0[i]
-                f2[i] += c0 * P0[i]
+                f_modal[0, i] += a0 * Phi[e, rr, i]
+                f_modal[1, i] += b0 * Phi[e, rr, i]
+                f_modal[2, i] += c0 * Phi[e, rr, i]
 
 
 @njit(cache=True, error_model="numpy")
@@ -189,7 +189,7 @@ def kinematics(q, Q, R0, Phi, nn, side_sector, side_edge, side_sign, normals, po
             delta[j, qi] = d
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _side_kinematics(s, p, R, R0, Y, n, side_sector, side_edge, side_sign, nn, elastic, nb, nbs_s, z):
     """Side s of a joint in kinematics(): its joint normal n in the body (nb = Rᵀ n) and structural
     (nbs_s = R0ᵀ nb) frames and, if elastic, its signed nodal normal displacements g nbs_s . Y added to
@@ -269,8 +269,8 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
     bellows_unfolding(n_cells, delta, delta_prev, engaged, fold_par, fold_plastic, f_fold, fpt, ledger,
                       L_FOLD_WORK)
     if rivets_on and n_r > 0:
-        d_r = np.empty(n_r)
-        newly = np.empty(n_r, dtype=np.bool_)
+        d_r = np.empty(n_r if _any_intact(n_queries, n_cells) else 0)
+        newly = np.empty(d_r.size, dtype=np.bool_)
         for j in range(n_j):
             if n_queries[j] == n_cells:
                 continue      # all failed: f_rivet[j] is zero, the rivets are no longer live queries
@@ -304,6 +304,15 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
     return loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, points, cg0, edge_map,
                  bands, B, B_start, q_index, q_weight, queries, n_queries, R, Y, nbs, F, M, f_local, m_local,
                  f_modal, impulse, angular_impulse, info)
+
+
+@njit(cache=True, error_model="numpy")
+def _any_intact(n_queries, n_cells):
+    """Some joint still has an intact rivet (a live query point past its cells)."""
+    for j in range(n_queries.size):
+        if n_queries[j] > n_cells:
+            return True
+    return False
 
 
 @njit(cache=True, error_model="numpy")
@@ -371,7 +380,7 @@ def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, p
     return S.OK
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _side_loads(s, total, lever, R0, cg0, nn, side_sector, side_edge, side_sign, n, R, Y, nbs, g, elastic,
                 F, M, G):
     """Side s's share of loads(): its resultant g Σ fpt n and moment about its c.g. into F, M
@@ -531,3 +540,15 @@ def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, 
     if status != S.OK:
         return status
     return elastic_displacement_check(t + dt, Qf, omega, amp, order, shapes, flex, limit, info)
+
+
+@njit(cache=True, error_model="numpy")
+def forces_and_loads_bound(t, bound):
+    """forces_and_loads(t, *bound.forces) (core.bound_args: the arguments bound once per run)."""
+    return forces_and_loads(t, *bound.forces)
+
+
+@njit(cache=True, error_model="numpy")
+def advance_bound(t, dt, rule, steps, n_cells, q1, bound):
+    """advance(t, dt, rule, steps, n_cells, q1, *bound.advance) (core.bound_args)."""
+    return advance(t, dt, rule, steps, n_cells, q1, *bound.advance)

@@ -53,6 +53,7 @@ from plfsep_mb.core import modal as core_modal
 from plfsep_mb.core import push as core
 from plfsep_mb.core.bellows_fold import pending_work
 from plfsep_mb.core import status as core_status
+from plfsep_mb.core.bound_args import bind
 from plfsep_mb.core.spline import build_spline_map
 from plfsep_mb.physics.gas import network as gasnet
 from plfsep_mb.physics.gas.params import GasSetup, setup_from_case
@@ -404,9 +405,36 @@ class _Work:
         """(forces_and_loads' arguments after t, advance's after (t, dt, rule, steps, n_cells, q)) for
         st, built on its first step: the kernels update the state's arrays in place, so the tuples hold
         for every step of that state (st.q, rebound by pin.integrate, and the scalars are passed apart)."""
+        return self._bind(cm, st)[1:3]
+
+    def kernels(self, cm: CoupledModel, st: PushState) -> tuple:
+        """(forces_and_loads_bound, advance_bound, rigid_increment) as the compiled entry points of
+        these arguments' types (`entry_point`), and kernel_args bound for st into the one structref
+        the first two take last (core.bound_args)."""
+        return self._bind(cm, st)[3]
+
+    def _bind(self, cm: CoupledModel, st: PushState) -> tuple:
         if self._bound is None or self._bound[0] is not st:
-            self._bound = (st, _forces_args(cm, st, self), _advance_args(cm, st, self))
-        return self._bound[1], self._bound[2]
+            fa, aa = _forces_args(cm, st, self), _advance_args(cm, st, self)
+            b = bind(fa, aa)
+            forces = entry_point(core.forces_and_loads_bound, (st.t, b))
+            advance = entry_point(core.advance_bound, (st.t, cm.dt, cm.bellows_rule, st.steps, cm.n_cells, st.q, b))
+            rigid = entry_point(core.rigid_increment, (st.R, st.v, st.v, cm.dt, self.v_w, self.w, self.dq))
+            entries = (forces, advance, rigid, b)
+            self._bound = (st, fa, aa, entries)
+        return self._bound
+
+
+def entry_point(kernel, args: tuple):
+    """The compiled entry point of numba dispatcher `kernel` for the types of `args` (loaded from the
+    cache or compiled on the first request). Called directly it skips the dispatcher's matching of
+    the argument types (~1.5 us per call of forces_and_loads' 63 arguments, measured in situ); only
+    for arguments of exactly these types (arrays of the same dtype, rank and layout), which the push
+    loop's bound arguments are for every step."""
+    sig = tuple(kernel.typeof_pyval(a) for a in args)
+    if sig not in kernel.overloads:
+        kernel.compile(sig)
+    return kernel.overloads[sig].entry_point
 
 
 def _forces_args(cm: CoupledModel, st: PushState, w: _Work) -> tuple:
@@ -479,7 +507,8 @@ def _raise(cm: CoupledModel, status: int, info, note: str = "") -> None:
 
 def step_forces(cm: CoupledModel, st: PushState, w: _Work) -> None:
     """Joint forces at t_n and their loads on the sectors (core.push.forces_and_loads)."""
-    status = core.forces_and_loads(st.t, *w.kernel_args(cm, st)[0])
+    forces, _, _, bound = w.kernels(cm, st)
+    status = forces(st.t, bound)
     if status != core_status.OK:
         _raise(cm, status, w.info)
 
@@ -490,7 +519,7 @@ def step_rigid(cm: CoupledModel, data: pin.Data, st: PushState, w: _Work) -> Non
         f.linear = lin
         f.angular = ang
     a = pin.aba(cm.pin_model, data, st.q, st.v, w.tau, w.fext)
-    core.rigid_increment(st.R, st.v, a, cm.dt, w.v_w, w.w, w.dq)
+    w.kernels(cm, st)[2](st.R, st.v, a, cm.dt, w.v_w, w.w, w.dq)
     st.q = pin.integrate(cm.pin_model, st.q, w.dq)
 
 
@@ -498,7 +527,8 @@ def step_advance(cm: CoupledModel, st: PushState, w: _Work) -> None:
     """Modes, openings at t_n+1, gas to t_n+1, the ledger and the elastic limit (core.push.advance); the
     clock."""
     dt = cm.dt
-    status = core.advance(st.t, dt, cm.bellows_rule, st.steps, cm.n_cells, st.q, *w.kernel_args(cm, st)[1])
+    _, advance, _, bound = w.kernels(cm, st)
+    status = advance(st.t, dt, cm.bellows_rule, st.steps, cm.n_cells, st.q, bound)
     limit = status == core_status.ELASTIC_DISPLACEMENT_LIMIT
     if status == core_status.OK or limit:    # the step is done; the limit is a property of its end state
         st.gas.t = st.t + dt
