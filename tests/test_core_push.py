@@ -211,9 +211,9 @@ def test_loads_do_the_virtual_work_of_the_point_forces(model):
     Q0 = rng.normal(scale=1e-3, size=(3, m))
     st = _kin(cm, q0, Q0)
     fpt = rng.normal(scale=1e3, size=st.delta.shape)
-    F, M, fl, ml, fm = (np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, m)))
+    F, M, wl, fm = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 6)), np.zeros((3, m))
     info = np.zeros(3)
-    core.loads(0.0, 0.0, fpt, *_joint_args(cm), st.queries, st.n_queries, st.R, st.Y, st.nbs, F, M, fl, ml,
+    core.loads(0.0, 0.0, fpt, *_joint_args(cm), st.queries, st.n_queries, st.R, st.Y, st.nbs, F, M, wl,
                fm, np.zeros((3, 3)), np.zeros((3, 3)), info)
     v, w, dQ = rng.normal(size=(3, 3)), rng.normal(size=(3, 3)), rng.normal(size=(3, m))
     h = 1e-6
@@ -266,7 +266,8 @@ def test_failed_rivets_are_skipped_exactly(model):
     fpt_skipped[:, n:][failed] = np.nan                    # must not be read
     out = []
     for st, f in ((full, fpt), (part, fpt_skipped)):
-        res = [np.zeros((3, 3)) for _ in range(4)] + [np.zeros((3, m)), np.zeros((3, 3)), np.zeros((3, 3))]
+        res = [np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 6)), np.zeros((3, m)), np.zeros((3, 3)),
+               np.zeros((3, 3))]
         status = core.loads(0.0, 1e-6, f, *_joint_args(cm), st.queries, st.n_queries, st.R, st.Y, st.nbs,
                             *res, np.zeros(3))
         assert status == 0
@@ -366,8 +367,8 @@ def test_edges_on_separate_spline_maps_give_the_shared_map_result(model):
     fpt = rng.normal(scale=1e3, size=a.delta.shape)
     out = []
     for c, st in ((cm, a), (two, b)):
-        res = [np.zeros((3, 3)) for _ in range(4)] + [np.zeros((3, cm.Phi.shape[2])), np.zeros((3, 3)),
-                                                      np.zeros((3, 3))]
+        res = [np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 6)), np.zeros((3, cm.Phi.shape[2])),
+               np.zeros((3, 3)), np.zeros((3, 3))]
         assert core.loads(0.0, 1e-6, fpt, *_joint_args(c), st.queries, st.n_queries, st.R, st.Y, st.nbs, *res,
                           np.zeros(3)) == 0
         out.append(res)
@@ -380,8 +381,8 @@ def _direct_step(cm, data, st, w):
     points): what simulate.push_step does through core.bound_args."""
     fa, aa = w.kernel_args(cm, st)
     assert core.forces_and_loads(st.t, *fa) == 0
-    for f, lin, ang in w.fext_rows:
-        f.linear, f.angular = lin, ang
+    for f, wrench in w.fext_rows:
+        f.linear, f.angular = wrench[:3], wrench[3:]
     acc = pin.aba(cm.pin_model, data, st.q, st.v, w.tau, w.fext)
     core.rigid_increment(st.R, st.v, acc, cm.dt, w.v_w, w.w, w.dq)
     st.q = pin.integrate(cm.pin_model, st.q, w.dq)

@@ -231,14 +231,14 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
                      rv_work, rv_scale, rivets_on, failure_time,
                      R0, Phi, nn, side_sector, side_edge, side_sign, normals, points, cg0,
                      edge_map, bands, B, B_start, q_index, q_weight, queries, n_queries, R, Y, nbs,
-                     f_bellows, f_rivet, F, M, f_local, m_local, f_modal, impulse, angular_impulse, ledger, info,
+                     f_bellows, f_rivet, F, M, wrench_local, f_modal, impulse, angular_impulse, ledger, info,
                      fold_par, fold_plastic, f_fold):
     """Joint forces at t_n from the openings and pressures, and their loads on the sectors.
 
     Bellows (p_C - p_amb) w l on engaged cells (DESIGN 2.5), rail contact -k min(delta, 0), the
     plastic unfolding of the bellows walls (core.bellows_fold; fold_par, fold_plastic, f_fold),
-    rivets (core.rivets, failure times set to t); F, M (world, about each c.g.), f_local / m_local (the
-    same in each sector's frame, for pin.aba), f_modal (3, m). A rivet that fails leaves the live
+    rivets (core.rivets, failure times set to t); F, M (world, about each c.g.), wrench_local (3, 6: the
+    same in each sector's frame, force then moment, for pin.aba), f_modal (3, m). A rivet that fails leaves the live
     query points (queries, n_queries: `live_queries`); a joint whose rivets have all failed skips the
     rivet law (every force of it is zero). Returns a status.
     """
@@ -302,7 +302,7 @@ def forces_and_loads(t, dt, rule, n_cells, delta, delta_prev, engaged, gpar, gce
                 f_rivet[j, i] = 0.0
                 fpt[j, n_cells + i] = 0.0
     return loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, points, cg0, edge_map,
-                 bands, B, B_start, q_index, q_weight, queries, n_queries, R, Y, nbs, F, M, f_local, m_local,
+                 bands, B, B_start, q_index, q_weight, queries, n_queries, R, Y, nbs, F, M, wrench_local,
                  f_modal, impulse, angular_impulse, info)
 
 
@@ -317,11 +317,11 @@ def _any_intact(n_queries, n_cells):
 
 @njit(cache=True, error_model="numpy")
 def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, points, cg0, edge_map,
-          bands, B, B_start, q_index, q_weight, queries, n_queries, R, Y, nbs, F, M, f_local, m_local,
+          bands, B, B_start, q_index, q_weight, queries, n_queries, R, Y, nbs, F, M, wrench_local,
           f_modal, impulse, angular_impulse, info):
     """Loads of the net separating point forces fpt (3 joints, queries; N, positive apart), acting as
     +fpt n_j on the plus side and -fpt n_j on the minus side: F, M (world, about each c.g.),
-    f_local / m_local (sector frames), f_modal = Φᵀ Sᵀ f (3, m); impulses accumulated over dt.
+    wrench_local (3, 6: force then moment in the sector frames, a row per pin.Force.vector), f_modal = Φᵀ Sᵀ f (3, m); impulses accumulated over dt.
     Only the live query points queries[j, :n_queries[j]] are read: the others carry no force.
     Per joint, Σ fpt, Σ fpt x0 and the lumping Sᵀ fpt (per spline map) are formed once; each side
     takes them with its sign."""
@@ -373,8 +373,8 @@ def loads(t, dt, fpt, R0, Phi, nn, side_sector, side_edge, side_sign, normals, p
         modal_forces(G, Phi, f_modal)
     for k in range(F.shape[0]):
         for a in range(3):
-            f_local[k, a] = R[k, 0, a] * F[k, 0] + R[k, 1, a] * F[k, 1] + R[k, 2, a] * F[k, 2]
-            m_local[k, a] = R[k, 0, a] * M[k, 0] + R[k, 1, a] * M[k, 1] + R[k, 2, a] * M[k, 2]
+            wrench_local[k, a] = R[k, 0, a] * F[k, 0] + R[k, 1, a] * F[k, 1] + R[k, 2, a] * F[k, 2]
+            wrench_local[k, 3 + a] = R[k, 0, a] * M[k, 0] + R[k, 1, a] * M[k, 1] + R[k, 2, a] * M[k, 2]
             impulse[k, a] += F[k, a] * dt
             angular_impulse[k, a] += M[k, a] * dt
     return S.OK

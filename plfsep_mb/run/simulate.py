@@ -384,7 +384,7 @@ class _Work:
     def __init__(self, cm: CoupledModel):
         m = cm.rec_push.omega.size // 3
         self.F, self.M = np.zeros((3, 3)), np.zeros((3, 3))
-        self.f_local, self.m_local = np.zeros((3, 3)), np.zeros((3, 3))
+        self.wrench_local = np.zeros((3, 6))   # per sector: force, moment in its frame (pin.Force.vector)
         self.f_modal = np.zeros((3, m))
         self.v_w, self.w, self.dq = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(cm.pin_model.nv)
         self.info = core_status.new_info()
@@ -397,8 +397,8 @@ class _Work:
         # core.modal.elastic_displacement_check's arrays (empty for rigid sectors: nothing to check)
         none = (np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros((0, 3, 0)), np.zeros(0))
         self.vertex_check = (cm.modal.omega, *cm.vertex_check) if cm.elastic else none
-        # each sector's Pinocchio force and the rows of f_local / m_local it takes (views made once)
-        self.fext_rows = [(self.fext[jid], self.f_local[k], self.m_local[k]) for k, jid in enumerate(self.jids)]
+        # each sector's Pinocchio force and the row of wrench_local it takes (views made once)
+        self.fext_rows = [(self.fext[jid], self.wrench_local[k]) for k, jid in enumerate(self.jids)]
         self._bound = None
 
     def kernel_args(self, cm: CoupledModel, st: PushState) -> tuple:
@@ -447,7 +447,7 @@ def _forces_args(cm: CoupledModel, st: PushState, w: _Work) -> tuple:
             cm.contact_stiffness, cm.min_gas_opening, *curve_arrays(cm.rivet_curve), r.opening, r.plastic,
             r.max_opening, r.failed, r.work, cm.rivet_scale, cm.rivets_enabled, st.rivet_failure_time,
             *_joint_args(cm), st.queries, st.n_queries, st.R, st.Y, st.nbs, st.f_bellows, st.f_rivet, w.F,
-            w.M, w.f_local, w.m_local, w.f_modal, st.impulse, st.angular_impulse, st.ledger, w.info,
+            w.M, w.wrench_local, w.f_modal, st.impulse, st.angular_impulse, st.ledger, w.info,
             cm.fold_par, st.fold_plastic, st.f_fold)
 
 
@@ -515,9 +515,8 @@ def step_forces(cm: CoupledModel, st: PushState, w: _Work) -> None:
 
 def step_rigid(cm: CoupledModel, data: pin.Data, st: PushState, w: _Work) -> None:
     """The rigid sectors over the step on Pinocchio: pin.aba, the world-axes velocity update, pin.integrate."""
-    for f, lin, ang in w.fext_rows:
-        f.linear = lin
-        f.angular = ang
+    for f, wrench in w.fext_rows:
+        f.vector = wrench          # one conversion per sector: half the cost of .linear and .angular
     a = pin.aba(cm.pin_model, data, st.q, st.v, w.tau, w.fext)
     w.kernels(cm, st)[2](st.R, st.v, a, cm.dt, w.v_w, w.w, w.dq)
     st.q = pin.integrate(cm.pin_model, st.q, w.dq)
