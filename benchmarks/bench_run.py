@@ -11,7 +11,8 @@ processes, per phase and per step, and the code before the compiled core side by
   summary.json; --cli-only stops there;
 * import: `import plfsep_mb.run.runner` in a fresh process (s);
 * cold: a fresh process with an empty numba cache (NUMBA_CACHE_DIR) and the modal cache present:
-  compile + modal load + build + push phase; warm: the same again with the compile cache present,
+  modal load + build + kernel compile (`simulate.load_push_kernels`, its own line) + push phase;
+  warm: the same again with the compile cache present (the kernels then load from it),
   best of N fresh processes (--repeat), wall and CPU time (the CPU figure is the steadier one on a
   shared machine);
 * per phase (warm, in process): modal model load, coupled-model build, push phase, free flight +
@@ -43,7 +44,7 @@ _CHILD = r"""
 import json, sys, time
 t0 = time.perf_counter()
 from plfsep_mb.inputs.case import load_case
-from plfsep_mb.run.simulate import build_coupled, run_push
+from plfsep_mb.run.simulate import build_coupled, load_push_kernels, run_push
 from plfsep_mb.physics.structure.build import modal_model_and_hit
 t1 = time.perf_counter()
 case = load_case(sys.argv[1])
@@ -51,11 +52,14 @@ modal, hit = modal_model_and_hit(case)
 t2 = time.perf_counter()
 cm = build_coupled(case, modal=modal)
 t3 = time.perf_counter()
-c3 = time.process_time()
-st, _, info = run_push(cm)
+load_push_kernels(cm)
 t4 = time.perf_counter()
-print(json.dumps({"import": t1 - t0, "modal": t2 - t1, "build": t3 - t2, "push": t4 - t3,
-                  "push_cpu": time.process_time() - c3, "steps": info["steps"], "modal_cache_hit": hit}))
+c4 = time.process_time()
+st, _, info = run_push(cm)
+t5 = time.perf_counter()
+print(json.dumps({"import": t1 - t0, "modal": t2 - t1, "build": t3 - t2, "kernel_load": t4 - t3,
+                  "push": t5 - t4, "push_cpu": time.process_time() - c4, "steps": info["steps"],
+                  "modal_cache_hit": hit}))
 """
 
 
@@ -200,9 +204,11 @@ def main(argv: list[str]) -> None:
     print(f"case {args.case}: {warm['steps']} push steps")
     print(f"import plfsep_mb.run.runner (fresh process): {imp:.2f} s")
     print(f"cold (empty compile cache): import {cold['import']:.2f} s + modal {cold['modal']:.2f} s + build "
-          f"{cold['build']:.2f} s + push {cold['push']:.2f} s")
+          f"{cold['build']:.2f} s + kernel compile {cold['kernel_load']:.2f} s + push {cold['push']:.2f} s")
     print(f"warm (compile cache present): import {warm['import']:.2f} s + modal {warm['modal']:.2f} s + build "
-          f"{warm['build']:.2f} s + push {warm['push']:.2f} s = {1e6 * warm['push'] / warm['steps']:.0f} us/step "
+          f"{warm['build']:.2f} s + kernel load {warm['kernel_load']:.2f} s (simulate.load_push_kernels: the "
+          f"first kernel of the process and the push kernels from numba's cache) "
+          f"+ push {warm['push']:.2f} s = {1e6 * warm['push'] / warm['steps']:.0f} us/step "
           f"(best of {len(warms)}; push CPU time {warm_cpu:.2f} s = {1e6 * warm_cpu / warm['steps']:.0f} us/step)")
     print(f"whole run in process (push + free flight + clearance, no files): {t_whole:.2f} s "
           f"(free flight + clearance {solver.get('free_flight_wall_s', float('nan')):.2f} s)")

@@ -437,6 +437,15 @@ def entry_point(kernel, args: tuple):
     return kernel.overloads[sig].entry_point
 
 
+def load_push_kernels(cm: CoupledModel) -> float:
+    """Load the push loop's compiled kernels for cm's argument types (from numba's disk cache, or
+    compile them) now rather than in the first push's first step; returns the seconds it took. Every
+    later push of a model of these types binds them at no cost."""
+    t0 = time.perf_counter()
+    _Work(cm).kernels(cm, initial_push_state(cm))
+    return time.perf_counter() - t0
+
+
 def _forces_args(cm: CoupledModel, st: PushState, w: _Work) -> tuple:
     """core.push.forces_and_loads' arguments after t."""
     gs = st.gas
