@@ -410,3 +410,40 @@ def test_bound_kernels_step_the_state_arrays_bit_for_bit(model):
     for name in ("m", "U", "ledger"):
         assert np.array_equal(getattr(bound.gas, name), getattr(direct.gas, name)), name
     assert np.array_equal(bound.rivets.work, direct.rivets.work)
+
+
+def _damped_decay_error(dt, t_end=0.2):
+    """|energy booked by modal_step_damped - modal energy lost| / initial energy over a free decay."""
+    from plfsep_mb.core.modal import modal_step_damped
+    from plfsep_mb.physics.multibody.flexible import modal_recurrence
+    omega, zeta = np.array([30.0, 200.0, 1500.0]), np.array([0.02, 0.05, 0.01])
+    rec = modal_recurrence(omega, zeta, dt)
+    Q, V = np.array([1e-3, -2e-4, 5e-5]), np.array([0.1, 0.3, -0.2])
+    energy = lambda: 0.5 * float(np.sum(omega ** 2 * Q ** 2 + V ** 2))   # noqa: E731 (unit modal masses)
+    e0, booked, zero, info = energy(), 0.0, np.zeros(3), np.zeros(3)
+    for _ in range(int(round(t_end / dt))):
+        status, loss = modal_step_damped(rec.coef, 2.0 * zeta * omega, Q, V, zero, info, 0.0)
+        assert status == 0
+        booked += dt * loss
+    return abs(booked - (e0 - energy())) / e0
+
+
+def test_damped_modal_step_books_the_energy_the_damping_takes():
+    # core.modal.modal_step_damped: the recurrence of modal_step bit for bit; its trapezoid dissipation
+    # sum 2 zeta omega Vbar^2 dt over a free decay is the modal energy lost (dE/dt = -2 zeta omega V^2
+    # per unit modal mass), to second order in omega dt; a non-finite mode is named
+    from plfsep_mb.core.modal import modal_step, modal_step_damped
+    from plfsep_mb.core.status import NONFINITE_MODAL
+    from plfsep_mb.physics.multibody.flexible import modal_recurrence
+    rec = modal_recurrence(np.array([30.0, 1500.0]), np.array([0.02, 0.01]), 2e-5)
+    Qa, Va, f, info = np.array([1e-3, 5e-5]), np.array([0.1, -0.2]), np.array([3.0, 2.0]), np.zeros(3)
+    Qb, Vb = Qa.copy(), Va.copy()
+    assert modal_step_damped(rec.coef, np.ones(2), Qa, Va, f, info, 0.0)[0] == 0
+    modal_step(rec.coef, Qb, Vb, f, f, Qb, Vb)
+    assert np.array_equal(Qa, Qb) and np.array_equal(Va, Vb)
+    e1, e2 = _damped_decay_error(2e-5), _damped_decay_error(1e-5)
+    assert e1 < 2e-4                            # achieved 7.1e-5 of the initial energy (omega dt <= 0.03)
+    assert 3.5 < e1 / e2 < 4.5                  # second order: achieved 4.0
+    Va[1] = np.nan
+    status, _ = modal_step_damped(rec.coef, np.ones(2), Qa, Va, f, info, 0.5)
+    assert status == NONFINITE_MODAL and info[0] == 0.5 and info[1] == 1 and np.isnan(info[2])

@@ -8,19 +8,44 @@ check of the model's validity limit on the elastic displacement (`elastic_displa
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
-from plfsep_mb.core.status import ELASTIC_DISPLACEMENT_LIMIT
+from plfsep_mb.core.status import ELASTIC_DISPLACEMENT_LIMIT, NONFINITE_MODAL
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _recurrence(coef, i, q, v, f0, f1):
+    """(Q_n+1, V_n+1) of mode i from (Q_n, V_n) = (q, v) and its forces f0, f1 at the step's ends."""
+    return (coef[0, i] * q + coef[1, i] * v + coef[4, i] * f0 + coef[5, i] * f1,
+            coef[2, i] * q + coef[3, i] * v + coef[6, i] * f0 + coef[7, i] * f1)
 
 
 @njit(cache=True, error_model="numpy")
 def modal_step(coef, Q, V, f0, f1, Q_out, V_out):
     """One step of the recurrence for flat arrays (Q, V, f0, f1 -> Q_out, V_out; may alias Q, V)."""
     for i in range(Q.size):
-        q, v = Q[i], V[i]
-        Q_out[i] = coef[0, i] * q + coef[1, i] * v + coef[4, i] * f0[i] + coef[5, i] * f1[i]
-        V_out[i] = coef[2, i] * q + coef[3, i] * v + coef[6, i] * f0[i] + coef[7, i] * f1[i]
+        Q_out[i], V_out[i] = _recurrence(coef, i, Q[i], V[i], f0[i], f1[i])
+
+
+@njit(cache=True, error_model="numpy")
+def modal_step_damped(coef, twozw, Q, V, f, info, t):
+    """modal_step in place with a zero-order hold of f (f0 = f1 = f), and the step's damping
+    dissipation by the trapezoid rule, sum 2 zeta omega ((V_n + V_n+1) / 2)^2 (W; times dt: J), in
+    the same pass. Returns (status, dissipation); a non-finite mode stops the pass there (info = [t,
+    mode, value])."""
+    loss = 0.0
+    for i in range(Q.size):
+        v0 = V[i]
+        q1, v1 = _recurrence(coef, i, Q[i], v0, f[i], f[i])
+        Q[i], V[i] = q1, v1
+        if not (math.isfinite(q1) and math.isfinite(v1)):
+            info[0], info[1], info[2] = t, i, q1 if not math.isfinite(q1) else v1
+            return NONFINITE_MODAL, loss
+        loss += twozw[i] * 0.25 * (v0 + v1) ** 2
+    return 0, loss
 
 
 @njit(cache=True, error_model="numpy")

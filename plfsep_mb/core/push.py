@@ -56,7 +56,7 @@ from numba import njit
 from . import status as S
 from .bellows_fold import bellows_unfolding
 from .gas import STROKE, VENT_RAMP, gas_step
-from .modal import elastic_displacement_check, modal_step
+from .modal import elastic_displacement_check, modal_step_damped
 from .rivets import rivet_step
 from .rotation import poses
 from .spline import spline_adjoint_at, spline_slopes, spline_value
@@ -484,17 +484,10 @@ def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, 
     n_sec = R.shape[0]
     p_old = p.copy()
     # modes: exact recurrence, zero-order hold of f_n; damping dissipation by the trapezoid rule
-    nm = Qf.size
-    if nm > 0:
-        V0 = Vf.copy()
-        fm = f_modal.ravel()
-        modal_step(coef, Qf, Vf, fm, fm, Qf, Vf)
-        loss = 0.0
-        for i in range(nm):
-            if not (math.isfinite(Qf[i]) and math.isfinite(Vf[i])):
-                info[0], info[1], info[2] = t + dt, i, Qf[i] if not math.isfinite(Qf[i]) else Vf[i]
-                return S.NONFINITE_MODAL
-            loss += twozw[i] * 0.25 * (V0[i] + Vf[i]) ** 2
+    if Qf.size > 0:
+        status, loss = modal_step_damped(coef, twozw, Qf, Vf, f_modal.ravel(), info, t + dt)
+        if status != S.OK:
+            return status
         ledger[L_DAMPING] += dt * loss
     m = Qf.size // n_sec
     Q = Qf.reshape(n_sec, m)
