@@ -428,9 +428,10 @@ class _Work:
 def entry_point(kernel, args: tuple):
     """The compiled entry point of numba dispatcher `kernel` for the types of `args` (loaded from the
     cache or compiled on the first request). Called directly it skips the dispatcher's matching of
-    the argument types (~1.5 us per call of forces_and_loads' 63 arguments, measured in situ); only
-    for arguments of exactly these types (arrays of the same dtype, rank and layout), which the push
-    loop's bound arguments are for every step."""
+    the argument types (~0.5 us a call with the bound structref, ~1.5 us with forces_and_loads' 63
+    arguments, measured); only for arguments of exactly these types (arrays of the same dtype, rank
+    and layout, unchecked), which the push loop's are at every step (q and the accelerations are
+    Pinocchio's fresh float64 vectors)."""
     sig = tuple(kernel.typeof_pyval(a) for a in args)
     if sig not in kernel.overloads:
         kernel.compile(sig)
