@@ -70,9 +70,11 @@ WP, WT, WVINV, WDM, WDU, WM2, WU2, WWALL, WRSQ, WD0, WD1, WACC, WHA, WTS, WFLUX,
     WIP, WDECAY, WCOND = range(23)
 N_WK = WCOND + N_SCRATCH
 # WKEY entries: opening-independent parts made (1.0), the substep h, limiter and gamma of the cached
-# limiter coefficients, the A and B subcells' max of sum Cd A / V (`_g_max`)
-KEY_FIXED, KEY_H, KEY_LIMITER, KEY_GAMMA, KEY_G_AB = range(5)
-N_KEY = 5
+# limiter coefficients, the A and B subcells' max of sum Cd A / V (`_g_max`), and the substep h of the
+# last full `_refresh` if it was made at the opening in wk[WD0] (0: not known to be; set by `gas_step`
+# on success, cleared by `_refresh`)
+KEY_FIXED, KEY_H, KEY_LIMITER, KEY_GAMMA, KEY_G_AB, KEY_AT_D0 = range(6)
+N_KEY = 6
 # lw rows: Cd A, limiter coefficient, unlimited orifice flow (documented above), and `_link_flows`' scratch:
 # the signed mass flow and upstream temperature of each link, and for the list of unchoked links their
 # pressure ratio (then psi), link index, orifice flow / psi, limiter flow and p_a - p_b
@@ -125,6 +127,7 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
     (C) subcell depends on the opening: the rest is made once per work arrays (`_refresh_fixed`), and
     the limiter coefficients of the links between fixed volumes once per substep length h."""
     nc = delta.size
+    wk[WKEY, KEY_AT_D0] = 0.0
     if wk[WKEY, KEY_FIXED] != 1.0:
         _refresh_fixed(ipar, cells, link_ab, link_cda, wk, lw)
     cda, lim = lw[LCDA], lw[LLIM]
@@ -330,20 +333,25 @@ def _check(m, U, t, info):
     return S.OK
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, fastmath=FAST, error_model="numpy")
 def _isentropic_C(par, cells, U, delta_old, delta_new, ledger, t, info):
-    """U_C <- U_C (V_old/V_new)^(gamma-1): adiabatic volume change, exact p dV (paper Eq 23)."""
-    ex = par[GAMMA] - 1.0
-    before = 0.0
-    after = 0.0
+    """U_C <- U_C (V_old/V_new)^(gamma-1): adiabatic volume change, exact p dV (paper Eq 23). The power
+    as exp((gamma - 1) ln(V_old/V_new)) by `core.vecmath` (within 2 ulp of the library's), in a loop that
+    vectorizes, after a pass that checks every V_new > 0 (the state is left as it was if one is not)."""
     for c in range(delta_new.size):
         Vn = cells[V_C0, c] + cells[DVC, c] * delta_new[c]
         if not (Vn > 0.0):   # also catches a NaN
             info[0], info[1], info[2] = t, 3 * c + 2, Vn
             return S.GAS_BELLOWS_VOLUME
+    ex = par[GAMMA] - 1.0
+    before = 0.0
+    after = 0.0
+    for c in range(delta_new.size):
+        Vn = cells[V_C0, c] + cells[DVC, c] * delta_new[c]
         Vo = cells[V_C0, c] + cells[DVC, c] * delta_old[c]
         uc = U[3 * c + 2]
-        un = uc if Vo == Vn else uc * (Vo / Vn) ** ex   # the same number: 1 ** ex = 1 exactly
+        un = uc * exp_vec(ex * log_vec(Vo / Vn))
+        un = uc if Vo == Vn else un   # (the same number: ln 1 = 0, e^0 = 1 exactly)
         before += uc
         after += un
         U[3 * c + 2] = un
@@ -428,14 +436,14 @@ def _advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, 
     if warm:
         for q in range(q0, q1):
             T_s[q] = surface_temperature(hp, wall, q, par[T_WALL])
-    lost = 0.0
-    bad = False
     cv, T_wall = par[CV], par[T_WALL]
+    decay = wk[WDECAY]
     if heat:
         # the relaxation factors first, in a loop of few arrays that the compiler vectorizes
-        decay = wk[WDECAY]
         for q in range(q0, q1):
             decay[q] = exp_vec(-h * hA[q] / ((m[q] + h * dm[q]) * cv + TINY))
+    lost = 0.0
+    ok = True
     for q in range(q0, q1):
         mq = m[q] + h * dm[q]
         uq = U[q] + h * dU[q]
@@ -447,12 +455,11 @@ def _advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, 
             uq = u_new
         m[q] = mq
         U[q] = uq
-        if not (mq >= 0.0 and uq >= 0.0 and mq < math.inf and uq < math.inf):
-            bad = True
+        ok &= (mq >= 0.0) & (uq >= 0.0) & (mq < math.inf) & (uq < math.inf)   # no branch: vectorizes
     if warm:
         for q in range(q0, q1):
             absorb(wall, q, coef, flux[q])
-    return lost, bad
+    return lost, not ok
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
@@ -482,8 +489,12 @@ def gas_step(par, ipar, cells, link_ab, link_cda, m, U, opening, ignited, ledger
         st = _isentropic_C(par, cells, U, opening, delta0, ledger, t, info)
         if st != S.OK:
             return st
-    # while the openings move, each substep refreshes at its own end: here only the count needs them
-    _refresh(par, ipar, cells, link_ab, link_cda, delta0, dt, wk, lw, not moving)
+    # while the openings move, each substep refreshes at its own end: here only the count needs them.
+    # When delta0 is where the last step ended (no jump), they are still those of its last refresh (and
+    # so are the limiter coefficients if its substep was dt).
+    h_last = _refreshed_at(par, wk, delta0)
+    if not (h_last > 0.0 if moving else h_last == dt):
+        _refresh(par, ipar, cells, link_ab, link_cda, delta0, dt, wk, lw, not moving)
     k, st = _substep_count(par, ipar, link_ab, m, U, wk, lw, t, dt, info)
     if st != S.OK:
         return st
@@ -521,7 +532,22 @@ def gas_step(par, ipar, cells, link_ab, link_cda, m, U, opening, ignited, ledger
     for c in range(nc):
         opening[c] = delta0[c] + rate[c] * dt
     ledger[SUBSTEPS] += k
+    wk[WKEY, KEY_AT_D0] = h   # the last refresh was at d_prev (wk[WD0])
     return S.OK
+
+
+@njit(cache=True, error_model="numpy")
+def _refreshed_at(par, wk, delta):
+    """The substep h of the last full `_refresh` if it was made at `delta` (bit for bit) with the current
+    limiter and gamma, else 0."""
+    key = wk[WKEY]
+    h = key[KEY_AT_D0]
+    if h == 0.0 or key[KEY_LIMITER] != par[LIMITER] or key[KEY_GAMMA] != par[GAMMA]:
+        return 0.0
+    for c in range(delta.size):
+        if wk[WD0, c] != delta[c]:
+            return 0.0
+    return h
 
 
 @njit(cache=True, error_model="numpy")
