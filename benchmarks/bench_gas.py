@@ -100,6 +100,16 @@ def _loop_refresh(n, par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full
 def _loop_count(n, par, ipar, link_ab, m, U, wk, lw, t, dt, info):
     k = 0
     for _ in range(n):
+        k += G._substep_count(par, m, U, wk, t, dt, info)[0]
+    return k
+
+
+@njit
+def _loop_count_before_7(n, par, ipar, link_ab, m, U, wk, lw, t, dt, info):
+    """The same for the code before session 7 (the count re-summed the C links' Cd A): for --old
+    comparisons in its tree."""
+    k = 0
+    for _ in range(n):
         k += G._substep_count(par, ipar, link_ab, m, U, wk, lw, t, dt, info)[0]
     return k
 
@@ -176,7 +186,9 @@ def parts(cm, before, scratch, t, dt, d0, rate, n):
     out = {}
     out["refresh (areas, volumes) at t"] = _per_call_us(_loop_refresh, n, par, ipar, cells, link_ab, link_cda, d0, dt,
                                                         wk, lw, False)
-    count = _loop_count if "ipar" in G._substep_count.py_func.__code__.co_varnames else _loop_count_before_5
+    args = G._substep_count.py_func.__code__.co_varnames[:G._substep_count.py_func.__code__.co_argcount]
+    count = _loop_count_before_5 if "ipar" not in args and "lw" in args else \
+        _loop_count_before_7 if "ipar" in args else _loop_count
     out["substep count (T max, g_max)"] = _per_call_us(count, n, par, ipar, link_ab, m, U, wk, lw, t, dt, info)
     out["refresh (full: + limiter, walls)"] = _per_call_us(_loop_refresh, n, par, ipar, cells, link_ab, link_cda, d1,
                                                            dt, wk, lw, True)

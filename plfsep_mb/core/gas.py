@@ -70,11 +70,11 @@ WP, WT, WVINV, WDM, WDU, WM2, WU2, WWALL, WRSQ, WD0, WD1, WACC, WHA, WTS, WFLUX,
     WIP, WDECAY, WCOND = range(23)
 N_WK = WCOND + N_SCRATCH
 # WKEY entries: opening-independent parts made (1.0), the substep h, limiter and gamma of the cached
-# limiter coefficients, the A and B subcells' max of sum Cd A / V (`_g_max`), and the substep h of the
-# last full `_refresh` if it was made at the opening in wk[WD0] (0: not known to be; set by `gas_step`
-# on success, cleared by `_refresh`)
-KEY_FIXED, KEY_H, KEY_LIMITER, KEY_GAMMA, KEY_G_AB, KEY_AT_D0 = range(6)
-N_KEY = 6
+# limiter coefficients, the A and B subcells' max of sum Cd A / V and that of all subcells at the opening
+# of the last `_refresh` (`_g_max`), and the substep h of the last full `_refresh` if it was made at the
+# opening in wk[WD0] (0: not known to be; set by `gas_step` on success, cleared by `_refresh`)
+KEY_FIXED, KEY_H, KEY_LIMITER, KEY_GAMMA, KEY_G_AB, KEY_G, KEY_AT_D0 = range(7)
+N_KEY = 7
 # lw rows: Cd A, limiter coefficient, unlimited orifice flow (documented above), and `_link_flows`' scratch:
 # the signed mass flow and upstream temperature of each link, and for the list of unchoked links their
 # pressure ratio (then psi), link index, orifice flow / psi, limiter flow and p_a - p_b
@@ -86,7 +86,7 @@ N_LW = 10
 def _refresh_fixed(ipar, cells, link_ab, link_cda, wk, lw):
     """The parts of wk, lw that do not depend on the opening: A/B inverse volumes and wall areas, the
     ambient, the fixed links' Cd A and their share of the per-subcell Cd A sums (links in order, as
-    `_g_max` adds them), and the A and B subcells' part of `_g_max` (only fixed links join them)."""
+    `_refresh` adds them), and the A and B subcells' part of `_g_max` (only fixed links join them)."""
     nc = cells.shape[1]
     N = 3 * nc
     for c in range(nc):
@@ -125,27 +125,38 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
     """Opening-dependent link areas, C volumes, wall areas and limiter coefficients at `delta`
     (`full` False: areas and volumes only, all the substep count needs). Only what touches a bellows
     (C) subcell depends on the opening: the rest is made once per work arrays (`_refresh_fixed`), and
-    the limiter coefficients of the links between fixed volumes once per substep length h."""
+    the limiter coefficients of the links between fixed volumes once per substep length h. The C
+    subcells' sums of Cd A are added to the fixed links' share as the areas are made (in link order), for
+    `_g_max`."""
     nc = delta.size
     wk[WKEY, KEY_AT_D0] = 0.0
     if wk[WKEY, KEY_FIXED] != 1.0:
         _refresh_fixed(ipar, cells, link_ab, link_cda, wk, lw)
-    cda, lim = lw[LCDA], lw[LLIM]
+    cda, lim, acc, acc0 = lw[LCDA], lw[LLIM], wk[WACC], wk[WACC0]
     for c in range(nc):
         wk[WVINV, 3 * c + 2] = 1.0 / (cells[V_C0, c] + cells[DVC, c] * delta[c])  # DESIGN 2.3
+        acc[3 * c + 2] = acc0[3 * c + 2]
         if full:
             wk[WWALL, 3 * c + 2] = cells[WALL_C0, c] + cells[DWALL_C, c] * max(delta[c], 0.0)
     for l in range(ipar[CC_START], ipar[CC_STOP]):
         # passage between two bellows cells: the mean of their free cross-sections A0 + w delta
-        a = link_ab[0, l] // 3
-        b = link_ab[1, l] // 3
-        cda[l] = par[CD_AXIAL_C] * (par[C_AREA0] + par[WIDTH] * 0.5 * (delta[a] + delta[b]))
+        a = link_ab[0, l]
+        b = link_ab[1, l]
+        cda[l] = par[CD_AXIAL_C] * (par[C_AREA0] + par[WIDTH] * 0.5 * (delta[a // 3] + delta[b // 3]))
+        acc[a] += cda[l]
+        acc[b] += cda[l]
     ramp = max(par[VENT_RAMP], 1e-12)
     for l in range(ipar[VENT_START], ipar[VENT_STOP]):
         # bellows vent: area ramps linearly from 0 at the stroke to full at stroke + vent_ramp
-        c = link_ab[0, l] // 3
+        a = link_ab[0, l]
+        c = a // 3
         frac = min(max((delta[c] - par[STROKE]) / ramp, 0.0), 1.0)
         cda[l] = par[CD_VENT] * cells[VENT_FULL, c] * frac
+        acc[a] += cda[l]
+    g = wk[WKEY, KEY_G_AB]
+    for c in range(nc):
+        g = max(g, acc[3 * c + 2] * wk[WVINV, 3 * c + 2])
+    wk[WKEY, KEY_G] = g
     if not full:
         return
     key = wk[WKEY]
@@ -159,21 +170,12 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
     _limiter_coefficients(par, link_ab, wk, lim, h, ipar[CC_START], ipar[VENT_STOP])
 
 
-@njit(cache=True, fastmath=FAST, error_model="numpy")
-def _g_max(link_ab, wk, lw, nsub, start):
-    """max over subcells of sum over their links of Cd A / V (1/m): the fastest filling rate / c. The
-    fixed links (before `start`) are already summed in wk[WACC0], and the A and B subcells, which only
-    they join, already maxed in wk[WKEY, KEY_G_AB]; the rest are added in link order."""
-    acc = wk[WACC]
-    acc[:] = wk[WACC0]
-    cda = lw[LCDA]
-    for l in range(start, cda.size):
-        acc[link_ab[0, l]] += cda[l]
-        acc[link_ab[1, l]] += cda[l]
-    g = wk[WKEY, KEY_G_AB]
-    for k in range(2, nsub, 3):
-        g = max(g, acc[k] * wk[WVINV, k])
-    return g
+@njit(cache=True, error_model="numpy")
+def _g_max(wk):
+    """max over subcells of sum over their links of Cd A / V (1/m), the fastest filling rate / c, at the
+    opening of the last `_refresh` (which makes it: the fixed links' share summed in wk[WACC0], the A and
+    B subcells, which only they join, maxed in wk[WKEY, KEY_G_AB], the C subcells' added there)."""
+    return wk[WKEY, KEY_G]
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
@@ -379,7 +381,7 @@ def _ignite(cells, m, U, ignited, ledger, t_end):
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
-def _substep_count(par, ipar, link_ab, m, U, wk, lw, t, dt, info):
+def _substep_count(par, m, U, wk, t, dt, info):
     """(k, status): k = ceil(dt sigma_max / cfl) substeps, sigma_max = c(T_max) max_k sum Cd A / V_k
     (the fastest orifice filling rate); the state is checked on the way."""
     N = m.size
@@ -398,7 +400,7 @@ def _substep_count(par, ipar, link_ab, m, U, wk, lw, t, dt, info):
             info[0], info[1], info[2] = t, -1, T_max
             return 1, S.GAS_NONFINITE_TEMPERATURE
         T_max = max(T_max, par[T_AMB])
-        sigma = math.sqrt(par[GAMMA] * par[R_] * T_max) * _g_max(link_ab, wk, lw, N, ipar[CC_START])
+        sigma = math.sqrt(par[GAMMA] * par[R_] * T_max) * _g_max(wk)
         k = max(1, int(math.ceil(dt * sigma / par[CFL] - 1e-9)))
     return k, S.OK
 
@@ -495,7 +497,7 @@ def gas_step(par, ipar, cells, link_ab, link_cda, m, U, opening, ignited, ledger
     h_last = _refreshed_at(par, wk, delta0)
     if not (h_last > 0.0 if moving else h_last == dt):
         _refresh(par, ipar, cells, link_ab, link_cda, delta0, dt, wk, lw, not moving)
-    k, st = _substep_count(par, ipar, link_ab, m, U, wk, lw, t, dt, info)
+    k, st = _substep_count(par, m, U, wk, t, dt, info)
     if st != S.OK:
         return st
     h = dt / k
