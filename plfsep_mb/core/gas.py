@@ -72,9 +72,10 @@ N_WK = WCOND + N_SCRATCH
 # WKEY entries: opening-independent parts made (1.0), the substep h, limiter and gamma of the cached
 # limiter coefficients, the A and B subcells' max of sum Cd A / V and that of all subcells at the opening
 # of the last `_refresh` (`_g_max`), and the substep h of the last full `_refresh` if it was made at the
-# opening in wk[WD0] (0: not known to be; set by `gas_step` on success, cleared by `_refresh`)
-KEY_FIXED, KEY_H, KEY_LIMITER, KEY_GAMMA, KEY_G_AB, KEY_G, KEY_AT_D0 = range(7)
-N_KEY = 7
+# opening in wk[WD0] (0: not known to be; set by `gas_step` on success, cleared by `_refresh`), and a range
+# of links the last `_refresh` found all closed (the bellows vents before the stroke; start = stop: none)
+KEY_FIXED, KEY_H, KEY_LIMITER, KEY_GAMMA, KEY_G_AB, KEY_G, KEY_AT_D0, KEY_SHUT0, KEY_SHUT1 = range(9)
+N_KEY = 9
 # lw rows: Cd A, limiter coefficient, unlimited orifice flow (documented above), and `_link_flows`' scratch:
 # the signed mass flow and upstream temperature of each link, and for the list of unchoked links their
 # pressure ratio (then psi), link index, orifice flow / psi, limiter flow and p_a - p_b
@@ -146,6 +147,7 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
         acc[a] += cda[l]
         acc[b] += cda[l]
     ramp = max(par[VENT_RAMP], 1e-12)
+    shut = True
     for l in range(ipar[VENT_START], ipar[VENT_STOP]):
         # bellows vent: area ramps linearly from 0 at the stroke to full at stroke + vent_ramp
         a = link_ab[0, l]
@@ -153,6 +155,9 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
         frac = min(max((delta[c] - par[STROKE]) / ramp, 0.0), 1.0)
         cda[l] = par[CD_VENT] * cells[VENT_FULL, c] * frac
         acc[a] += cda[l]
+        shut &= cda[l] == 0.0
+    wk[WKEY, KEY_SHUT0] = ipar[VENT_START] if shut else 0.0
+    wk[WKEY, KEY_SHUT1] = ipar[VENT_STOP] if shut else 0.0
     g = wk[WKEY, KEY_G_AB]
     for c in range(nc):
         g = max(g, acc[3 * c + 2] * wk[WVINV, 3 * c + 2])
@@ -291,13 +296,18 @@ def _classify_links(par, link_ab, wk, lw, k_unch, inv_g, l0, l1):
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
 def _rates(par, link_ab, m, U, wk, lw, dm, dU):
-    """dm/dt, dU/dt (N + 1 with the ambient last): paper Eqs 16-19 with DESIGN 2.3 energy."""
+    """dm/dt, dU/dt (N + 1 with the ambient last): paper Eqs 16-19 with DESIGN 2.3 energy. The links of
+    the range `_refresh` found closed (wk[WKEY, KEY_SHUT0:KEY_SHUT1 + 1]) carry no flow: they are skipped."""
     N = m.size
     _subcell_state(par, m, U, wk, 0, N)
     _ambient_state(par, wk, N)
     dm[:] = 0.0
     dU[:] = 0.0
-    _link_flows(par, link_ab, wk, lw, dm, dU, 0, link_ab.shape[1])
+    s0, s1 = int(wk[WKEY, KEY_SHUT0]), int(wk[WKEY, KEY_SHUT1])
+    for row in (LFLOW, LMDOT, LTUP):
+        lw[row, s0:s1] = 0.0
+    _link_flows(par, link_ab, wk, lw, dm, dU, 0, s0)
+    _link_flows(par, link_ab, wk, lw, dm, dU, s1, link_ab.shape[1])
 
 
 @njit(cache=True, error_model="numpy")
