@@ -170,9 +170,11 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
         _limiter_coefficients(par, link_ab, wk, lim, h, 0, nc)
         _limiter_coefficients(par, link_ab, wk, lim, h, 2 * nc, ipar[CC_START])
         key[KEY_H], key[KEY_LIMITER], key[KEY_GAMMA] = h, par[LIMITER], par[GAMMA]
-    # links with a C end: B-C vent holes, C-C, C-ambient
+    # links with a C end: B-C vent holes, C-C, C-ambient (not the range found closed: `_rates` skips it)
     _limiter_coefficients(par, link_ab, wk, lim, h, nc, 2 * nc)
-    _limiter_coefficients(par, link_ab, wk, lim, h, ipar[CC_START], ipar[VENT_STOP])
+    _limiter_coefficients(par, link_ab, wk, lim, h, ipar[CC_START], ipar[CC_STOP])
+    if not shut:
+        _limiter_coefficients(par, link_ab, wk, lim, h, ipar[VENT_START], ipar[VENT_STOP])
 
 
 @njit(cache=True, error_model="numpy")
