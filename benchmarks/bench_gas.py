@@ -6,7 +6,8 @@
 
 * kernel: gas_step alone on the states the coupled push of CASE (default titan4-flight) hands it at
   the given steps: the inputs are captured in situ (`capture`), checked to reproduce the push's own
-  step bit for bit, then the call is repeated from a restored copy. Thread CPU time per call, median
+  step bit for bit, then the call is repeated from a restored copy (of the gas state and of the work
+  arrays, whose caches the previous step left as in the push). Thread CPU time per call, median
   and minimum, and the same for each of the kernel's parts (each run `--repeat` times in a compiled
   loop on the same inputs; the parts that update the state in place are run on a scratch copy).
 * network: 30 ms of the stand-alone three-joint network (`physics.gas.network.step`), blocked and
@@ -229,6 +230,8 @@ def kernel(case_name: str, at: list[int], repeat: int) -> None:
         times = []
         for _ in range(repeat):
             _restore(gas, before)
+            for a, b in zip((wk, lw), scratch):   # and what the previous step left in the work arrays
+                np.copyto(a, b)
             t0 = time.thread_time_ns()
             G.gas_step(*args, t, dt, d0, rate, info)
             times.append(time.thread_time_ns() - t0)

@@ -187,10 +187,11 @@ def conductance_constants(hp):
             1.0 / min(max(r_bc / hp[JET_D_BC], 2.5), 7.5))
 
 
-#: rows of the scratch of `conductance_cells` (per subcell): pipe Re and h / Nu, jet Re and h / (its Re factor)
-#: (0 where no jet flows), the facing-wall area that takes the larger of the jet and the pipe h
-RE_PIPE, H_PIPE, RE_JET, H_JET, FACING = range(5)
-N_SCRATCH = 5
+#: rows of the scratch of `conductance_cells`: per subcell, pipe Re and h / Nu, jet Re and h / (its Re factor)
+#: (0 where no jet flows) and the facing-wall area that takes the larger of the jet and the pipe h (the last
+#: three in B and C only); per cell, the mass flow of one A-B and of one B-C vent hole
+RE_PIPE, H_PIPE, RE_JET, H_JET, FACING, M_AB, M_BC = range(7)
+N_SCRATCH = 7
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
@@ -198,8 +199,9 @@ def conductance_cells(hp, T, wall, V_A, mdot, delta, hA, work, c0, c1):
     """hA (W/K) of the subcells of cells c0..c1-1 into `hA` (arguments as `wall_conductance`; work
     (N_SCRATCH, >= 3 c1) scratch). Per subcell, the module docstring's Re = G D_h / mu, h = Nu k / D_h
     with k = mu cp / Pr, f_h (h_pipe (A - F) + max(h_pipe, h_jet) F) with F the facing wall (0 in A);
-    the per-model constants taken out (`conductance_constants`). Two loops: the geometry and flows per
-    cell, then the correlations per subcell, which has no branch and vectorizes."""
+    the per-model constants taken out (`conductance_constants`). Loops of few arrays each, which the
+    compiler vectorizes: mu per subcell, the hole flows per cell, the inputs of A, B and C, then the
+    correlations per subcell (no branch)."""
     nc = delta.size
     q0, q1 = 3 * c0, 3 * c1
     if hp[MODE] == CONSTANT:
@@ -208,63 +210,65 @@ def conductance_cells(hp, T, wall, V_A, mdot, delta, hA, work, c0, c1):
         return
     f, cpr, c_pr, geom_ab, dr_bc = conductance_constants(hp)
     re_p, h_p, re_j, h_j, face = work[RE_PIPE], work[H_PIPE], work[RE_JET], work[H_JET], work[FACING]
+    m_ab, m_bc = work[M_AB], work[M_BC]
     mu_ref, mu_exp = hp[MU_REF], hp[MU_EXP]
     for q in range(q0, q1):
         mu = gas_viscosity(T[q], mu_ref, mu_exp)
         h_p[q] = mu          # for now: mu and 1 / mu
         re_p[q] = 1.0 / mu
-    pr042 = hp[PR042]
-    w = hp[WIDTH_C]
-    inv_w = 1.0 / w
     inv_area_a = 1.0 / hp[AREA_A]
-    g_a = 0.5 * inv_area_a * hp[D_A]                 # Re_A = g_a m_ab / mu
-    g_b = 0.25 / hp[AREA_B] * hp[D_B]                # Re_B = g_b (m_ab + m_bc) / mu
-    k_a, k_b = cpr / hp[D_A], cpr / hp[D_B]          # h / (Nu mu)
-    j_ab, j_bc = 4.0 / (math.pi * hp[JET_D_AB]), 4.0 / (math.pi * hp[JET_D_BC])   # Re_jet = j m_hole / mu
-    kj_ab = geom_ab * pr042 * cpr / hp[JET_D_AB]
-    kj_bc = pr042 * cpr / hp[JET_D_BC]
-    inv_dj_bc = 1.0 / hp[JET_D_BC]
+    pitch_ab, pitch_bc = hp[JET_PITCH_AB], hp[JET_PITCH_BC]
     for c in range(c0, c1):
-        q = 3 * c
-        ell = V_A[c] * inv_area_a
-        inv_ell = 1.0 / ell
         # mass flow of one vent hole (the link smears ell / pitch of them); half of it flows along the
         # passage from each side of the hole
-        m_ab = abs(mdot[c]) * hp[JET_PITCH_AB] * inv_ell
-        m_bc = abs(mdot[nc + c]) * hp[JET_PITCH_BC] * inv_ell
-        # A: the inner tube, G = m_ab / 2 over its bore
-        mu, inv_mu = h_p[q], re_p[q]
-        re_p[q] = g_a * m_ab * inv_mu
-        h_p[q] = k_a * mu
-        re_j[q] = 1.0
-        h_j[q] = 0.0
-        face[q] = 0.0
-        # B: the annulus, G = (m_ab + m_bc) / 4 over its cross-section; A -> B jets hit the outer tube
-        mu, inv_mu = h_p[q + 1], re_p[q + 1]
-        re_p[q + 1] = g_b * (m_ab + m_bc) * inv_mu
-        h_p[q + 1] = k_b * mu
-        re_j[q + 1] = j_ab * m_ab * inv_mu
-        h_j[q + 1] = kj_ab * mu if mdot[c] > 0.0 else 0.0
-        face[q + 1] = hp[OUTER_FRAC_B] * wall[q + 1]
-        # C: the w x height bellows channel, D_h = 4 A / P = 2 area / (w + height), G = m_bc / 2 over its
-        # area, so Re = m_bc / ((w + height) mu), h / Nu = k (w + height) / (2 area); B -> C jets cross it
-        # to its far wall
-        mu, inv_mu = h_p[q + 2], re_p[q + 2]
-        area = hp[AREA_C0] + w * max(delta[c], 0.0)
+        inv_ell = 1.0 / (V_A[c] * inv_area_a)
+        m_ab[c] = abs(mdot[c]) * pitch_ab * inv_ell
+        m_bc[c] = abs(mdot[nc + c]) * pitch_bc * inv_ell
+    # A: the inner tube, G = m_ab / 2 over its bore
+    g_a, k_a = 0.5 * inv_area_a * hp[D_A], cpr / hp[D_A]         # Re_A = g_a m_ab / mu, h / (Nu mu)
+    for c in range(c0, c1):
+        re_p[3 * c] = g_a * m_ab[c] * re_p[3 * c]
+        h_p[3 * c] = k_a * h_p[3 * c]
+    # B: the annulus, G = (m_ab + m_bc) / 4 over its cross-section; A -> B jets hit the outer tube
+    g_b, k_b = 0.25 / hp[AREA_B] * hp[D_B], cpr / hp[D_B]
+    j_ab = 4.0 / (math.pi * hp[JET_D_AB])                        # Re_jet = j m_hole / mu
+    kj_ab = geom_ab * hp[PR042] * cpr / hp[JET_D_AB]
+    outer_b = hp[OUTER_FRAC_B]
+    for c in range(c0, c1):
+        q = 3 * c + 1
+        inv_mu, mu = re_p[q], h_p[q]
+        re_p[q] = g_b * (m_ab[c] + m_bc[c]) * inv_mu
+        h_p[q] = k_b * mu
+        re_j[q] = j_ab * m_ab[c] * inv_mu
+        h_j[q] = kj_ab * mu if mdot[c] > 0.0 else 0.0
+        face[q] = outer_b * wall[q]
+    # C: the w x height bellows channel, D_h = 4 A / P = 2 area / (w + height), G = m_bc / 2 over its
+    # area, so Re = m_bc / ((w + height) mu), h / Nu = k (w + height) / (2 area); B -> C jets cross it
+    # to its far wall
+    w, area_c0 = hp[WIDTH_C], hp[AREA_C0]
+    inv_w = 1.0 / w
+    j_bc = 4.0 / (math.pi * hp[JET_D_BC])
+    kj_bc = hp[PR042] * cpr / hp[JET_D_BC]
+    inv_dj_bc = 1.0 / hp[JET_D_BC]
+    for c in range(c0, c1):
+        q = 3 * c + 2
+        inv_mu, mu = re_p[q], h_p[q]
+        area = area_c0 + w * max(delta[c], 0.0)
         height = area * inv_w
         r = 1.0 / ((w + height) * area)
-        re_p[q + 2] = m_bc * inv_mu * area * r
-        h_p[q + 2] = 0.5 * mu * cpr * (w + height) * (w + height) * r
-        re_j[q + 2] = j_bc * m_bc * inv_mu
-        h_j[q + 2] = _jet_geometry_dr(height * inv_dj_bc, dr_bc) * kj_bc * mu if mdot[nc + c] > 0.0 else 0.0
-        face[q + 2] = min(w * ell, wall[q + 2])
+        re_p[q] = m_bc[c] * inv_mu * area * r
+        h_p[q] = 0.5 * mu * cpr * (w + height) * (w + height) * r
+        re_j[q] = j_bc * m_bc[c] * inv_mu
+        h_j[q] = _jet_geometry_dr(height * inv_dj_bc, dr_bc) * kj_bc * mu if mdot[nc + c] > 0.0 else 0.0
+        face[q] = min(w * V_A[c] * inv_area_a, wall[q])
     Pr = hp[PR]
     for q in range(q0, q1):
         hpipe = _nu_pipe(re_p[q], Pr, c_pr) * h_p[q]
-        Re = re_j[q]
-        hjet = h_j[q] * _jet_reynolds_factor(Re)
-        hjet = hjet if h_j[q] > 0.0 else 0.0   # (no jet: Re may be 0, its log NaN)
-        hA[q] = f * (hpipe * (wall[q] - face[q]) + max(hpipe, hjet) * face[q])
+        hjet = h_j[q] * _jet_reynolds_factor(re_j[q])
+        a = q % 3 == 0                            # A: no jet, no facing wall (and those rows not set)
+        hjet = 0.0 if a or not h_j[q] > 0.0 else hjet   # (no jet: Re may be 0, its log NaN)
+        F = 0.0 if a else face[q]
+        hA[q] = f * (hpipe * (wall[q] - F) + max(hpipe, hjet) * F)
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
