@@ -287,9 +287,11 @@ def test_substeps_when_orifices_are_fast():
 @pytest.mark.parametrize("method", ["euler", "heun"])
 def test_reused_work_arrays_give_the_result_of_fresh_ones(method):
     # core.gas caches in the state's work arrays what the opening does not move (A/B volumes and walls,
-    # fixed links' Cd A and their share of the Cd A sums) and the limiter coefficients per substep h.
+    # fixed links' Cd A and their share of the Cd A sums) and the limiter coefficients per substep h, and
+    # the areas at the opening the last step ended at (the next step's count takes them as they are).
     # Steps of changing length (so changing substeps h) on moving rails, with the arrays reused, must
     # give bit for bit what fresh arrays give (state.copy() drops them).
+    from plfsep_mb.core import gas as G
     from plfsep_mb.inputs.case import load_case
     from plfsep_mb.physics.gas.params import setup_from_case
 
@@ -307,6 +309,8 @@ def test_reused_work_arrays_give_the_result_of_fresh_ones(method):
         nw.step(model, st, t, dt, st.opening, rate)
         nw.step(model, fresh, t, dt, fresh.opening, rate)
         ks.append(st.substeps - before)
+        # the step left its end opening's areas known to the next (made with its substep h)
+        assert st.work_arrays[0][G.WKEY, G.KEY_AT_D0] == dt / ks[-1]
         for name in ("m", "U", "opening", "ledger", "wall"):
             assert np.array_equal(getattr(st, name), getattr(fresh, name)), (dt, name)
         t += dt

@@ -1,0 +1,129 @@
+"""Parts of the compiled gas step (`core.gas`) that were rewritten for speed, each against an independent
+evaluation in numpy: the bellows' adiabatic volume change (paper Eq 23), the filling-rate bound of the
+substep count that `_refresh` makes as it makes the areas, and the closed vent range `_rates` skips."""
+import numpy as np
+import pytest
+
+from plfsep_mb.core import gas as G
+from plfsep_mb.core import heat as H
+from plfsep_mb.core import status as S
+
+GAMMA = 1.18
+
+
+def _bellows(rng, nc):
+    cells = np.zeros((13, nc))
+    cells[G.V_C0] = rng.uniform(1e-6, 1e-5, nc)
+    cells[G.DVC] = rng.uniform(1e-4, 1e-3, nc)
+    return cells
+
+
+def test_bellows_volume_change_follows_the_adiabatic_power_law():
+    # paper Eq 23: U_C (V_C)^(gamma - 1) stays constant; the kernel's power is exp((gamma - 1) ln(V_old/V_new))
+    # (core.vecmath), the reference numpy's power
+    rng = np.random.default_rng(3)
+    nc = 300
+    par = np.zeros(G.HEAT0 + H.N_HP)
+    par[G.GAMMA] = GAMMA
+    cells = _bellows(rng, nc)
+    d_old = rng.uniform(0.0, 0.03, nc)
+    d_new = d_old + rng.uniform(-2e-3, 2e-3, nc)
+    d_new[::7] = d_old[::7]                                   # cells at rest
+    U0 = rng.uniform(1.0, 100.0, 3 * nc)
+    U, ledger, info = U0.copy(), np.zeros(9), np.zeros(4)
+    assert G._isentropic_C(par, cells, U, d_old, d_new, ledger, 0.0, info) == S.OK
+    V_old = cells[G.V_C0] + cells[G.DVC] * d_old
+    V_new = cells[G.V_C0] + cells[G.DVC] * d_new
+    ref = U0[2::3] * (V_old / V_new) ** (GAMMA - 1.0)
+    # achieved 3.2e-16 (2 ulp)
+    assert np.max(np.abs(U[2::3] - ref) / ref) <= 3e-15
+    assert np.array_equal(U[2::3][::7], U0[2::3][::7])        # at rest: unchanged, bit for bit
+    assert np.array_equal(U[0::3], U0[0::3]) and np.array_equal(U[1::3], U0[1::3])
+    # the p dV work the gas did, booked as sum(U before) - sum(U after): round-off of the sums of U.
+    # achieved 1.2e-16 of sum(U)
+    assert abs(ledger[G.WORK] - np.sum(U0[2::3] - ref)) <= 1e-15 * np.sum(U0[2::3])
+
+
+def test_non_positive_bellows_volume_is_refused_and_leaves_the_state():
+    rng = np.random.default_rng(4)
+    nc = 20
+    par = np.zeros(G.HEAT0 + H.N_HP)
+    par[G.GAMMA] = GAMMA
+    cells = _bellows(rng, nc)
+    d_old = rng.uniform(0.0, 0.03, nc)
+    d_new = d_old + 1e-3
+    d_new[12] = -cells[G.V_C0, 12] / cells[G.DVC, 12] - 1e-3   # V_C < 0 in cell 12
+    U0 = rng.uniform(1.0, 100.0, 3 * nc)
+    U, ledger, info = U0.copy(), np.zeros(9), np.zeros(4)
+    assert G._isentropic_C(par, cells, U, d_old, d_new, ledger, 1e-3, info) == S.GAS_BELLOWS_VOLUME
+    assert info[0] == 1e-3 and info[1] == 3 * 12 + 2 and info[2] < 0.0
+    assert np.array_equal(U, U0) and ledger[G.WORK] == 0.0
+
+
+@pytest.fixture(scope="module")
+def titan4_gas():
+    from plfsep_mb.inputs.case import load_case
+    from plfsep_mb.physics.gas.params import setup_from_case
+
+    return setup_from_case(load_case("titan4-flight")).model
+
+
+def _refreshed(model, delta):
+    par, ipar, cells, link_ab, link_cda = model.packed
+    wk, lw = G.new_work_arrays(model.n_subcells, link_ab.shape[1])
+    G._refresh(par, ipar, cells, link_ab, link_cda, delta, 2e-6, wk, lw, True)
+    return wk, lw
+
+
+@pytest.mark.parametrize("venting", [False, True])
+def test_refresh_makes_the_filling_rate_bound_of_the_substep_count(titan4_gas, venting):
+    # sigma_max / c = max over subcells of sum over their links of Cd A / V: here with np.add.at over the
+    # links' areas as _refresh made them, the volumes from the cell table
+    model = titan4_gas
+    par, ipar, cells, link_ab, _ = model.packed
+    nc = cells.shape[1]
+    rng = np.random.default_rng(5)
+    delta = rng.uniform(0.0, par[G.STROKE], nc)
+    if venting:
+        delta[::3] = par[G.STROKE] + rng.uniform(0.0, 2.0 * par[G.VENT_RAMP], delta[::3].size)
+    wk, lw = _refreshed(model, delta)
+    cda = lw[G.LCDA]
+    N = 3 * nc
+    acc = np.zeros(N + 1)
+    np.add.at(acc, link_ab[0], cda)
+    np.add.at(acc, link_ab[1], cda)
+    V = np.stack([cells[G.V_A], cells[G.V_B], cells[G.V_C0] + cells[G.DVC] * delta], axis=1).reshape(-1)
+    ref = np.max(acc[:N] / V)
+    # achieved 0 (closed vents), 2.0e-16 (venting): the same sums in the same order, 1 / V against / V
+    assert abs(G._g_max(wk) - ref) <= 2e-15 * ref
+    # the vent range is recorded as closed exactly when every vent's area is 0
+    vents = cda[ipar[G.VENT_START]:ipar[G.VENT_STOP]]
+    shut = wk[G.WKEY, G.KEY_SHUT0:G.KEY_SHUT1 + 1]
+    assert (vents > 0.0).any() == venting
+    assert list(shut) == ([0.0, 0.0] if venting else [ipar[G.VENT_START], ipar[G.VENT_STOP]])
+
+
+def test_rates_skipping_the_closed_vents_equal_the_rates_over_every_link(titan4_gas):
+    model = titan4_gas
+    par, ipar, cells, link_ab, _ = model.packed
+    nc = cells.shape[1]
+    rng = np.random.default_rng(6)
+    wk, lw = _refreshed(model, rng.uniform(0.0, par[G.STROKE], nc))
+    assert wk[G.WKEY, G.KEY_SHUT1] > wk[G.WKEY, G.KEY_SHUT0]   # the vents are closed: skipped
+    N = 3 * nc
+    T = rng.uniform(500.0, 3000.0, N)
+    m = rng.uniform(1e-6, 1e-4, N)
+    U = m * par[G.CV] * T
+    out = {}
+    for skip in (True, False):
+        if not skip:
+            wk[G.WKEY, G.KEY_SHUT0:G.KEY_SHUT1 + 1] = 0.0    # no range known closed: every link
+        lw[G.LFLOW:G.LTUP + 1] = np.nan                       # what a previous call might have left
+        dm, dU = wk[G.WDM], wk[G.WDU]
+        G._rates(par, link_ab, m, U, wk, lw, dm, dU)
+        out[skip] = dm.copy(), dU.copy(), lw[G.LFLOW:G.LTUP + 1].copy()
+    (dm1, dU1, lw1), (dm0, dU0, lw0) = out[True], out[False]
+    assert np.array_equal(lw1, lw0)                           # link by link: the same, 0 in the closed range
+    # the sums are interleaved by quarters of the range: round-off. achieved 1.1e-16, 1.3e-16 of the largest
+    assert np.max(np.abs(dm1 - dm0)) <= 1.5e-15 * np.max(np.abs(dm0))
+    assert np.max(np.abs(dU1 - dU0)) <= 1.5e-15 * np.max(np.abs(dU0))
