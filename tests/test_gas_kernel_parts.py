@@ -12,10 +12,13 @@ GAMMA = 1.18
 
 
 def _bellows(rng, nc):
+    """par (gamma only), the cell table (bellows volumes only) and a random U of nc cells."""
+    par = np.zeros(G.HEAT0 + H.N_HP)
+    par[G.GAMMA] = GAMMA
     cells = np.zeros((13, nc))
     cells[G.V_C0] = rng.uniform(1e-6, 1e-5, nc)
     cells[G.DVC] = rng.uniform(1e-4, 1e-3, nc)
-    return cells
+    return par, cells, rng.uniform(1.0, 100.0, 3 * nc)
 
 
 def test_bellows_volume_change_follows_the_adiabatic_power_law():
@@ -23,13 +26,10 @@ def test_bellows_volume_change_follows_the_adiabatic_power_law():
     # (core.vecmath), the reference numpy's power
     rng = np.random.default_rng(3)
     nc = 300
-    par = np.zeros(G.HEAT0 + H.N_HP)
-    par[G.GAMMA] = GAMMA
-    cells = _bellows(rng, nc)
+    par, cells, U0 = _bellows(rng, nc)
     d_old = rng.uniform(0.0, 0.03, nc)
     d_new = d_old + rng.uniform(-2e-3, 2e-3, nc)
     d_new[::7] = d_old[::7]                                   # cells at rest
-    U0 = rng.uniform(1.0, 100.0, 3 * nc)
     U, ledger, info = U0.copy(), np.zeros(9), np.zeros(4)
     assert G._isentropic_C(par, cells, U, d_old, d_new, ledger, 0.0, info) == S.OK
     V_old = cells[G.V_C0] + cells[G.DVC] * d_old
@@ -47,13 +47,10 @@ def test_bellows_volume_change_follows_the_adiabatic_power_law():
 def test_non_positive_bellows_volume_is_refused_and_leaves_the_state():
     rng = np.random.default_rng(4)
     nc = 20
-    par = np.zeros(G.HEAT0 + H.N_HP)
-    par[G.GAMMA] = GAMMA
-    cells = _bellows(rng, nc)
+    par, cells, U0 = _bellows(rng, nc)
     d_old = rng.uniform(0.0, 0.03, nc)
     d_new = d_old + 1e-3
     d_new[12] = -cells[G.V_C0, 12] / cells[G.DVC, 12] - 1e-3   # V_C < 0 in cell 12
-    U0 = rng.uniform(1.0, 100.0, 3 * nc)
     U, ledger, info = U0.copy(), np.zeros(9), np.zeros(4)
     assert G._isentropic_C(par, cells, U, d_old, d_new, ledger, 1e-3, info) == S.GAS_BELLOWS_VOLUME
     assert info[0] == 1e-3 and info[1] == 3 * 12 + 2 and info[2] < 0.0
