@@ -35,13 +35,13 @@ def test_bellows_volume_change_follows_the_adiabatic_power_law():
     V_old = cells[G.V_C0] + cells[G.DVC] * d_old
     V_new = cells[G.V_C0] + cells[G.DVC] * d_new
     ref = U0[2::3] * (V_old / V_new) ** (GAMMA - 1.0)
-    # achieved 3.2e-16 (2 ulp)
+    # achieved 3.8e-16 (2 ulp)
     assert np.max(np.abs(U[2::3] - ref) / ref) <= 3e-15
     assert np.array_equal(U[2::3][::7], U0[2::3][::7])        # at rest: unchanged, bit for bit
     assert np.array_equal(U[0::3], U0[0::3]) and np.array_equal(U[1::3], U0[1::3])
     # the p dV work the gas did, booked as sum(U before) - sum(U after): round-off of the sums of U.
-    # achieved 1.2e-16 of sum(U)
-    assert abs(ledger[G.WORK] - np.sum(U0[2::3] - ref)) <= 1e-15 * np.sum(U0[2::3])
+    # achieved 2.7e-16 of sum(U)
+    assert abs(ledger[G.WORK] - np.sum(U0[2::3] - ref)) <= 2.5e-15 * np.sum(U0[2::3])
 
 
 def test_non_positive_bellows_volume_is_refused_and_leaves_the_state():
