@@ -185,6 +185,7 @@ def parts(cm, before, scratch, t, dt, d0, rate, n):
     d1 = d0 + rate * dt
     hp = par[G.HEAT0:]
     out = {}
+    # (gas_step skips this one while the openings move without a jump: the last step's refresh was there)
     out["refresh (areas, volumes) at t"] = _per_call_us(_loop_refresh, n, par, ipar, cells, link_ab, link_cda, d0, dt,
                                                         wk, lw, False)
     args = G._substep_count.py_func.__code__.co_varnames[:G._substep_count.py_func.__code__.co_argcount]

@@ -34,7 +34,9 @@ ambient is node N = 3 J n):
   limiter, and scratch), owned by the state (scratch, not state). They also cache what does not change with the
   opening (`_refresh`): A/B volumes and walls, the fixed links' areas, their share of the per-subcell
   Cd A sums and the A/B part of its max, and the limiter coefficients of the links between fixed
-  volumes for the last substep h (all bit for bit what recomputing them gives).
+  volumes for the last substep h (all bit for bit what recomputing them gives). And what the last
+  `_refresh` made at the opening the last step ended at: when the next step starts there (no jump),
+  its substep count takes those areas and volumes as they are.
 """
 
 from __future__ import annotations
@@ -61,19 +63,23 @@ HEUN, CC_START, CC_STOP, VENT_START, VENT_STOP = range(5)
 V_A, V_B, V_C0, DVC, VENT_FULL, WALL_A, WALL_B, WALL_C0, DWALL_C, CHARGE_M, CHARGE_U, CHEM, T_IGN = range(13)
 # ledger entries
 VENT_M, VENT_E, HEAT, WORK, CHG_M, CHG_U, CHG_CHEM, SUBSTEPS, NEXT_IGN = range(9)
-# wk rows (WD0, WD1: the openings at the start / end of a substep; WACC: per-subcell sum of Cd A, WACC0
-# the fixed links' share of it; WHA, WTS, WFLUX: core.heat's conductance, surface temperature and flux;
+# wk rows (WD0, WD1: the openings at the start / end of a substep; WACC: the C subcells' sum of Cd A, WACC0
+# the fixed links' share of every subcell's; WHA, WTS, WFLUX: core.heat's conductance, surface temperature and flux;
 # WDM1, WDU1: Heun's first rates; WKEY: what the cached parts of wk, lw were made for, `_refresh`;
 # WIRT, WIP: 1 / (R T) and 1 / p of the subcells, for the link loop of `_rates`; WDECAY: the wall heat
 # relaxation factors of `_advance_cells`; from WCOND the N_SCRATCH rows of core.heat.conductance_cells)
 WP, WT, WVINV, WDM, WDU, WM2, WU2, WWALL, WRSQ, WD0, WD1, WACC, WHA, WTS, WFLUX, WACC0, WDM1, WDU1, WKEY, WIRT, \
     WIP, WDECAY, WCOND = range(23)
 N_WK = WCOND + N_SCRATCH
-# WKEY entries: opening-independent parts made (1.0), the substep h, limiter and gamma of the cached
-# limiter coefficients, the A and B subcells' max of sum Cd A / V and that of all subcells at the opening
-# of the last `_refresh` (`_g_max`), and the substep h of the last full `_refresh` if it was made at the
-# opening in wk[WD0] (0: not known to be; set by `gas_step` on success, cleared by `_refresh`), and a range
-# of links the last `_refresh` found all closed (the bellows vents before the stroke; start = stop: none)
+# WKEY entries:
+# * KEY_FIXED: the opening-independent parts made (1.0);
+# * KEY_H, KEY_LIMITER, KEY_GAMMA: the substep h, limiter and gamma of the cached limiter coefficients;
+# * KEY_G_AB, KEY_G: max of sum Cd A / V over the A and B subcells, and over all at the opening of the
+#   last `_refresh` (`_g_max`);
+# * KEY_AT_D0: the substep h of the last full `_refresh` if it was made at the opening in wk[WD0] (0: not
+#   known to be; set by `gas_step` on success, cleared by `_refresh`);
+# * KEY_SHUT0, KEY_SHUT1: a range of links the last `_refresh` found all closed (the bellows vents before
+#   the stroke; start = stop: none), which `_rates` skips.
 KEY_FIXED, KEY_H, KEY_LIMITER, KEY_GAMMA, KEY_G_AB, KEY_G, KEY_AT_D0, KEY_SHUT0, KEY_SHUT1 = range(9)
 N_KEY = 9
 # lw rows: Cd A, limiter coefficient, unlimited orifice flow (documented above), and `_link_flows`' scratch:
