@@ -284,28 +284,32 @@ def test_substeps_when_orifices_are_fast():
     assert nw.substeps_needed(model, st, 2e-6 / k) == 1
 
 
+@pytest.mark.parametrize("rail_rate", [2.0, 0.0], ids=["moving", "blocked"])
 @pytest.mark.parametrize("method", ["euler", "heun"])
-def test_reused_work_arrays_give_the_result_of_fresh_ones(method):
+def test_reused_work_arrays_give_the_result_of_fresh_ones(method, rail_rate):
     # core.gas caches in the state's work arrays what the opening does not move (A/B volumes and walls,
     # fixed links' Cd A and their share of the Cd A sums) and the limiter coefficients per substep h, and
     # the areas at the opening the last step ended at (the next step's count takes them as they are).
-    # Steps of changing length (so changing substeps h) on moving rails, with the arrays reused, must
-    # give bit for bit what fresh arrays give (state.copy() drops them).
+    # Steps of changing length (so changing substeps h) on moving or blocked rails (blocked: a step of
+    # the last one's h takes its limiter coefficients too), with the arrays reused, must give bit for bit
+    # what fresh arrays give (state.copy() drops them).
     from plfsep_mb.core import gas as G
     from plfsep_mb.inputs.case import load_case
     from plfsep_mb.physics.gas.params import setup_from_case
 
     model = setup_from_case(load_case("titan4-flight"), method=method).model
     st = nw.initial_state(model)
-    rate = np.full((model.n_joints, model.n_cells), 2.0)
+    rate = np.full((model.n_joints, model.n_cells), rail_rate)
     t = 0.0
     for _ in range(150):   # 0.3 ms: part of every joint ignited
         nw.step(model, st, t, 2e-6, st.opening, rate)
         t += 2e-6
-    ks = []
+    ks, cached = [], []
     for dt in (2e-6, 6e-5, 2e-6, 2e-4, 3e-6, 2e-6):
         fresh = st.copy()
         before = st.substeps
+        h_last = G._refreshed_at(model.packed[0], st.work_arrays[0], st.opening.reshape(-1))
+        cached.append(h_last > 0.0 if rail_rate else h_last == dt)   # gas_step takes the last areas
         nw.step(model, st, t, dt, st.opening, rate)
         nw.step(model, fresh, t, dt, fresh.opening, rate)
         ks.append(st.substeps - before)
@@ -315,6 +319,7 @@ def test_reused_work_arrays_give_the_result_of_fresh_ones(method):
             assert np.array_equal(getattr(st, name), getattr(fresh, name)), (dt, name)
         t += dt
     assert len(set(ks)) > 1   # the substep length h did change (achieved: k = 1, 2 and 5)
+    assert any(cached)   # the reused arrays' cache was taken (the fresh ones make the areas anew)
 
 
 def default_case_peaks(dt, t_end=0.009, method="euler"):
