@@ -226,7 +226,7 @@ def _link_flows(par, link_ab, wk, lw, dm, dU, l0, l1):
     from the subcell state of `_subcell_state`; their unlimited orifice flows into lw[LFLOW]. Four passes:
     the links by their ends' state (gathers, branches), the unchoked links' psi (the power, in a loop
     the compiler vectorizes: `core.vecmath`'s exp_vec / log_vec over a contiguous list of them), their
-    flows, and the sums by link ends."""
+    flows, and the sums by link ends in link order."""
     g = par[GAMMA]
     k_unch = 2.0 * g / (g - 1.0)
     inv_g = 1.0 / g
@@ -244,29 +244,15 @@ def _link_flows(par, link_ab, wk, lw, dm, dU, l0, l1):
         mflux[l] = math.copysign(min(m_or[j] * psi[j], mlim[j]), dp[j])
     la, lb = link_ab[0], link_ab[1]
     c_e = par[C_E]
-    # the sums by link ends: four quarters of the links interleaved, as neighbouring links share a subcell
-    # and each sum waits for the previous one's store (the order of the terms changes: round-off)
-    q = (l1 - l0) // 4
-    for l in range(l0, l0 + q):
-        _add_link_flow(l, la, lb, mflux, tup, c_e, dm, dU)
-        _add_link_flow(l + q, la, lb, mflux, tup, c_e, dm, dU)
-        _add_link_flow(l + 2 * q, la, lb, mflux, tup, c_e, dm, dU)
-        _add_link_flow(l + 3 * q, la, lb, mflux, tup, c_e, dm, dU)
-    for l in range(l0 + 4 * q, l1):
-        _add_link_flow(l, la, lb, mflux, tup, c_e, dm, dU)
-
-
-@njit(cache=True, fastmath=FAST, error_model="numpy", inline="always")
-def _add_link_flow(l, la, lb, mflux, tup, c_e, dm, dU):
-    """Link l's mass flow (kg/s) and energy flow c_e T_up mdot (W) taken from its end a, given to its end b."""
-    a = la[l]
-    b = lb[l]
-    mdot = mflux[l]
-    e = (mdot * tup[l]) * c_e
-    dm[a] -= mdot
-    dm[b] += mdot
-    dU[a] -= e
-    dU[b] += e
+    for l in range(l0, l1):
+        a = la[l]
+        b = lb[l]
+        mdot = mflux[l]
+        e = (mdot * tup[l]) * c_e
+        dm[a] -= mdot
+        dm[b] += mdot
+        dU[a] -= e
+        dU[b] += e
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
