@@ -121,6 +121,5 @@ def test_rates_skipping_the_closed_vents_equal_the_rates_over_every_link(titan4_
         out[skip] = dm.copy(), dU.copy(), lw[G.LFLOW:G.LTUP + 1].copy()
     (dm1, dU1, lw1), (dm0, dU0, lw0) = out[True], out[False]
     assert np.array_equal(lw1, lw0)                           # link by link: the same, 0 in the closed range
-    # the sums are interleaved by quarters of the range: round-off. achieved 1.1e-16, 1.3e-16 of the largest
-    assert np.max(np.abs(dm1 - dm0)) <= 1.5e-15 * np.max(np.abs(dm0))
-    assert np.max(np.abs(dU1 - dU0)) <= 1.5e-15 * np.max(np.abs(dU0))
+    # the sums in link order less terms that are exactly 0: the same bits
+    assert np.array_equal(dm1, dm0) and np.array_equal(dU1, dU0)
