@@ -6,7 +6,8 @@
 
 * kernel: gas_step alone on the states the coupled push of CASE (default titan4-flight) hands it at
   the given steps: the inputs are captured in situ (`capture`), checked to reproduce the push's own
-  step bit for bit, then the call is repeated from a restored copy. Thread CPU time per call, median
+  step bit for bit, then the call is repeated from a restored copy (of the gas state and of the work
+  arrays, whose caches the previous step left as in the push). Thread CPU time per call, median
   and minimum, and the same for each of the kernel's parts (each run `--repeat` times in a compiled
   loop on the same inputs; the parts that update the state in place are run on a scratch copy).
 * network: 30 ms of the stand-alone three-joint network (`physics.gas.network.step`), blocked and
@@ -100,6 +101,16 @@ def _loop_refresh(n, par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full
 def _loop_count(n, par, ipar, link_ab, m, U, wk, lw, t, dt, info):
     k = 0
     for _ in range(n):
+        k += G._substep_count(par, m, U, wk, t, dt, info)[0]
+    return k
+
+
+@njit
+def _loop_count_before_7(n, par, ipar, link_ab, m, U, wk, lw, t, dt, info):
+    """The same for the code before session 7 (the count re-summed the C links' Cd A): for --old
+    comparisons in its tree."""
+    k = 0
+    for _ in range(n):
         k += G._substep_count(par, ipar, link_ab, m, U, wk, lw, t, dt, info)[0]
     return k
 
@@ -174,9 +185,12 @@ def parts(cm, before, scratch, t, dt, d0, rate, n):
     d1 = d0 + rate * dt
     hp = par[G.HEAT0:]
     out = {}
+    # (gas_step skips this one while the openings move without a jump: the last step's refresh was there)
     out["refresh (areas, volumes) at t"] = _per_call_us(_loop_refresh, n, par, ipar, cells, link_ab, link_cda, d0, dt,
                                                         wk, lw, False)
-    count = _loop_count if "ipar" in G._substep_count.py_func.__code__.co_varnames else _loop_count_before_5
+    args = G._substep_count.py_func.__code__.co_varnames[:G._substep_count.py_func.__code__.co_argcount]
+    count = _loop_count_before_5 if "ipar" not in args and "lw" in args else \
+        _loop_count_before_7 if "ipar" in args else _loop_count
     out["substep count (T max, g_max)"] = _per_call_us(count, n, par, ipar, link_ab, m, U, wk, lw, t, dt, info)
     out["refresh (full: + limiter, walls)"] = _per_call_us(_loop_refresh, n, par, ipar, cells, link_ab, link_cda, d1,
                                                            dt, wk, lw, True)
@@ -217,6 +231,8 @@ def kernel(case_name: str, at: list[int], repeat: int) -> None:
         times = []
         for _ in range(repeat):
             _restore(gas, before)
+            for a, b in zip((wk, lw), scratch):   # and what the previous step left in the work arrays
+                np.copyto(a, b)
             t0 = time.thread_time_ns()
             G.gas_step(*args, t, dt, d0, rate, info)
             times.append(time.thread_time_ns() - t0)

@@ -34,7 +34,9 @@ ambient is node N = 3 J n):
   limiter, and scratch), owned by the state (scratch, not state). They also cache what does not change with the
   opening (`_refresh`): A/B volumes and walls, the fixed links' areas, their share of the per-subcell
   Cd A sums and the A/B part of its max, and the limiter coefficients of the links between fixed
-  volumes for the last substep h (all bit for bit what recomputing them gives).
+  volumes for the last substep h (all bit for bit what recomputing them gives). And what the last
+  `_refresh` made at the opening the last step ended at: when the next step starts there (no jump),
+  its substep count takes those areas and volumes as they are.
 """
 
 from __future__ import annotations
@@ -61,18 +63,25 @@ HEUN, CC_START, CC_STOP, VENT_START, VENT_STOP = range(5)
 V_A, V_B, V_C0, DVC, VENT_FULL, WALL_A, WALL_B, WALL_C0, DWALL_C, CHARGE_M, CHARGE_U, CHEM, T_IGN = range(13)
 # ledger entries
 VENT_M, VENT_E, HEAT, WORK, CHG_M, CHG_U, CHG_CHEM, SUBSTEPS, NEXT_IGN = range(9)
-# wk rows (WD0, WD1: the openings at the start / end of a substep; WACC: per-subcell sum of Cd A, WACC0
-# the fixed links' share of it; WHA, WTS, WFLUX: core.heat's conductance, surface temperature and flux;
+# wk rows (WD0, WD1: the openings at the start / end of a substep; WACC: the C subcells' sum of Cd A, WACC0
+# the fixed links' share of every subcell's; WHA, WTS, WFLUX: core.heat's conductance, surface temperature and flux;
 # WDM1, WDU1: Heun's first rates; WKEY: what the cached parts of wk, lw were made for, `_refresh`;
 # WIRT, WIP: 1 / (R T) and 1 / p of the subcells, for the link loop of `_rates`; WDECAY: the wall heat
 # relaxation factors of `_advance_cells`; from WCOND the N_SCRATCH rows of core.heat.conductance_cells)
 WP, WT, WVINV, WDM, WDU, WM2, WU2, WWALL, WRSQ, WD0, WD1, WACC, WHA, WTS, WFLUX, WACC0, WDM1, WDU1, WKEY, WIRT, \
     WIP, WDECAY, WCOND = range(23)
 N_WK = WCOND + N_SCRATCH
-# WKEY entries: opening-independent parts made (1.0), the substep h, limiter and gamma of the cached
-# limiter coefficients, the A and B subcells' max of sum Cd A / V (`_g_max`)
-KEY_FIXED, KEY_H, KEY_LIMITER, KEY_GAMMA, KEY_G_AB = range(5)
-N_KEY = 5
+# WKEY entries:
+# * KEY_FIXED: the opening-independent parts made (1.0);
+# * KEY_H, KEY_LIMITER, KEY_GAMMA: the substep h, limiter and gamma of the cached limiter coefficients;
+# * KEY_G_AB, KEY_G: max of sum Cd A / V over the A and B subcells, and over all at the opening of the
+#   last `_refresh` (`_g_max`);
+# * KEY_AT_D0: the substep h of the last full `_refresh` if it was made at the opening in wk[WD0] (0: not
+#   known to be; set by `gas_step` on success, cleared by `_refresh`);
+# * KEY_SHUT0, KEY_SHUT1: a range of links the last `_refresh` found all closed (the bellows vents before
+#   the stroke; start = stop: none), which `_rates` skips.
+KEY_FIXED, KEY_H, KEY_LIMITER, KEY_GAMMA, KEY_G_AB, KEY_G, KEY_AT_D0, KEY_SHUT0, KEY_SHUT1 = range(9)
+N_KEY = 9
 # lw rows: Cd A, limiter coefficient, unlimited orifice flow (documented above), and `_link_flows`' scratch:
 # the signed mass flow and upstream temperature of each link, and for the list of unchoked links their
 # pressure ratio (then psi), link index, orifice flow / psi, limiter flow and p_a - p_b
@@ -84,7 +93,7 @@ N_LW = 10
 def _refresh_fixed(ipar, cells, link_ab, link_cda, wk, lw):
     """The parts of wk, lw that do not depend on the opening: A/B inverse volumes and wall areas, the
     ambient, the fixed links' Cd A and their share of the per-subcell Cd A sums (links in order, as
-    `_g_max` adds them), and the A and B subcells' part of `_g_max` (only fixed links join them)."""
+    `_refresh` adds them), and the A and B subcells' part of `_g_max` (only fixed links join them)."""
     nc = cells.shape[1]
     N = 3 * nc
     for c in range(nc):
@@ -123,26 +132,42 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
     """Opening-dependent link areas, C volumes, wall areas and limiter coefficients at `delta`
     (`full` False: areas and volumes only, all the substep count needs). Only what touches a bellows
     (C) subcell depends on the opening: the rest is made once per work arrays (`_refresh_fixed`), and
-    the limiter coefficients of the links between fixed volumes once per substep length h."""
+    the limiter coefficients of the links between fixed volumes once per substep length h. The C
+    subcells' sums of Cd A are added to the fixed links' share as the areas are made (in link order), for
+    `_g_max`."""
     nc = delta.size
+    wk[WKEY, KEY_AT_D0] = 0.0
     if wk[WKEY, KEY_FIXED] != 1.0:
         _refresh_fixed(ipar, cells, link_ab, link_cda, wk, lw)
-    cda, lim = lw[LCDA], lw[LLIM]
+    cda, lim, acc, acc0 = lw[LCDA], lw[LLIM], wk[WACC], wk[WACC0]
     for c in range(nc):
         wk[WVINV, 3 * c + 2] = 1.0 / (cells[V_C0, c] + cells[DVC, c] * delta[c])  # DESIGN 2.3
+        acc[3 * c + 2] = acc0[3 * c + 2]
         if full:
             wk[WWALL, 3 * c + 2] = cells[WALL_C0, c] + cells[DWALL_C, c] * max(delta[c], 0.0)
     for l in range(ipar[CC_START], ipar[CC_STOP]):
         # passage between two bellows cells: the mean of their free cross-sections A0 + w delta
-        a = link_ab[0, l] // 3
-        b = link_ab[1, l] // 3
-        cda[l] = par[CD_AXIAL_C] * (par[C_AREA0] + par[WIDTH] * 0.5 * (delta[a] + delta[b]))
+        a = link_ab[0, l]
+        b = link_ab[1, l]
+        cda[l] = par[CD_AXIAL_C] * (par[C_AREA0] + par[WIDTH] * 0.5 * (delta[a // 3] + delta[b // 3]))
+        acc[a] += cda[l]
+        acc[b] += cda[l]
     ramp = max(par[VENT_RAMP], 1e-12)
+    shut = True
     for l in range(ipar[VENT_START], ipar[VENT_STOP]):
         # bellows vent: area ramps linearly from 0 at the stroke to full at stroke + vent_ramp
-        c = link_ab[0, l] // 3
+        a = link_ab[0, l]
+        c = a // 3
         frac = min(max((delta[c] - par[STROKE]) / ramp, 0.0), 1.0)
         cda[l] = par[CD_VENT] * cells[VENT_FULL, c] * frac
+        acc[a] += cda[l]
+        shut &= cda[l] == 0.0
+    wk[WKEY, KEY_SHUT0] = ipar[VENT_START] if shut else 0.0
+    wk[WKEY, KEY_SHUT1] = ipar[VENT_STOP] if shut else 0.0
+    g = wk[WKEY, KEY_G_AB]
+    for c in range(nc):
+        g = max(g, acc[3 * c + 2] * wk[WVINV, 3 * c + 2])
+    wk[WKEY, KEY_G] = g
     if not full:
         return
     key = wk[WKEY]
@@ -151,26 +176,19 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
         _limiter_coefficients(par, link_ab, wk, lim, h, 0, nc)
         _limiter_coefficients(par, link_ab, wk, lim, h, 2 * nc, ipar[CC_START])
         key[KEY_H], key[KEY_LIMITER], key[KEY_GAMMA] = h, par[LIMITER], par[GAMMA]
-    # links with a C end: B-C vent holes, C-C, C-ambient
+    # links with a C end: B-C vent holes, C-C, C-ambient (not the range found closed: `_rates` skips it)
     _limiter_coefficients(par, link_ab, wk, lim, h, nc, 2 * nc)
-    _limiter_coefficients(par, link_ab, wk, lim, h, ipar[CC_START], ipar[VENT_STOP])
+    _limiter_coefficients(par, link_ab, wk, lim, h, ipar[CC_START], ipar[CC_STOP])
+    if not shut:
+        _limiter_coefficients(par, link_ab, wk, lim, h, ipar[VENT_START], ipar[VENT_STOP])
 
 
-@njit(cache=True, fastmath=FAST, error_model="numpy")
-def _g_max(link_ab, wk, lw, nsub, start):
-    """max over subcells of sum over their links of Cd A / V (1/m): the fastest filling rate / c. The
-    fixed links (before `start`) are already summed in wk[WACC0], and the A and B subcells, which only
-    they join, already maxed in wk[WKEY, KEY_G_AB]; the rest are added in link order."""
-    acc = wk[WACC]
-    acc[:] = wk[WACC0]
-    cda = lw[LCDA]
-    for l in range(start, cda.size):
-        acc[link_ab[0, l]] += cda[l]
-        acc[link_ab[1, l]] += cda[l]
-    g = wk[WKEY, KEY_G_AB]
-    for k in range(2, nsub, 3):
-        g = max(g, acc[k] * wk[WVINV, k])
-    return g
+@njit(cache=True, error_model="numpy")
+def _g_max(wk):
+    """max over subcells of sum over their links of Cd A / V (1/m), the fastest filling rate / c, at the
+    opening of the last `_refresh` (which makes it: the fixed links' share summed in wk[WACC0], the A and
+    B subcells, which only they join, maxed in wk[WKEY, KEY_G_AB], the C subcells' added there)."""
+    return wk[WKEY, KEY_G]
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
@@ -286,13 +304,18 @@ def _classify_links(par, link_ab, wk, lw, k_unch, inv_g, l0, l1):
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
 def _rates(par, link_ab, m, U, wk, lw, dm, dU):
-    """dm/dt, dU/dt (N + 1 with the ambient last): paper Eqs 16-19 with DESIGN 2.3 energy."""
+    """dm/dt, dU/dt (N + 1 with the ambient last): paper Eqs 16-19 with DESIGN 2.3 energy. The links of
+    the range `_refresh` found closed (wk[WKEY, KEY_SHUT0:KEY_SHUT1 + 1]) carry no flow: they are skipped."""
     N = m.size
     _subcell_state(par, m, U, wk, 0, N)
     _ambient_state(par, wk, N)
     dm[:] = 0.0
     dU[:] = 0.0
-    _link_flows(par, link_ab, wk, lw, dm, dU, 0, link_ab.shape[1])
+    s0, s1 = int(wk[WKEY, KEY_SHUT0]), int(wk[WKEY, KEY_SHUT1])
+    for row in (LFLOW, LMDOT, LTUP):
+        lw[row, s0:s1] = 0.0
+    _link_flows(par, link_ab, wk, lw, dm, dU, 0, s0)
+    _link_flows(par, link_ab, wk, lw, dm, dU, s1, link_ab.shape[1])
 
 
 @njit(cache=True, error_model="numpy")
@@ -330,20 +353,25 @@ def _check(m, U, t, info):
     return S.OK
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, fastmath=FAST, error_model="numpy")
 def _isentropic_C(par, cells, U, delta_old, delta_new, ledger, t, info):
-    """U_C <- U_C (V_old/V_new)^(gamma-1): adiabatic volume change, exact p dV (paper Eq 23)."""
-    ex = par[GAMMA] - 1.0
-    before = 0.0
-    after = 0.0
+    """U_C <- U_C (V_old/V_new)^(gamma-1): adiabatic volume change, exact p dV (paper Eq 23). The power
+    as exp((gamma - 1) ln(V_old/V_new)) by `core.vecmath` (within 2 ulp of the library's), in a loop that
+    vectorizes, after a pass that checks every V_new > 0 (the state is left as it was if one is not)."""
     for c in range(delta_new.size):
         Vn = cells[V_C0, c] + cells[DVC, c] * delta_new[c]
         if not (Vn > 0.0):   # also catches a NaN
             info[0], info[1], info[2] = t, 3 * c + 2, Vn
             return S.GAS_BELLOWS_VOLUME
+    ex = par[GAMMA] - 1.0
+    before = 0.0
+    after = 0.0
+    for c in range(delta_new.size):
+        Vn = cells[V_C0, c] + cells[DVC, c] * delta_new[c]
         Vo = cells[V_C0, c] + cells[DVC, c] * delta_old[c]
         uc = U[3 * c + 2]
-        un = uc if Vo == Vn else uc * (Vo / Vn) ** ex   # the same number: 1 ** ex = 1 exactly
+        un = uc * exp_vec(ex * log_vec(Vo / Vn))
+        un = uc if Vo == Vn else un   # (the same number: ln 1 = 0, e^0 = 1 exactly)
         before += uc
         after += un
         U[3 * c + 2] = un
@@ -371,7 +399,7 @@ def _ignite(cells, m, U, ignited, ledger, t_end):
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
-def _substep_count(par, ipar, link_ab, m, U, wk, lw, t, dt, info):
+def _substep_count(par, m, U, wk, t, dt, info):
     """(k, status): k = ceil(dt sigma_max / cfl) substeps, sigma_max = c(T_max) max_k sum Cd A / V_k
     (the fastest orifice filling rate); the state is checked on the way."""
     N = m.size
@@ -390,7 +418,7 @@ def _substep_count(par, ipar, link_ab, m, U, wk, lw, t, dt, info):
             info[0], info[1], info[2] = t, -1, T_max
             return 1, S.GAS_NONFINITE_TEMPERATURE
         T_max = max(T_max, par[T_AMB])
-        sigma = math.sqrt(par[GAMMA] * par[R_] * T_max) * _g_max(link_ab, wk, lw, N, ipar[CC_START])
+        sigma = math.sqrt(par[GAMMA] * par[R_] * T_max) * _g_max(wk)
         k = max(1, int(math.ceil(dt * sigma / par[CFL] - 1e-9)))
     return k, S.OK
 
@@ -428,14 +456,14 @@ def _advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, 
     if warm:
         for q in range(q0, q1):
             T_s[q] = surface_temperature(hp, wall, q, par[T_WALL])
-    lost = 0.0
-    bad = False
     cv, T_wall = par[CV], par[T_WALL]
+    decay = wk[WDECAY]
     if heat:
         # the relaxation factors first, in a loop of few arrays that the compiler vectorizes
-        decay = wk[WDECAY]
         for q in range(q0, q1):
             decay[q] = exp_vec(-h * hA[q] / ((m[q] + h * dm[q]) * cv + TINY))
+    lost = 0.0
+    ok = True
     for q in range(q0, q1):
         mq = m[q] + h * dm[q]
         uq = U[q] + h * dU[q]
@@ -447,12 +475,11 @@ def _advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, 
             uq = u_new
         m[q] = mq
         U[q] = uq
-        if not (mq >= 0.0 and uq >= 0.0 and mq < math.inf and uq < math.inf):
-            bad = True
+        ok &= (mq >= 0.0) & (uq >= 0.0) & (mq < math.inf) & (uq < math.inf)   # no branch: vectorizes
     if warm:
         for q in range(q0, q1):
             absorb(wall, q, coef, flux[q])
-    return lost, bad
+    return lost, not ok
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
@@ -482,9 +509,13 @@ def gas_step(par, ipar, cells, link_ab, link_cda, m, U, opening, ignited, ledger
         st = _isentropic_C(par, cells, U, opening, delta0, ledger, t, info)
         if st != S.OK:
             return st
-    # while the openings move, each substep refreshes at its own end: here only the count needs them
-    _refresh(par, ipar, cells, link_ab, link_cda, delta0, dt, wk, lw, not moving)
-    k, st = _substep_count(par, ipar, link_ab, m, U, wk, lw, t, dt, info)
+    # while the openings move, each substep refreshes at its own end: here only the count needs them.
+    # When delta0 is where the last step ended (no jump), they are still those of its last refresh (and
+    # so are the limiter coefficients if its substep was dt).
+    h_last = _refreshed_at(par, wk, delta0)
+    if not (h_last > 0.0 if moving else h_last == dt):
+        _refresh(par, ipar, cells, link_ab, link_cda, delta0, dt, wk, lw, not moving)
+    k, st = _substep_count(par, m, U, wk, t, dt, info)
     if st != S.OK:
         return st
     h = dt / k
@@ -521,7 +552,22 @@ def gas_step(par, ipar, cells, link_ab, link_cda, m, U, opening, ignited, ledger
     for c in range(nc):
         opening[c] = delta0[c] + rate[c] * dt
     ledger[SUBSTEPS] += k
+    wk[WKEY, KEY_AT_D0] = h   # the last refresh was at d_prev (wk[WD0])
     return S.OK
+
+
+@njit(cache=True, error_model="numpy")
+def _refreshed_at(par, wk, delta):
+    """The substep h of the last full `_refresh` if it was made at `delta` (bit for bit) with the current
+    limiter and gamma, else 0."""
+    key = wk[WKEY]
+    h = key[KEY_AT_D0]
+    if h == 0.0 or key[KEY_LIMITER] != par[LIMITER] or key[KEY_GAMMA] != par[GAMMA]:
+        return 0.0
+    for c in range(delta.size):
+        if wk[WD0, c] != delta[c]:
+            return 0.0
+    return h
 
 
 @njit(cache=True, error_model="numpy")
