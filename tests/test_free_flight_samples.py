@@ -1,0 +1,90 @@
+"""The free flight records its states at once (simulate.FreeFlightSamples): the samples must be those
+Recorder.sample makes state by state, to the bit, and the ledger rows the free-flight energy balance."""
+
+import math
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from plfsep_mb.inputs.case import load_case
+from plfsep_mb.physics.structure.build import modal_model_from_case
+from plfsep_mb.run.simulate import (ENERGY_TERMS, FreeFlightSamples, Recorder, build_coupled, run_free_flight,
+                                   run_push, sector_poses)
+
+# a short push and 8 free-flight steps (1 ms each)
+SHORT = ["solver.push_t_max=2 ms", "solver.t_end=10 ms"]
+
+
+@pytest.fixture(scope="module")
+def flown():
+    """A short run's free flight: its states, its Recorder, and the push-end ledger and positions the
+    free flight started from (after locking the sectors of the joints that did not release)."""
+    case = load_case("titan4-flight", SHORT)
+    cm = build_coupled(case, modal=modal_model_from_case(case))
+    st, _, _ = run_push(cm)
+    start, states, rec = {}, [], Recorder()
+    real = FreeFlightSamples.flush
+
+    def flush(self, cm, data, rec, e_push, p_push, pressures):
+        start.update(e_push=dict(e_push), p_push=p_push.copy(), pressures=pressures)
+        return real(self, cm, data, rec, e_push, p_push, pressures)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(FreeFlightSamples, "flush", flush)
+        ff = run_free_flight(cm, st, rec, on_sample=lambda *s: states.append([np.array(x, dtype=float) for x in s]))
+    assert ff["groups"] and ff["lock_loss_J"] > 0  # 2 ms: J2 and J3 still hold, the locked path is exercised
+    return cm, start["e_push"], start["p_push"], start["pressures"], states, rec
+
+
+def ledger(cm, e_push, p_push, q, v, Q, V) -> dict:
+    """The free-flight ledger of one state, written out term by term (DESIGN 2.8): gas terms frozen at
+    the push end, gravity work m g · Δp, rigid kinetic energy (pinocchio), modal strain ½ Σ (Ω Q)² and
+    kinetic ½ Σ V², damping = the modal energy lost since the push end, closure = charge - sinks."""
+    e = dict(e_push)
+    p, _ = sector_poses(q)
+    e["gravity_work"] = e_push["gravity_work"] + float(np.sum(cm.masses[:, None] * cm.gravity * (p - p_push)))
+    e["kinetic"] = float(pin.computeKineticEnergy(cm.pin_model, cm.pin_model.createData(), q, v))
+    e["strain"] = 0.5 * float(np.sum((cm.rec_push.omega * Q) ** 2))
+    e["modal_kinetic"] = 0.5 * float(np.sum(V ** 2))
+    e["damping"] = e_push["damping"] + (e_push["strain"] + e_push["modal_kinetic"]) - (e["strain"] + e["modal_kinetic"])
+    e["closure_error"] = (e_push["closure_error"] - (e["kinetic"] - e_push["kinetic"])
+                          + (e["gravity_work"] - e_push["gravity_work"]))
+    return e
+
+
+def test_batched_samples_are_the_per_state_samples_to_the_bit(flown):
+    cm, e_push, p_push, p_final, states, rec = flown
+    assert len(states) == 8 and rec.phase == [1] * 8
+    ref = Recorder()
+    for t, q, v, Q, V in states:
+        ref.sample(cm, float(t), 1, q, v, Q, V, p_final, ledger(cm, e_push, p_push, q, v, Q, V))
+    for name in ("t", "phase", "pressure", "position", "quaternion", "velocity", "omega", "rates", "vehicle",
+                 "Q", "V"):
+        np.testing.assert_array_equal(np.asarray(getattr(rec, name)), np.asarray(getattr(ref, name)), err_msg=name)
+    # the ledger: the same sums in blocks of rows (achieved: equal to the bit)
+    np.testing.assert_array_equal(np.asarray(rec.energy), np.asarray(ref.energy))
+    # and it balances: in free flight only gravity works on the sectors, so kinetic - gravity work keeps
+    # its push-end value to the integrator's accuracy (achieved 1.8e-11 of the kinetic energy)
+    e = np.asarray(rec.energy)
+    k, g = ENERGY_TERMS.index("kinetic"), ENERGY_TERMS.index("gravity_work")
+    drift = (e[:, k] - e[:, g]) - (e_push["kinetic"] - e_push["gravity_work"])
+    assert np.max(np.abs(drift)) <= 2e-10 * e_push["kinetic"]
+
+
+def test_samples_grow_past_their_capacity_and_flush_only_new_rows(flown):
+    cm, e_push, p_push, p_final, states, rec = flown
+    data = cm.pin_model.createData()
+    samples = FreeFlightSamples(1, *states[0][1:])
+    out = Recorder()
+    for s in states[:3]:
+        samples.add(*s)
+    samples.flush(cm, data, out, e_push, p_push, p_final)
+    samples.flush(cm, data, out, e_push, p_push, p_final)  # nothing new: nothing appended
+    for s in states[3:]:
+        samples.add(*s)
+    samples.flush(cm, data, out, e_push, p_push, p_final)
+    assert len(samples.t) >= len(states) and out.t == rec.t
+    np.testing.assert_array_equal(np.asarray(out.position), np.asarray(rec.position))
+    np.testing.assert_array_equal(np.asarray(out.energy), np.asarray(rec.energy))
+    assert math.isfinite(out.energy[-1][ENERGY_TERMS.index("closure_error")])
