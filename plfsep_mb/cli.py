@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import json
+import os
 import re
 import sys
 import time
@@ -551,5 +552,26 @@ def main() -> None:
             gc.enable()
 
 
+def main_and_exit() -> None:
+    """The `plfsep` process: main(), then the end of the process without the interpreter's teardown
+    of the modules and objects of numba, pinocchio, h5py ... (0.04 s of every command, measured):
+    every output is written, closed and renamed into place by the time main() returns, and the
+    standard streams are flushed here. The exit code is sys.exit's: None 0, an int itself, any other
+    value printed on stderr and 1. An exception main() does not handle ends the process as usual
+    (its traceback); a caller in the same process (a test) calls main()."""
+    try:
+        main()
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
+    if code is not None and not isinstance(code, int):
+        print(code, file=sys.stderr)
+        code = 1
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):  # a closed or broken pipe: nothing more can be said
+            stream.flush()
+    os._exit(code or 0)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    main()
+    main_and_exit()

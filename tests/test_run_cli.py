@@ -56,3 +56,23 @@ def test_energy_series_partition_the_charge(run_dir):
 def test_no_meshcat_server_left(run_dir):
     res = subprocess.run(["pgrep", "-f", "meshcat.servers.zmqserver"], capture_output=True, text=True)
     assert res.stdout.strip() == ""
+
+
+@pytest.mark.parametrize("raised, code, said", [(None, 0, ""), (SystemExit(None), 0, ""), (SystemExit(3), 3, ""),
+                                                (SystemExit("error: bad"), 1, "error: bad\n")])
+def test_the_process_ends_with_the_exit_code_of_main(monkeypatch, capsys, raised, code, said):
+    """main_and_exit (the `plfsep` process) ends with sys.exit's code for whatever main() raised, after
+    flushing the streams, without the interpreter's teardown (os._exit)."""
+    from plfsep_mb import cli
+
+    def main():
+        print("table")
+        if raised is not None:
+            raise raised
+
+    ended = []
+    monkeypatch.setattr(cli, "main", main)
+    monkeypatch.setattr(cli.os, "_exit", ended.append)
+    cli.main_and_exit()
+    out = capsys.readouterr()
+    assert ended == [code] and out.out == "table\n" and out.err == said
