@@ -144,6 +144,7 @@ def test_unit_registry_from_pint_disk_cache_converts_alike(tmp_path, monkeypatch
     def converted():
         return [units.to_si(example, dim) for dim, example in examples]
 
+    monkeypatch.setattr(units, "conversions", lambda: units.Conversions(None))  # every string by pint
     cached_registry = units.registry
     fresh = units.pint.UnitRegistry(autoconvert_offset_to_baseunit=True)
     monkeypatch.setattr(units, "registry", lambda: fresh)
@@ -164,14 +165,47 @@ def test_unit_registry_from_pint_disk_cache_converts_alike(tmp_path, monkeypatch
         units.registry.cache_clear()
 
 
+def test_conversions_kept_on_disk_give_pint_s_floats(tmp_path, monkeypatch):
+    """to_si's conversions of an earlier process (units.Conversions) are pint's floats to the bit; an
+    error is never kept (pint says it again); an unreadable file counts as empty and is written anew."""
+    from plfsep_mb.inputs import units
+
+    examples = [(example, dim) for dim, (_, example) in units.DIMENSIONS.items()] + [("56 ft", "length")]
+    path = tmp_path / "to_si.json"
+    first = units.Conversions(path)
+    monkeypatch.setattr(units, "conversions", lambda: first)
+    by_pint = [units.to_si(v, d) for v, d in examples]
+    with pytest.raises(units.UnitError):
+        units.to_si("5 kg", "length")
+    first.save()
+    monkeypatch.setattr(units, "_pint_to_si", lambda *a: pytest.fail("converted by pint again"))
+    second = units.Conversions(path)
+    monkeypatch.setattr(units, "conversions", lambda: second)
+    assert [units.to_si(v, d) for v, d in examples] == by_pint  # == on floats: the same bits
+    assert not any("5 kg" in k for k in json.loads(path.read_text()))
+    path.write_text('{"length:1 m": ')  # cut short
+    assert units.Conversions(path).known == {}
+
+
+def test_a_case_read_before_is_read_without_pint(tmp_path):
+    code = ("import sys, json; from plfsep_mb.inputs.case import load_case, case_to_dict; "
+            "print(json.dumps([case_to_dict(load_case('titan4-flight-env')), 'pint' in sys.modules]))")
+    env = {**os.environ, "PLFSEP_CACHE": str(tmp_path)}
+    runs = [json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                                      env=env).stdout) for _ in range(2)]
+    assert runs[0][1] and not runs[1][1] and runs[0][0] == runs[1][0]
+
+
 def test_plfsep_run_imports_no_optional_heavy_package():
     """`plfsep run` (the CLI, the runner, the clearance check, the summary tables) imports neither
     xarray/pandas, dask (also not through pint), the study stack (scipy.special), the views
     (matplotlib, trimesh, meshcat), h5netcdf (imported when timeseries.nc is written) nor what only
     builds a modal model (pyfe3d, scipy.sparse, scipy.io): each costs import time on every run
     (benchmarks/bench_run.py)."""
+    # pint as a case not read before imports it (units.Conversions)
     code = ("import sys; import plfsep_mb.cli, plfsep_mb.run.runner, plfsep_mb.clearance.run_check, "
-            "plfsep_mb.outputs.report; print(' '.join(sorted(sys.modules)))")
+            "plfsep_mb.outputs.report, plfsep_mb.inputs.units as u; u._import_pint(); "
+            "print(' '.join(sorted(sys.modules)))")
     loaded = set(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                                 cwd=os.path.dirname(__file__)).stdout.split())
     heavy = {"xarray", "pandas", "dask", "distributed", "scipy.special", "matplotlib", "trimesh", "meshcat",

@@ -22,7 +22,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
 from plfsep_mb.inputs.paths import asset_dir
-from plfsep_mb.inputs.units import SI_UNITS, UnitError, to_si, unit_system
+from plfsep_mb.inputs.units import SI_UNITS, UnitError, conversions, to_si, unit_system
 
 
 class CaseError(Exception):
@@ -691,6 +691,8 @@ def load_case(spec: str | Path, overrides: tuple[str, ...] | list[str] = ()) -> 
         return Case.model_validate(raw)
     except ValidationError as err:
         raise CaseError(_format_validation(err, path)) from None
+    finally:
+        conversions().save()  # the next process reads this case without pint
 
 
 def case_to_dict(case: Case) -> dict:

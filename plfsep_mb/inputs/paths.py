@@ -16,6 +16,6 @@ def asset_dir() -> Path:
 
 
 def cache_dir() -> Path:
-    """Cache directory (modal models, pint's parsed unit definitions): ``$PLFSEP_CACHE`` or
-    ``~/.cache/plfsep_mb``."""
+    """Cache directory (modal models, pint's parsed unit definitions, to_si's conversions):
+    ``$PLFSEP_CACHE`` or ``~/.cache/plfsep_mb``."""
     return Path(os.environ.get("PLFSEP_CACHE", Path.home() / ".cache" / "plfsep_mb"))

@@ -1,14 +1,21 @@
 """Units at the case boundary: parse "200 in", "10 gr/ft", "1.5 g0" into SI floats with pint.
 
 This is the only module that touches unit objects; everything downstream sees plain floats in SI
-(m, kg, s, K, rad, and their products).
+(m, kg, s, K, rad, and their products). pint is imported when a string is first converted that no
+earlier process converted (`to_si` keeps its results on disk: `Conversions`).
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
+import importlib.util
+import json
+import math
+import os
 import shutil
 import sys
+from pathlib import Path
 
 from plfsep_mb.inputs.paths import cache_dir
 
@@ -27,7 +34,10 @@ def _import_pint():
     return pint
 
 
-pint = _import_pint()
+def __getattr__(name: str):
+    if name == "pint":  # units.pint: the module, imported on first use
+        return _import_pint()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @functools.lru_cache(maxsize=1)
@@ -40,7 +50,7 @@ def registry() -> pint.UnitRegistry:
     def build(cache_folder):
         if cache_folder is not None:
             cache_folder.mkdir(parents=True, exist_ok=True)
-        return pint.UnitRegistry(autoconvert_offset_to_baseunit=True, cache_folder=cache_folder)
+        return _import_pint().UnitRegistry(autoconvert_offset_to_baseunit=True, cache_folder=cache_folder)
 
     try:
         return build(folder)
@@ -91,16 +101,86 @@ class UnitError(ValueError):
     """A value that is not a quantity of the expected dimension."""
 
 
+class Conversions:
+    """The results of `to_si` (value string and dimension → SI float) of earlier processes, in one JSON
+    file under cache_dir()/pint named by this module's source and the installed pint: a case whose
+    quantities were all converted before is read without importing pint (0.1 s of every command,
+    measured). Only conversions that succeeded are kept (an error is pint's, every time); `save`
+    merges the new ones into the file atomically; an unreadable file is an empty one; past
+    MAX_ENTRIES (e.g. a study's many overrides) the file starts again."""
+
+    MAX_ENTRIES = 5_000  # ~0.3 MB of JSON, read in ~3 ms
+
+    def __init__(self, path: Path | None):
+        self.path, self.new = path, {}
+        self.known = self._read()
+
+    def _read(self) -> dict:
+        if self.path is None:
+            return {}
+        try:
+            data = json.loads(self.path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return {}
+        return {k: v for k, v in data.items() if isinstance(v, float)} if isinstance(data, dict) else {}
+
+    def get(self, value: str, dimension: str) -> float | None:
+        return self.known.get(f"{dimension}:{value}")
+
+    def add(self, value: str, dimension: str, x: float) -> None:
+        self.known[f"{dimension}:{value}"] = self.new[f"{dimension}:{value}"] = x
+
+    def save(self) -> None:
+        if not self.new or self.path is None:
+            return
+        merged = self._read()
+        merged = {**(merged if len(merged) + len(self.new) <= self.MAX_ENTRIES else {}), **self.new}
+        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            tmp.write_text(json.dumps(merged), encoding="utf-8")
+            os.replace(tmp, self.path)
+            self.new = {}
+        except OSError:
+            pass  # an unwritable cache: converted by pint each time
+        finally:
+            tmp.unlink(missing_ok=True)
+
+
+@functools.lru_cache(maxsize=1)
+def conversions() -> Conversions:
+    """The process's Conversions, named by the bytes of this module and the installed pint's
+    __init__.py (its path, size and time: a reinstall or upgrade names another file)."""
+    spec = importlib.util.find_spec("pint")
+    if spec is None or spec.origin is None:
+        return Conversions(None)
+    st = os.stat(spec.origin)
+    key = hashlib.sha256(Path(__file__).read_bytes() + f"{spec.origin}:{st.st_size}:{st.st_mtime_ns}".encode())
+    return Conversions(cache_dir() / "pint" / f"to_si-{key.hexdigest()[:24]}.json")
+
+
 def to_si(value: object, dimension: str) -> float:
     """Convert a string with units (e.g. "200 in") to a float in SI base units.
 
     `dimension` is a key of DIMENSIONS. Angles must name an angle unit (deg, rad) and come back
     in radians; a bare number is refused for every dimensional quantity so that no unit is
-    silently assumed.
+    silently assumed. A string converted before (`conversions`) gives the same float without pint.
     """
     pint_dim, example = DIMENSIONS[dimension]
     if isinstance(value, bool) or not isinstance(value, str):
         raise UnitError(f"a {dimension.replace('_', ' ')} as a string with units, e.g. {example!r}")
+    known = conversions().get(value, dimension)
+    if known is not None:
+        return known
+    x = _pint_to_si(value, dimension, pint_dim, example)
+    if math.isfinite(x):
+        conversions().add(value, dimension, x)
+    return x
+
+
+def _pint_to_si(value: str, dimension: str, pint_dim: str, example: str) -> float:
+    """to_si by pint (a string not converted before)."""
+    pint = _import_pint()
     ureg = registry()
     try:
         q = ureg.Quantity(value.strip())
