@@ -88,3 +88,21 @@ def test_samples_grow_past_their_capacity_and_flush_only_new_rows(flown):
     np.testing.assert_array_equal(np.asarray(out.position), np.asarray(rec.position))
     np.testing.assert_array_equal(np.asarray(out.energy), np.asarray(rec.energy))
     assert math.isfinite(out.energy[-1][ENERGY_TERMS.index("closure_error")])
+
+
+def test_free_flight_state_check_sees_every_non_finite_value_and_no_overflow():
+    """check_free_flight_state's quick sum test: a sum that overflows on finite values is looked at
+    element by element (no error); an infinity or a NaN is located."""
+    from plfsep_mb.run.runner import check_free_flight_state
+    from plfsep_mb.run.simulate import SimulationError
+
+    q, v, Q, V = np.zeros(21), np.zeros(18), np.zeros(12), np.zeros(12)
+    q[0], v[0] = 1e308, 1e308  # finite; their sum is inf
+    check_free_flight_state(0.5, q, v, Q, V)
+    v[6 * 2 + 4] = -np.inf
+    with pytest.raises(SimulationError, match=r"t = 0.500000 s: non-finite twist component 4 = .*inf.* at sector S3"):
+        check_free_flight_state(0.5, q, v, Q, V)
+    v[6 * 2 + 4] = 0.0
+    V[4] = np.nan  # 4 modes per sector: sector S2, mode 0
+    with pytest.raises(SimulationError, match="non-finite modal velocity component 0 = .*nan.* at sector S2"):
+        check_free_flight_state(0.5, q, v, Q, V)

@@ -195,6 +195,9 @@ class _StopSignals:
 def check_free_flight_state(t: float, q, v, Q, V) -> None:
     """Raise a SimulationError naming the time, the sector and the quantity if the free-flight state
     is not finite (the push phase is checked by its kernels; the free flight has no kernel status)."""
+    if math.isfinite(float(np.add.reduce(q)) + float(np.add.reduce(v)) + float(np.add.reduce(Q))
+                     + float(np.add.reduce(V))):
+        return  # a NaN or an infinity makes the sum one (3 of 7.5 µs per step; an overflow is looked at below)
     for name, x, width in (("pose", q, 7), ("twist", v, 6), ("modal coordinate", Q, None),
                            ("modal velocity", V, None)):
         x = np.asarray(x).reshape(3, -1) if width is None else np.asarray(x).reshape(3, width)

@@ -198,12 +198,20 @@ def modal_step(rec: ModalRecurrence, Q, V, f0, f1=None):
     """
     Q = np.ascontiguousarray(Q, dtype=float)
     V = np.ascontiguousarray(V, dtype=float)
-    f0 = np.ascontiguousarray(np.broadcast_to(np.asarray(f0, dtype=float), Q.shape))
-    f1 = f0 if f1 is None else np.ascontiguousarray(np.broadcast_to(np.asarray(f1, dtype=float), Q.shape))
+    f0 = _force_like(f0, Q)
+    f1 = f0 if f1 is None else _force_like(f1, Q)
     Qn, Vn = np.empty_like(Q), np.empty_like(V)
     core_modal.modal_step(rec.coef, Q.ravel(), V.ravel(), f0.ravel(), f1.ravel(),
                           Qn.ravel(), Vn.ravel())
     return Qn, Vn
+
+
+def _force_like(f, Q: np.ndarray) -> np.ndarray:
+    """f as a contiguous float array of Q's shape (broadcast if it is not; a step of the free flight
+    passes one of that shape, and broadcast_to took 2 of its 7 µs)."""
+    if isinstance(f, np.ndarray) and f.shape == Q.shape and f.dtype == np.float64:
+        return np.ascontiguousarray(f)
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(f, dtype=float), Q.shape))
 
 
 def modal_energy(omega, Q, V) -> tuple[float, float]:
