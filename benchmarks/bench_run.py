@@ -8,7 +8,9 @@ processes, per phase and per step, and the code before the compiled core side by
   import (the modules `plfsep run` imports, in a fresh process of their own), push phase, free flight
   (with the clearance observer), clearance certification (`check_wall_s`) and the rest (case, model
   build, clearance set-up, numba cache loads, files, tables, interpreter exit) from the run's
-  summary.json; --cli-only stops there;
+  summary.json; then each phase of the same command timed in a fresh process of its own (the case,
+  model build, clearance set-up, numba's first kernel, push, writes, free flight, certification,
+  tables, interpreter start-up and exit); --cli-only stops there;
 * import: `import plfsep_mb.run.runner` in a fresh process (s);
 * cold: a fresh process with an empty numba cache (NUMBA_CACHE_DIR) and the modal cache present:
   compile + modal load + build + push phase; warm: the same again with the compile cache present,
@@ -111,6 +113,84 @@ def print_cli(case: str, r: dict) -> None:
           f"build, clearance set-up, numba cache loads, files, tables, exit)")
 
 
+#: a fresh `plfsep run CASE --no-replay --out OUT` whose phases are timed by wrapping the functions that
+#: make them (one call each: the wrappers cost microseconds); prints [(phase, end time)] from the start
+#: of the child's first line, just before the process ends (cli.main_and_exit, as `plfsep` does)
+_TIMELINE = r"""
+import json, sys, time
+t0 = time.perf_counter()
+marks = []
+def mark(label):
+    marks.append((label, time.perf_counter() - t0))
+import plfsep_mb.cli as cli, plfsep_mb.run.runner as R, plfsep_mb.run.simulate as S
+import plfsep_mb.outputs.results as RES, plfsep_mb.outputs.report as REP, plfsep_mb.clearance.run_check as RC
+mark("imports")
+def timed(owner, name, before, after):
+    f = getattr(owner, name)
+    def g(*a, **k):
+        if before:
+            mark(before)
+        try:
+            return f(*a, **k)
+        finally:
+            mark(after)
+    setattr(owner, name, g)
+saves = iter(["intermediate write (push samples, uncompressed)", "final write (compressed)"])
+before_saves = iter(["push-end results (ledger, snapshots, series)", "check's series, summary"])
+timed(cli, "resolve", "cli start (typer, progress bar)", "case (load, validate, SI)")
+timed(R, "build_coupled", None, "model build (modal cache, gas, geometry)")
+timed(RC.ClearanceCheck, "__init__", None, "clearance set-up (collision meshes, speed weights)")
+timed(S, "initial_push_state", None, "first numba kernel (numba's target set-up) + initial state")
+timed(R, "run_push", None, "push phase (with the clearance observer)")
+f = RES.save
+def save(*a, **k):
+    mark(next(before_saves))
+    f(*a, **k)
+    mark(next(saves))
+RES.save = save
+timed(R, "run_free_flight", None, "free flight (with the clearance observer)")
+timed(RC.ClearanceCheck, "finish", None, "clearance certification")
+timed(REP, "show_summary", None, "tables")
+main = cli.main
+def main_then_marks():
+    try:
+        main()
+    finally:
+        mark("end of main")
+        print(json.dumps(marks), file=sys.stderr)
+cli.main = main_then_marks
+sys.argv = ["plfsep", "run", sys.argv[1], "--no-replay", "--out", sys.argv[2]]
+(getattr(cli, "main_and_exit", None) or cli.main)()  # older code: the interpreter's own exit
+"""
+
+
+def cli_phases(case: str, repeat: int) -> list[tuple[str, float]]:
+    """Per phase of a warm fresh-process `plfsep run CASE --no-replay` (_TIMELINE), the least over
+    `repeat` processes (after one untimed run): [(phase, s)], the last being interpreter start-up and
+    exit (the child's wall time less its timed part)."""
+    runs = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(repeat + 1):
+            w0 = time.perf_counter()
+            err = subprocess.run([sys.executable, "-c", _TIMELINE, case, str(Path(tmp) / f"run{k}")], check=True,
+                                 cwd=tmp, capture_output=True, text=True).stderr
+            wall = time.perf_counter() - w0
+            marks = json.loads(err.strip().splitlines()[-1])
+            ends = [t for _, t in marks]
+            phases = [(label, t - t_prev) for (label, t), t_prev in zip(marks, [0.0] + ends[:-1])]
+            phases.append(("interpreter start-up and exit", wall - ends[-1]))
+            if k:
+                runs.append(phases)
+    return [(label, min(r[i][1] for r in runs)) for i, (label, _) in enumerate(runs[0])]
+
+
+def print_phases(phases: list[tuple[str, float]], n: int) -> None:
+    print(f"per phase (least of {n} fresh processes, wall s):")
+    for label, t in phases:
+        print(f"  {t:6.3f}  {label}")
+    print(f"  {sum(t for _, t in phases):6.3f}  sum of the least")
+
+
 def import_time() -> float:
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-c", "import plfsep_mb.run.runner"], check=True, cwd=ROOT)
@@ -176,6 +256,7 @@ def main(argv: list[str]) -> None:
     args = ap.parse_args(argv)
 
     print_cli(args.case, cli_end_to_end(args.case, max(1, args.repeat)))
+    print_phases(cli_phases(args.case, max(1, args.repeat)), max(1, args.repeat))
     if args.cli_only:
         return
     imp = import_time()
