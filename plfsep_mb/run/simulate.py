@@ -787,13 +787,16 @@ def free_flight_energies(cm: CoupledModel, data: pin.Data, e_push: dict, p_push,
 
 
 class FreeFlightSamples:
-    """The states of the free flight, one row per step in arrays made once (capacity rows, more if
-    needed); `flush` hands the rows not yet recorded to a Recorder at once: the same samples as
-    Recorder.sample state by state, to the bit, for a tenth of the time (0.15 s of a titan4-flight
-    run, measured: per state it was ~50 µs of NumPy calls on 3x3 arrays)."""
+    """The states of the free flight, one row per step in arrays made once (capacity rows, up to
+    RESERVE_BYTES; doubled when full); `flush` hands the rows not yet recorded to a Recorder at once:
+    the same samples as Recorder.sample state by state, to the bit, for a tenth of the time (0.13 s of
+    a titan4-flight run, measured: per state it was ~50 µs of NumPy calls on 3x3 arrays)."""
+
+    RESERVE_BYTES = 1 << 28  # pages never written are never touched; a long flight grows past it
 
     def __init__(self, capacity: int, q, v, Q, V):
-        n = max(int(capacity), 1)
+        row_bytes = 8 * (1 + np.size(q) + np.size(v) + np.size(Q) + np.size(V))
+        n = max(min(int(capacity), self.RESERVE_BYTES // row_bytes), 1)
         self.t = np.empty(n)
         self.q, self.v = np.empty((n, np.size(q))), np.empty((n, np.size(v)))
         self.Q, self.V = np.empty((n, np.size(Q))), np.empty((n, np.size(V)))
