@@ -141,7 +141,7 @@ class Conversions:
             tmp.write_text(json.dumps(merged), encoding="utf-8")
             os.replace(tmp, self.path)
             self.new = {}
-        except OSError:
+        except (OSError, ValueError):
             pass  # an unwritable cache: converted by pint each time
         finally:
             tmp.unlink(missing_ok=True)
