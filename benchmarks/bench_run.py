@@ -114,14 +114,14 @@ def print_cli(case: str, r: dict) -> None:
 
 
 #: a fresh `plfsep run CASE --no-replay --out OUT` whose phases are timed by wrapping the functions that
-#: make them (one call each: the wrappers cost microseconds); prints [(phase, end time)] from the start
-#: of the child's first line, just before the process ends (cli.main_and_exit, as `plfsep` does)
+#: make them (one call each: the wrappers cost microseconds); prints [(phase, end wall time, end CPU
+#: time)] from the child's first line, just before the process ends (cli.main_and_exit, as `plfsep` does)
 _TIMELINE = r"""
 import json, sys, time
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 marks = []
 def mark(label):
-    marks.append((label, time.perf_counter() - t0))
+    marks.append((label, time.perf_counter() - t0, time.process_time() - c0))
 import plfsep_mb.cli as cli, plfsep_mb.run.runner as R, plfsep_mb.run.simulate as S
 import plfsep_mb.outputs.results as RES, plfsep_mb.outputs.report as REP, plfsep_mb.clearance.run_check as RC
 mark("imports")
@@ -164,31 +164,31 @@ sys.argv = ["plfsep", "run", sys.argv[1], "--no-replay", "--out", sys.argv[2]]
 """
 
 
-def cli_phases(case: str, repeat: int) -> list[tuple[str, float]]:
-    """Per phase of a warm fresh-process `plfsep run CASE --no-replay` (_TIMELINE), the least over
-    `repeat` processes (after one untimed run): [(phase, s)], the last being interpreter start-up and
-    exit (the child's wall time less its timed part)."""
-    runs = []
+def timeline(case: str, out: Path) -> list[tuple[str, float, float]]:
+    """One fresh-process `plfsep run CASE --no-replay` (_TIMELINE): [(phase, wall s, CPU s)], the last
+    being interpreter start-up and exit (the child's wall and CPU time less its timed part)."""
+    c0, w0 = _child_cpu(), time.perf_counter()
+    err = subprocess.run([sys.executable, "-c", _TIMELINE, case, str(out)], check=True, cwd=out.parent,
+                         capture_output=True, text=True).stderr
+    wall, cpu = time.perf_counter() - w0, _child_cpu() - c0
+    marks = json.loads(err.strip().splitlines()[-1])
+    prev = [(0.0, 0.0)] + [(w, c) for _, w, c in marks[:-1]]
+    phases = [(label, w - pw, c - pc) for (label, w, c), (pw, pc) in zip(marks, prev)]
+    return phases + [("interpreter start-up and exit", wall - marks[-1][1], cpu - marks[-1][2])]
+
+
+def cli_phases(case: str, repeat: int) -> list[tuple[str, float, float]]:
+    """Per phase, the least wall and CPU time over `repeat` warm fresh processes (after one untimed)."""
     with tempfile.TemporaryDirectory() as tmp:
-        for k in range(repeat + 1):
-            w0 = time.perf_counter()
-            err = subprocess.run([sys.executable, "-c", _TIMELINE, case, str(Path(tmp) / f"run{k}")], check=True,
-                                 cwd=tmp, capture_output=True, text=True).stderr
-            wall = time.perf_counter() - w0
-            marks = json.loads(err.strip().splitlines()[-1])
-            ends = [t for _, t in marks]
-            phases = [(label, t - t_prev) for (label, t), t_prev in zip(marks, [0.0] + ends[:-1])]
-            phases.append(("interpreter start-up and exit", wall - ends[-1]))
-            if k:
-                runs.append(phases)
-    return [(label, min(r[i][1] for r in runs)) for i, (label, _) in enumerate(runs[0])]
+        runs = [timeline(case, Path(tmp) / f"run{k}") for k in range(repeat + 1)][1:]
+    return [(label, min(r[i][1] for r in runs), min(r[i][2] for r in runs)) for i, (label, *_) in enumerate(runs[0])]
 
 
-def print_phases(phases: list[tuple[str, float]], n: int) -> None:
-    print(f"per phase (least of {n} fresh processes, wall s):")
-    for label, t in phases:
-        print(f"  {t:6.3f}  {label}")
-    print(f"  {sum(t for _, t in phases):6.3f}  sum of the least")
+def print_phases(phases: list[tuple[str, float, float]], n: int) -> None:
+    print(f"per phase (least of {n} fresh processes; wall / CPU s):")
+    for label, w, c in phases:
+        print(f"  {w:6.3f} {c:6.3f}  {label}")
+    print(f"  {sum(w for _, w, _ in phases):6.3f} {sum(c for *_, c in phases):6.3f}  sum of the least")
 
 
 def import_time() -> float:
