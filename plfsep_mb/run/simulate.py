@@ -624,8 +624,7 @@ class Recorder:
         self.quaternion.append(np.asarray(q).reshape(3, 7)[:, 3:].copy())
         self.velocity.append(r["velocity"])
         self.omega.append(r["omega"])
-        self.rates.append(np.array([r[k] for k in ("cg_velocity", "radial_velocity", "pitch_rate",
-                                                    "yaw_rate", "roll_rate")]))
+        self.rates.append(np.array([r[k] for k in RATE_KEYS]))
         self.vehicle.append(cm.vehicle.position(t))
         self.energy.append([energy.get(k, np.nan) for k in ENERGY_TERMS])
         self.Q.append(np.asarray(Q).reshape(3, -1).copy())
