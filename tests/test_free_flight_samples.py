@@ -24,14 +24,14 @@ def flown():
     cm = build_coupled(case, modal=modal_model_from_case(case))
     st, _, _ = run_push(cm)
     start, states, rec = {}, [], Recorder()
-    real = FreeFlightSamples.flush
+    real = FreeFlightSamples.__init__
 
-    def flush(self, cm, data, rec, e_push, p_push, pressures):
+    def init(self, cm, rec, e_push, p_push, pressures, *state):
         start.update(e_push=dict(e_push), p_push=p_push.copy(), pressures=pressures)
-        return real(self, cm, data, rec, e_push, p_push, pressures)
+        real(self, cm, rec, e_push, p_push, pressures, *state)
 
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(FreeFlightSamples, "flush", flush)
+        mp.setattr(FreeFlightSamples, "__init__", init)
         ff = run_free_flight(cm, st, rec, on_sample=lambda *s: states.append([np.array(x, dtype=float) for x in s]))
     assert ff["groups"] and ff["lock_loss_J"] > 0  # 2 ms: J2 and J3 still hold, the locked path is exercised
     return cm, start["e_push"], start["p_push"], start["pressures"], states, rec
@@ -59,9 +59,9 @@ def test_batched_samples_are_the_per_state_samples_to_the_bit(flown):
     ref = Recorder()
     for t, q, v, Q, V in states:
         ref.sample(cm, float(t), 1, q, v, Q, V, p_final, ledger(cm, e_push, p_push, q, v, Q, V))
-    for name in ("t", "phase", "pressure", "position", "quaternion", "velocity", "omega", "rates", "vehicle",
-                 "Q", "V"):
+    for name in ("t", "phase", "pressure", "position", "quaternion", "velocity", "omega", "rates", "vehicle"):
         np.testing.assert_array_equal(np.asarray(getattr(rec, name)), np.asarray(getattr(ref, name)), err_msg=name)
+    assert rec.Q == rec.V == []  # the free flight's modal states go to the ledger only
     # the ledger: the same sums in blocks of rows (achieved: equal to the bit)
     np.testing.assert_array_equal(np.asarray(rec.energy), np.asarray(ref.energy))
     # and it balances: in free flight only gravity works on the sectors, so kinetic - gravity work keeps
@@ -72,21 +72,23 @@ def test_batched_samples_are_the_per_state_samples_to_the_bit(flown):
     assert np.max(np.abs(drift)) <= 2e-10 * e_push["kinetic"]
 
 
-def test_samples_grow_past_their_capacity_and_flush_only_new_rows(flown):
+def test_samples_in_blocks_are_the_samples_at_once(flown):
+    """Blocks of 3 states, the last one short (8 = 3 + 3 + 2), give the samples of one block of 8."""
     cm, e_push, p_push, p_final, states, rec = flown
-    data = cm.pin_model.createData()
-    samples = FreeFlightSamples(1, *states[0][1:])
+
+    class Threes(FreeFlightSamples):
+        BLOCK = 3
+
     out = Recorder()
-    for s in states[:3]:
+    samples = Threes(cm, out, e_push, p_push, p_final, *states[0][1:])
+    for s in states:
         samples.add(*s)
-    samples.flush(cm, data, out, e_push, p_push, p_final)
-    samples.flush(cm, data, out, e_push, p_push, p_final)  # nothing new: nothing appended
-    for s in states[3:]:
-        samples.add(*s)
-    samples.flush(cm, data, out, e_push, p_push, p_final)
-    assert len(samples.t) >= len(states) and out.t == rec.t
-    np.testing.assert_array_equal(np.asarray(out.position), np.asarray(rec.position))
-    np.testing.assert_array_equal(np.asarray(out.energy), np.asarray(rec.energy))
+    assert len(out.t) == 6 and samples.n == 2
+    samples.flush()
+    samples.flush()  # nothing left: nothing appended
+    assert out.t == rec.t and out.phase == rec.phase
+    for name in ("position", "quaternion", "rates", "energy"):
+        np.testing.assert_array_equal(np.asarray(getattr(out, name)), np.asarray(getattr(rec, name)), err_msg=name)
     assert math.isfinite(out.energy[-1][ENERGY_TERMS.index("closure_error")])
 
 

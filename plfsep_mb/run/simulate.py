@@ -610,8 +610,8 @@ class Recorder:
     rates: list = field(default_factory=list)         # (5, 3) cg, radial, pitch, yaw, roll
     vehicle: list = field(default_factory=list)       # (3,)
     energy: list = field(default_factory=list)        # (len(ENERGY_TERMS),)
-    Q: list = field(default_factory=list)             # modal coordinates (3, m)
-    V: list = field(default_factory=list)             # modal velocities (3, m)
+    Q: list = field(default_factory=list)             # modal coordinates (3, m), push phase only
+    V: list = field(default_factory=list)             # modal velocities (3, m), push phase only
 
     def sample(self, cm: CoupledModel, t: float, phase: int, q, v, Q, V, pressures, energy: dict, poses=None) -> None:
         """Append the state at t; poses: (p, R) of q (sector_poses) when already at hand."""
@@ -760,8 +760,6 @@ def _apply_group(group: RigidGroup, q: np.ndarray, v: np.ndarray) -> None:
 
 
 RATE_KEYS = ("cg_velocity", "radial_velocity", "pitch_rate", "yaw_rate", "roll_rate")  # Recorder.rates rows
-#: rows per block of the free-flight ledger's modal sums (256 x 744 modes: 1.5 MB temporaries)
-ROW_BLOCK = 256
 
 
 def free_flight_energies(cm: CoupledModel, data: pin.Data, e_push: dict, p_push, P, q, v, Q, V) -> np.ndarray:
@@ -774,10 +772,8 @@ def free_flight_energies(cm: CoupledModel, data: pin.Data, e_push: dict, p_push,
     col["gravity_work"][:] = e_push["gravity_work"] + np.sum(
         (cm.masses[:, None] * cm.gravity[None, :] * (P - p_push)).reshape(n, -1), axis=1)
     col["kinetic"][:] = [pin.computeKineticEnergy(cm.pin_model, data, q[i], v[i]) for i in range(n)]
-    for i in range(0, n, ROW_BLOCK):  # blocks of rows: temporaries in cache, not fresh pages
-        rows = slice(i, i + ROW_BLOCK)
-        col["strain"][rows] = 0.5 * np.sum((cm.rec_push.omega * Q[rows]) ** 2, axis=1)
-        col["modal_kinetic"][rows] = 0.5 * np.sum(V[rows] ** 2, axis=1)
+    col["strain"][:] = 0.5 * np.sum((cm.rec_push.omega * Q) ** 2, axis=1)
+    col["modal_kinetic"][:] = 0.5 * np.sum(V ** 2, axis=1)
     modal_push = e_push["strain"] + e_push["modal_kinetic"]
     col["damping"][:] = e_push["damping"] + modal_push - (col["strain"] + col["modal_kinetic"])
     col["closure_error"][:] = (e_push["closure_error"] - (col["kinetic"] - e_push["kinetic"])
@@ -786,52 +782,53 @@ def free_flight_energies(cm: CoupledModel, data: pin.Data, e_push: dict, p_push,
 
 
 class FreeFlightSamples:
-    """The states of the free flight, one row per step in arrays made once (capacity rows, up to
-    RESERVE_BYTES; doubled when full); `flush` hands the rows not yet recorded to a Recorder at once:
-    the same samples as Recorder.sample state by state, to the bit, for a tenth of the time (0.13 s of
-    a titan4-flight run, measured: per state it was ~50 µs of NumPy calls on 3x3 arrays)."""
+    """The free flight's Recorder samples, made BLOCK states at a time: `add` copies a state into the
+    block's rows, and a full block (or `flush`, at the end or when the run stops) is handed to the
+    Recorder at once, the same samples as Recorder.sample state by state, to the bit. The rows are
+    reused block after block, so the ~12 kB of modal coordinates and velocities of a state are never
+    written to fresh memory: those of the free flight are reduced to the ledger's strain and modal
+    kinetic energy and not kept in the Recorder (its Q and V are the push phase's, which the
+    snapshots read). Per state ~50 µs of NumPy calls on 3x3 arrays before, ~15 µs now (measured)."""
 
-    RESERVE_BYTES = 1 << 28  # pages never written are never touched; a long flight grows past it
+    BLOCK = 128  # states per block: 1.5 MB of rows with 248 modes per sector
 
-    def __init__(self, capacity: int, q, v, Q, V):
-        row_bytes = 8 * (1 + np.size(q) + np.size(v) + np.size(Q) + np.size(V))
-        n = max(min(int(capacity), self.RESERVE_BYTES // row_bytes), 1)
+    def __init__(self, cm: CoupledModel, rec: Recorder, e_push: dict, p_push, pressures, q, v, Q, V):
+        self.cm, self.rec, self.e_push, self.p_push, self.pressures = cm, rec, e_push, p_push, pressures
+        self.data = cm.pin_model.createData()  # its own: the integrator's is not touched between steps
+        n = self.BLOCK
         self.t = np.empty(n)
         self.q, self.v = np.empty((n, np.size(q))), np.empty((n, np.size(v)))
         self.Q, self.V = np.empty((n, np.size(Q))), np.empty((n, np.size(V)))
-        self.n = self.recorded = 0
+        self.n = 0
 
     def add(self, t: float, q, v, Q, V) -> None:
-        if self.n == len(self.t):
-            for name in ("t", "q", "v", "Q", "V"):
-                a = getattr(self, name)
-                setattr(self, name, np.concatenate([a, np.empty_like(a)]))
         i = self.n
         self.t[i], self.q[i], self.v[i], self.Q[i], self.V[i] = t, q, v, Q, V
-        self.n += 1
+        self.n = i + 1
+        if self.n == self.BLOCK:
+            self.flush()
 
-    def flush(self, cm: CoupledModel, data: pin.Data, rec: Recorder, e_push: dict, p_push, pressures) -> None:
-        """Append the rows added since the last flush to `rec` (phase 1, pressures frozen)."""
-        a, b = self.recorded, self.n
-        if b == a:
+    def flush(self) -> None:
+        """Append the rows of the block to the Recorder (phase 1, pressures frozen); the block is empty
+        after."""
+        n, cm, rec = self.n, self.cm, self.rec
+        if n == 0:
             return
-        t, q, v, Q, V = (x[a:b] for x in (self.t, self.q, self.v, self.Q, self.V))
+        t, q, v, Q, V = (x[:n] for x in (self.t, self.q, self.v, self.Q, self.V))
         P, R = sector_poses(q.ravel())
-        P, R = P.reshape(b - a, 3, 3), R.reshape(b - a, 3, 3, 3)
+        P, R = P.reshape(n, 3, 3), R.reshape(n, 3, 3, 3)
         r = _rates_at(cm, R, v, t)
         rec.t.extend(t.tolist())
-        rec.phase.extend([1] * (b - a))
-        rec.pressure.extend([pressures] * (b - a))
+        rec.phase.extend([1] * n)
+        rec.pressure.extend([self.pressures] * n)
         rec.position.extend(P)
-        rec.quaternion.extend(q.reshape(-1, 3, 7)[:, :, 3:])   # views: rows once added never change
+        rec.quaternion.extend(q.reshape(n, 3, 7)[:, :, 3:].copy())   # a copy: the rows are reused
         rec.velocity.extend(r["velocity"])
         rec.omega.extend(r["omega"])
         rec.rates.extend(np.stack([r[k] for k in RATE_KEYS], axis=1))
         rec.vehicle.extend(cm.vehicle.position(t))
-        rec.energy.extend(free_flight_energies(cm, data, e_push, p_push, P, q, v, Q, V))
-        rec.Q.extend(Q.reshape(b - a, 3, -1))
-        rec.V.extend(V.reshape(b - a, 3, -1))
-        self.recorded = b
+        rec.energy.extend(free_flight_energies(cm, self.data, self.e_push, self.p_push, P, q, v, Q, V))
+        self.n = 0
 
 
 def run_free_flight(cm: CoupledModel, st: PushState, rec: Recorder | None = None, progress=None,
@@ -865,7 +862,7 @@ def run_free_flight(cm: CoupledModel, st: PushState, rec: Recorder | None = None
     rec_free = modal_recurrence(cm.rec_push.omega, cm.rec_push.zeta, h) if cm.elastic else None
     p_final = station_pressures(cm, st)
     info = core_status.new_info()
-    samples = FreeFlightSamples(math.ceil((cm.t_end - t) / h) + 1, q, v, Q, V) if rec is not None else None
+    samples = FreeFlightSamples(cm, rec, e_push, p_push, p_final, q, v, Q, V) if rec is not None else None
     try:
         while t < cm.t_end - 1e-12:
             step = min(h, cm.t_end - t)
@@ -888,7 +885,7 @@ def run_free_flight(cm: CoupledModel, st: PushState, rec: Recorder | None = None
                 progress(t, cm.t_end)
     finally:  # a run stopped by a fault or a signal keeps every state recorded before it
         if samples is not None:
-            samples.flush(cm, data, rec, e_push, p_push, p_final)
+            samples.flush()
     st.q, st.v, st.Q, st.V, st.t = q, v, Q, V, t
     return {"steps": steps, "wall_s": time.perf_counter() - t0, "groups": [[SECTORS[k] for k in g] for g in groups],
             "lock_loss_J": lock_loss}
