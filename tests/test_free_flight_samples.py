@@ -102,9 +102,10 @@ def test_free_flight_state_check_sees_every_non_finite_value_and_no_overflow():
     q[0], v[0] = 1e308, 1e308  # finite; their sum is inf
     check_free_flight_state(0.5, q, v, Q, V)
     v[6 * 2 + 4] = -np.inf
-    with pytest.raises(SimulationError, match=r"t = 0.500000 s: non-finite twist component 4 = .*inf.* at sector S3"):
+    said = r"t = 0.500000 s: non-finite twist component 4 = -inf at sector S3 \(free flight\)"
+    with pytest.raises(SimulationError, match=said):
         check_free_flight_state(0.5, q, v, Q, V)
     v[6 * 2 + 4] = 0.0
     V[4] = np.nan  # 4 modes per sector: sector S2, mode 0
-    with pytest.raises(SimulationError, match="non-finite modal velocity component 0 = .*nan.* at sector S2"):
+    with pytest.raises(SimulationError, match="non-finite modal velocity component 0 = nan at sector S2"):
         check_free_flight_state(0.5, q, v, Q, V)

@@ -203,7 +203,7 @@ def check_free_flight_state(t: float, q, v, Q, V) -> None:
         x = np.asarray(x).reshape(3, -1) if width is None else np.asarray(x).reshape(3, width)
         if x.size and not np.isfinite(x).all():
             k, i = map(int, np.argwhere(~np.isfinite(x))[0])
-            raise SimulationError(f"t = {t:.6f} s: non-finite {name} component {i} = {x[k, i]!r} "
+            raise SimulationError(f"t = {t:.6f} s: non-finite {name} component {i} = {float(x[k, i])!r} "
                                   f"at sector {SECTORS[k]} (free flight)")
 
 
