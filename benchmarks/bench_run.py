@@ -8,7 +8,9 @@ processes, per phase and per step, and the code before the compiled core side by
   import (the modules `plfsep run` imports, in a fresh process of their own), push phase, free flight
   (with the clearance observer), clearance certification (`check_wall_s`) and the rest (case, model
   build, clearance set-up, numba cache loads, files, tables, interpreter exit) from the run's
-  summary.json; --cli-only stops there;
+  summary.json; then each phase of the same command timed in a fresh process of its own (the case,
+  model build, clearance set-up, numba's first kernel, push, writes, free flight, certification,
+  tables, interpreter start-up and exit); --cli-only stops there;
 * import: `import plfsep_mb.run.runner` in a fresh process (s);
 * cold: a fresh process with an empty numba cache (NUMBA_CACHE_DIR) and the modal cache present:
   modal load + build + kernel compile (`simulate.load_push_kernels`, its own line) + push phase;
@@ -115,6 +117,84 @@ def print_cli(case: str, r: dict) -> None:
           f"build, clearance set-up, numba cache loads, files, tables, exit)")
 
 
+#: a fresh `plfsep run CASE --no-replay --out OUT` whose phases are timed by wrapping the functions that
+#: make them (one call each: the wrappers cost microseconds); prints [(phase, end wall time, end CPU
+#: time)] from the child's first line, just before the process ends (cli.main_and_exit, as `plfsep` does)
+_TIMELINE = r"""
+import json, sys, time
+t0, c0 = time.perf_counter(), time.process_time()
+marks = []
+def mark(label):
+    marks.append((label, time.perf_counter() - t0, time.process_time() - c0))
+import plfsep_mb.cli as cli, plfsep_mb.run.runner as R, plfsep_mb.run.simulate as S
+import plfsep_mb.outputs.results as RES, plfsep_mb.outputs.report as REP, plfsep_mb.clearance.run_check as RC
+mark("imports")
+def timed(owner, name, before, after):
+    f = getattr(owner, name)
+    def g(*a, **k):
+        if before:
+            mark(before)
+        try:
+            return f(*a, **k)
+        finally:
+            mark(after)
+    setattr(owner, name, g)
+saves = iter(["intermediate write (push samples, uncompressed)", "final write (compressed)"])
+before_saves = iter(["push-end results (ledger, snapshots, series)", "check's series, summary"])
+timed(cli, "resolve", "cli start (typer, progress bar)", "case (load, validate, SI)")
+timed(R, "build_coupled", None, "model build (modal cache, gas, geometry)")
+timed(RC.ClearanceCheck, "__init__", None, "clearance set-up (collision meshes, speed weights)")
+timed(S, "initial_push_state", None, "first numba kernel (numba's target set-up) + initial state")
+timed(R, "run_push", None, "push phase (with the clearance observer)")
+f = RES.save
+def save(*a, **k):
+    mark(next(before_saves))
+    f(*a, **k)
+    mark(next(saves))
+RES.save = save
+timed(R, "run_free_flight", None, "free flight (with the clearance observer)")
+timed(RC.ClearanceCheck, "finish", None, "clearance certification")
+timed(REP, "show_summary", None, "tables")
+main = cli.main
+def main_then_marks():
+    try:
+        main()
+    finally:
+        mark("end of main")
+        print(json.dumps(marks), file=sys.stderr)
+cli.main = main_then_marks
+sys.argv = ["plfsep", "run", sys.argv[1], "--no-replay", "--out", sys.argv[2]]
+(getattr(cli, "main_and_exit", None) or cli.main)()  # older code: the interpreter's own exit
+"""
+
+
+def timeline(case: str, out: Path) -> list[tuple[str, float, float]]:
+    """One fresh-process `plfsep run CASE --no-replay` (_TIMELINE): [(phase, wall s, CPU s)], the last
+    being interpreter start-up and exit (the child's wall and CPU time less its timed part)."""
+    c0, w0 = _child_cpu(), time.perf_counter()
+    err = subprocess.run([sys.executable, "-c", _TIMELINE, case, str(out)], check=True, cwd=out.parent,
+                         capture_output=True, text=True).stderr
+    wall, cpu = time.perf_counter() - w0, _child_cpu() - c0
+    marks = json.loads(err.strip().splitlines()[-1])
+    prev = [(0.0, 0.0)] + [(w, c) for _, w, c in marks[:-1]]
+    phases = [(label, w - pw, c - pc) for (label, w, c), (pw, pc) in zip(marks, prev)]
+    return phases + [("interpreter start-up and exit", wall - marks[-1][1], cpu - marks[-1][2])]
+
+
+def cli_phases(case: str, repeat: int) -> list[tuple[str, float, float]]:
+    """Per phase, the least wall and CPU time over `repeat` warm fresh processes (after one untimed)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        runs = [timeline(case, Path(tmp) / f"run{k}") for k in range(repeat + 1)][1:]
+    return [(label, min(r[i][1] for r in runs), min(r[i][2] for r in runs)) for i, (label, *_) in enumerate(runs[0])]
+
+
+def print_phases(phases: list[tuple[str, float, float]], n: int) -> None:
+    print(f"per phase (least of {n} fresh processes; wall / CPU s):")
+    for label, w, c in phases:
+        print(f"  {w:6.3f} {c:6.3f}  {label}")
+    print(f"  {sum(w for _, w, _ in phases):6.3f} {sum(c for *_, c in phases):6.3f}  sum of the least")
+
+
 def import_time() -> float:
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-c", "import plfsep_mb.run.runner"], check=True, cwd=ROOT)
@@ -180,6 +260,7 @@ def main(argv: list[str]) -> None:
     args = ap.parse_args(argv)
 
     print_cli(args.case, cli_end_to_end(args.case, max(1, args.repeat)))
+    print_phases(cli_phases(args.case, max(1, args.repeat)), max(1, args.repeat))
     if args.cli_only:
         return
     imp = import_time()
