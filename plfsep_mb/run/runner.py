@@ -26,7 +26,7 @@ from plfsep_mb.outputs import results
 from plfsep_mb.physics.geometry import quads_to_triangles
 from plfsep_mb.physics.topology import JOINTS, SECTORS, sector_joint_indices
 from plfsep_mb.run.simulate import (ENERGY_TERMS, CoupledModel, PushState, Recorder, SimulationError,
-                                   build_coupled, energies, run_free_flight, run_push)
+                                   build_coupled, energies, load_push_kernels, run_free_flight, run_push)
 
 
 def sector_summary(rates: np.ndarray, rivet_failure_time: np.ndarray | None) -> list[dict]:
@@ -259,6 +259,9 @@ def _run(case, out_dir, progress, elastic, free_flight, clearance, modal, sector
     st, e_push, push_index, snapshot = None, None, None, None
     stop.live = True
     try:
+        # the compiled push kernels loaded (or compiled) before the push's clock starts: a per-process
+        # cost like the imports, reported apart
+        solver["kernel_load_s"] = load_push_kernels(cm)
         st, data, info = run_push(cm, rec, cb, on_step=on_push_step)
         push_index = len(rec.t) - 1
         e_push = energies(cm, data, st)
