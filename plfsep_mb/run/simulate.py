@@ -630,6 +630,7 @@ def _rates_at(cm: CoupledModel, R, v, t) -> dict:
 # Recording and the whole run
 
 
+RATE_KEYS = ("cg_velocity", "radial_velocity", "pitch_rate", "yaw_rate", "roll_rate")  # Recorder.rates rows
 ENERGY_TERMS = ("charge", "gas_initial", "gas_internal", "vented", "heat_loss", "gas_work", "bellows_work",
                 "ambient_work", "rivet_work", "fold_work", "contact", "kinetic", "strain", "modal_kinetic", "damping",
                 "gravity_work", "closure_error")
@@ -653,21 +654,30 @@ class Recorder:
     V: list = field(default_factory=list)             # modal velocities (3, m), push phase only
 
     def sample(self, cm: CoupledModel, t: float, phase: int, q, v, Q, V, pressures, energy: dict, poses=None) -> None:
-        """Append the state at t; poses: (p, R) of q (sector_poses) when already at hand."""
+        """Append the state at t (`extend` with one state) and its modal coordinates and velocities;
+        poses: (p, R) of q (sector_poses) when already at hand."""
         p, R = sector_poses(q) if poses is None else poses
-        r = _rates_at(cm, R, v, t)
-        self.t.append(t)
-        self.phase.append(phase)
-        self.pressure.append(pressures)
-        self.position.append(p)
-        self.quaternion.append(np.asarray(q).reshape(3, 7)[:, 3:].copy())
-        self.velocity.append(r["velocity"])
-        self.omega.append(r["omega"])
-        self.rates.append(np.array([r[k] for k in RATE_KEYS]))
-        self.vehicle.append(cm.vehicle.position(t))
-        self.energy.append([energy.get(k, np.nan) for k in ENERGY_TERMS])
+        self.extend(cm, np.array([t]), phase, np.asarray(q)[None], np.asarray(v)[None], pressures,
+                    np.array([[energy.get(k, np.nan) for k in ENERGY_TERMS]]), p[None], R[None])
         self.Q.append(np.asarray(Q).reshape(3, -1).copy())
         self.V.append(np.asarray(V).reshape(3, -1).copy())
+
+    def extend(self, cm: CoupledModel, t, phase: int, q, v, pressures, energy, P, R) -> None:
+        """Append n states of one phase without their modal state: t (n,), q (n, 21), v (n, 18), the
+        ledger rows energy (n, len(ENERGY_TERMS)), c.g. positions P (n, 3, 3) and rotations R (n, 3, 3, 3)
+        of q (the arrays may be reused by the caller after: what is kept is copied)."""
+        n = len(t)
+        r = _rates_at(cm, R, v, t)
+        self.t.extend(np.asarray(t).tolist())
+        self.phase.extend([phase] * n)
+        self.pressure.extend([pressures] * n)
+        self.position.extend(np.array(P))
+        self.quaternion.extend(np.asarray(q).reshape(n, 3, 7)[:, :, 3:].copy())
+        self.velocity.extend(r["velocity"])
+        self.omega.extend(r["omega"])
+        self.rates.extend(np.stack([r[k] for k in RATE_KEYS], axis=1))
+        self.vehicle.extend(cm.vehicle.position(np.asarray(t)))
+        self.energy.extend(np.array(energy))
 
 
 def station_pressures(cm: CoupledModel, st: PushState) -> np.ndarray:
@@ -798,9 +808,6 @@ def _apply_group(group: RigidGroup, q: np.ndarray, v: np.ndarray) -> None:
         v[6 * k + 3: 6 * k + 6] = Rk.T @ wg
 
 
-RATE_KEYS = ("cg_velocity", "radial_velocity", "pitch_rate", "yaw_rate", "roll_rate")  # Recorder.rates rows
-
-
 def free_flight_energies(cm: CoupledModel, data: pin.Data, e_push: dict, p_push, P, q, v, Q, V) -> np.ndarray:
     """Ledger rows (n, len(ENERGY_TERMS)) of n free-flight states: the gas terms are frozen at the end of
     the push; gravity does work on the falling sectors; modal damping dissipates the vibration
@@ -856,17 +863,8 @@ class FreeFlightSamples:
         t, q, v, Q, V = (x[:n] for x in (self.t, self.q, self.v, self.Q, self.V))
         P, R = sector_poses(q.ravel())
         P, R = P.reshape(n, 3, 3), R.reshape(n, 3, 3, 3)
-        r = _rates_at(cm, R, v, t)
-        rec.t.extend(t.tolist())
-        rec.phase.extend([1] * n)
-        rec.pressure.extend([self.pressures] * n)
-        rec.position.extend(P)
-        rec.quaternion.extend(q.reshape(n, 3, 7)[:, :, 3:].copy())   # a copy: the rows are reused
-        rec.velocity.extend(r["velocity"])
-        rec.omega.extend(r["omega"])
-        rec.rates.extend(np.stack([r[k] for k in RATE_KEYS], axis=1))
-        rec.vehicle.extend(cm.vehicle.position(t))
-        rec.energy.extend(free_flight_energies(cm, self.data, self.e_push, self.p_push, P, q, v, Q, V))
+        rec.extend(cm, t, 1, q, v, self.pressures,
+                   free_flight_energies(cm, self.data, self.e_push, self.p_push, P, q, v, Q, V), P, R)
         self.n = 0
 
 
