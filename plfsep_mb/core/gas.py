@@ -64,12 +64,13 @@ V_A, V_B, V_C0, DVC, VENT_FULL, WALL_A, WALL_B, WALL_C0, DWALL_C, CHARGE_M, CHAR
 # ledger entries
 VENT_M, VENT_E, HEAT, WORK, CHG_M, CHG_U, CHG_CHEM, SUBSTEPS, NEXT_IGN = range(9)
 # wk rows (WD0, WD1: the openings at the start / end of a substep; WACC: the C subcells' sum of Cd A, WACC0
-# the fixed links' share of every subcell's; WHA, WTS, WFLUX: core.heat's conductance, surface temperature and flux;
-# WDM1, WDU1: Heun's first rates; WKEY: what the cached parts of wk, lw were made for, `_refresh`;
-# WIRT, WIP: 1 / (R T) and 1 / p of the subcells, for the link loop of `_rates`; WDECAY: the wall heat
-# relaxation factors of `_advance_cells`; from WCOND the N_SCRATCH rows of core.heat.conductance_cells)
-WP, WT, WVINV, WDM, WDU, WM2, WU2, WWALL, WRSQ, WD0, WD1, WACC, WHA, WTS, WFLUX, WACC0, WDM1, WDU1, WKEY, WIRT, \
-    WIP, WDECAY, WCOND = range(23)
+# the fixed links' share of it, both per cell; WTS: core.heat's surface temperature; WHEAT: `_advance_cells`'
+# wall heat exchange (core.heat's conductance, then the relaxation factor, then the flux: one row, as the
+# first is read only to make the second, the second only to make the third); WDM1, WDU1: Heun's first rates;
+# WKEY: what the cached parts of wk, lw were made for, `_refresh`; WIRT, WIP: 1 / (R T) and 1 / p of the
+# subcells, for the link loop of `_rates`; from WCOND the N_SCRATCH rows of core.heat.conductance_cells)
+WP, WT, WVINV, WDM, WDU, WM2, WU2, WWALL, WRSQ, WD0, WD1, WACC, WHEAT, WTS, WACC0, WDM1, WDU1, WKEY, WIRT, \
+    WIP, WCOND = range(21)
 N_WK = WCOND + N_SCRATCH
 # WKEY entries:
 # * KEY_FIXED: the opening-independent parts made (1.0);
@@ -84,16 +85,17 @@ KEY_FIXED, KEY_H, KEY_LIMITER, KEY_GAMMA, KEY_G_AB, KEY_G, KEY_AT_D0, KEY_SHUT0,
 N_KEY = 9
 # lw rows: Cd A, limiter coefficient, unlimited orifice flow (documented above), and `_link_flows`' scratch:
 # the signed mass flow and upstream temperature of each link, and for the list of unchoked links their
-# pressure ratio (then psi), link index, orifice flow / psi, limiter flow and p_a - p_b
-LCDA, LLIM, LFLOW, LMDOT, LTUP, LC_PR, LC_LINK, LC_MOR, LC_MLIM, LC_DP = range(10)
-N_LW = 10
+# pressure ratio (then psi), link index, orifice flow / psi signed as p_a - p_b, and limiter flow
+LCDA, LLIM, LFLOW, LMDOT, LTUP, LC_PR, LC_LINK, LC_MOR, LC_MLIM = range(9)
+N_LW = 9
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
 def _refresh_fixed(ipar, cells, link_ab, link_cda, wk, lw):
     """The parts of wk, lw that do not depend on the opening: A/B inverse volumes and wall areas, the
-    ambient, the fixed links' Cd A and their share of the per-subcell Cd A sums (links in order, as
-    `_refresh` adds them), and the A and B subcells' part of `_g_max` (only fixed links join them)."""
+    ambient, the fixed links' Cd A and their share of the C subcells' Cd A sums (links in order, as
+    `_refresh` adds them; per cell), and the A and B subcells' part of `_g_max` (only fixed links join
+    them)."""
     nc = cells.shape[1]
     N = 3 * nc
     for c in range(nc):
@@ -103,7 +105,7 @@ def _refresh_fixed(ipar, cells, link_ab, link_cda, wk, lw):
         wk[WWALL, 3 * c + 1] = cells[WALL_B, c]
     wk[WVINV, N] = 0.0  # the ambient is an infinite reservoir
     cda = lw[LCDA]
-    acc = wk[WACC0]
+    acc = wk[WACC]   # every subcell's sum here, for now (`_refresh` makes the row anew)
     acc[:] = 0.0
     for l in range(ipar[CC_START]):
         cda[l] = link_cda[l]
@@ -113,6 +115,8 @@ def _refresh_fixed(ipar, cells, link_ab, link_cda, wk, lw):
     for k in range(N):
         if k % 3 != 2:
             g = max(g, acc[k] * wk[WVINV, k])
+        else:
+            wk[WACC0, k // 3] = acc[k]
     wk[WKEY, KEY_G_AB] = g
     wk[WKEY, KEY_FIXED] = 1.0
     wk[WKEY, KEY_H] = 0.0   # no limiter coefficients cached yet
@@ -133,8 +137,8 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
     (`full` False: areas and volumes only, all the substep count needs). Only what touches a bellows
     (C) subcell depends on the opening: the rest is made once per work arrays (`_refresh_fixed`), and
     the limiter coefficients of the links between fixed volumes once per substep length h. The C
-    subcells' sums of Cd A are added to the fixed links' share as the areas are made (in link order), for
-    `_g_max`."""
+    subcells' sums of Cd A (wk[WACC, c] of cell c) are added to the fixed links' share as the areas are
+    made (in link order), for `_g_max`."""
     nc = delta.size
     wk[WKEY, KEY_AT_D0] = 0.0
     if wk[WKEY, KEY_FIXED] != 1.0:
@@ -142,31 +146,30 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
     cda, lim, acc, acc0 = lw[LCDA], lw[LLIM], wk[WACC], wk[WACC0]
     for c in range(nc):
         wk[WVINV, 3 * c + 2] = 1.0 / (cells[V_C0, c] + cells[DVC, c] * delta[c])  # DESIGN 2.3
-        acc[3 * c + 2] = acc0[3 * c + 2]
+        acc[c] = acc0[c]
         if full:
             wk[WWALL, 3 * c + 2] = cells[WALL_C0, c] + cells[DWALL_C, c] * max(delta[c], 0.0)
     for l in range(ipar[CC_START], ipar[CC_STOP]):
         # passage between two bellows cells: the mean of their free cross-sections A0 + w delta
-        a = link_ab[0, l]
-        b = link_ab[1, l]
-        cda[l] = par[CD_AXIAL_C] * (par[C_AREA0] + par[WIDTH] * 0.5 * (delta[a // 3] + delta[b // 3]))
-        acc[a] += cda[l]
-        acc[b] += cda[l]
+        ca = link_ab[0, l] // 3
+        cb = link_ab[1, l] // 3
+        cda[l] = par[CD_AXIAL_C] * (par[C_AREA0] + par[WIDTH] * 0.5 * (delta[ca] + delta[cb]))
+        acc[ca] += cda[l]
+        acc[cb] += cda[l]
     ramp = max(par[VENT_RAMP], 1e-12)
     shut = True
     for l in range(ipar[VENT_START], ipar[VENT_STOP]):
         # bellows vent: area ramps linearly from 0 at the stroke to full at stroke + vent_ramp
-        a = link_ab[0, l]
-        c = a // 3
+        c = link_ab[0, l] // 3
         frac = min(max((delta[c] - par[STROKE]) / ramp, 0.0), 1.0)
         cda[l] = par[CD_VENT] * cells[VENT_FULL, c] * frac
-        acc[a] += cda[l]
+        acc[c] += cda[l]
         shut &= cda[l] == 0.0
     wk[WKEY, KEY_SHUT0] = ipar[VENT_START] if shut else 0.0
     wk[WKEY, KEY_SHUT1] = ipar[VENT_STOP] if shut else 0.0
     g = wk[WKEY, KEY_G_AB]
     for c in range(nc):
-        g = max(g, acc[3 * c + 2] * wk[WVINV, 3 * c + 2])
+        g = max(g, acc[c] * wk[WVINV, 3 * c + 2])
     wk[WKEY, KEY_G] = g
     if not full:
         return
@@ -186,8 +189,9 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
 @njit(cache=True, error_model="numpy")
 def _g_max(wk):
     """max over subcells of sum over their links of Cd A / V (1/m), the fastest filling rate / c, at the
-    opening of the last `_refresh` (which makes it: the fixed links' share summed in wk[WACC0], the A and
-    B subcells, which only they join, maxed in wk[WKEY, KEY_G_AB], the C subcells' added there)."""
+    opening of the last `_refresh` (which makes it: the A and B subcells, which only fixed links join,
+    maxed in wk[WKEY, KEY_G_AB], the C subcells' sums, from the fixed links' share in wk[WACC0], added
+    there)."""
     return wk[WKEY, KEY_G]
 
 
@@ -237,11 +241,11 @@ def _link_flows(par, link_ab, wk, lw, dm, dU, l0, l1):
         s = exp_vec(inv_g * log_vec(pr))         # paper Eq 17: pr^(2/g) - pr^((g+1)/g) = s (s - pr)
         psi[j] = math.sqrt(max(k_unch * s * (s - pr), 0.0))
     flow, mflux, tup = lw[LFLOW], lw[LMDOT], lw[LTUP]
-    link, m_or, mlim, dp = lw[LC_LINK], lw[LC_MOR], lw[LC_MLIM], lw[LC_DP]
+    link, m_or, mlim = lw[LC_LINK], lw[LC_MOR], lw[LC_MLIM]
     for j in range(n):
         l = int(link[j])
-        flow[l] = math.copysign(m_or[j] * psi[j], dp[j])
-        mflux[l] = math.copysign(min(m_or[j] * psi[j], mlim[j]), dp[j])
+        flow[l] = m_or[j] * psi[j]               # (psi >= 0: the sign of p_a - p_b)
+        mflux[l] = math.copysign(min(abs(m_or[j]) * psi[j], mlim[j]), m_or[j])
     la, lb = link_ab[0], link_ab[1]
     c_e = par[C_E]
     for l in range(l0, l1):
@@ -265,7 +269,7 @@ def _classify_links(par, link_ab, wk, lw, k_unch, inv_g, l0, l1):
     the step."""
     p, T, irt, rsq, ip = wk[WP], wk[WT], wk[WIRT], wk[WRSQ], wk[WIP]
     cda, lim, flow, mflux, tup = lw[LCDA], lw[LLIM], lw[LFLOW], lw[LMDOT], lw[LTUP]
-    c_pr, c_link, c_mor, c_mlim, c_dp = lw[LC_PR], lw[LC_LINK], lw[LC_MOR], lw[LC_MLIM], lw[LC_DP]
+    c_pr, c_link, c_mor, c_mlim = lw[LC_PR], lw[LC_LINK], lw[LC_MOR], lw[LC_MLIM]
     la, lb = link_ab[0], link_ab[1]
     # psi^2 = k s (s - pr) >= k pr (s - pr), and s - pr = pr^(1/g) - pr is concave, so on [pr*, 1] it
     # lies above its chord: psi >= sqrt(k_lb pr (1 - pr)). Where the limiter is below that, it binds
@@ -297,7 +301,7 @@ def _classify_links(par, link_ab, wk, lw, k_unch, inv_g, l0, l1):
             flow[l] = math.copysign(m_or * math.sqrt(k_lb * pr * (1.0 - pr)), dp)
             mflux[l] = math.copysign(mlim, dp)
         else:
-            c_pr[n], c_link[n], c_mor[n], c_mlim[n], c_dp[n] = pr, l, m_or, mlim, dp
+            c_pr[n], c_link[n], c_mor[n], c_mlim[n] = pr, l, math.copysign(m_or, dp), mlim
             n += 1
     return n
 
@@ -450,18 +454,18 @@ def _advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, 
     compile well; one fused loop over the subcells measured slower.)"""
     hp = par[HEAT0:]
     q0, q1 = 3 * c0, 3 * c1
-    T, area, hA, T_s, flux = wk[WT], wk[WWALL], wk[WHA], wk[WTS], wk[WFLUX]
+    # one row, in place: hA (W/K), then the relaxation factor, then the flux to the wall (W/m^2)
+    T, area, xq, T_s = wk[WT], wk[WWALL], wk[WHEAT], wk[WTS]
     if heat:
-        conductance_cells(hp, T, area, cells[V_A], lw[LFLOW], delta, hA, wk[WCOND:], c0, c1)
+        conductance_cells(hp, T, area, cells[V_A], lw[LFLOW], delta, xq, wk[WCOND:], c0, c1)
     if warm:
         for q in range(q0, q1):
             T_s[q] = surface_temperature(hp, wall, q, par[T_WALL])
     cv, T_wall = par[CV], par[T_WALL]
-    decay = wk[WDECAY]
     if heat:
         # the relaxation factors first, in a loop of few arrays that the compiler vectorizes
         for q in range(q0, q1):
-            decay[q] = exp_vec(-h * hA[q] / ((m[q] + h * dm[q]) * cv + TINY))
+            xq[q] = exp_vec(-h * xq[q] / ((m[q] + h * dm[q]) * cv + TINY))
     lost = 0.0
     ok = True
     for q in range(q0, q1):
@@ -469,16 +473,16 @@ def _advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, 
         uq = U[q] + h * dU[q]
         if heat:
             U_eq = mq * cv * (T_s[q] if warm else T_wall)
-            u_new = U_eq + (uq - U_eq) * decay[q]
+            u_new = U_eq + (uq - U_eq) * xq[q]
             lost += uq - u_new
-            flux[q] = (uq - u_new) / (h * area[q])
+            xq[q] = (uq - u_new) / (h * area[q])
             uq = u_new
         m[q] = mq
         U[q] = uq
         ok &= (mq >= 0.0) & (uq >= 0.0) & (mq < math.inf) & (uq < math.inf)   # no branch: vectorizes
     if warm:
         for q in range(q0, q1):
-            absorb(wall, q, coef, flux[q])
+            absorb(wall, q, coef, xq[q])
     return lost, not ok
 
 
