@@ -1,6 +1,7 @@
 """Benchmark (not a test) of the compiled gas step, `core.gas.gas_step`.
 
     python benchmarks/bench_gas.py kernel [CASE] [--at 1500 4000] [--repeat 300]
+    python benchmarks/bench_gas.py cold [CASE] [--at 1500 4000] [--repeat 300] [--evict-mb 8]
     python benchmarks/bench_gas.py network [--ms 30] [--method euler|heun] [--repeat 2]
     python benchmarks/bench_gas.py end-state FILE [--save]
 
@@ -10,6 +11,12 @@
   arrays, whose caches the previous step left as in the push). Thread CPU time per call, median
   and minimum, and the same for each of the kernel's parts (each run `--repeat` times in a compiled
   loop on the same inputs; the parts that update the state in place are run on a scratch copy).
+* cold: gas_step called from a compiled loop (no Python call: as `core.push.advance` calls it), each call
+  timed by the time-stamp counter (wall time, so the minimum and lower quartile are the figures to read),
+  after restoring the captured state and work arrays: hot (all in cache), after streaming --evict-mb MB
+  (data and code cold, as after the structure side's pass over Phi in the push), and after the stream then
+  the restore and a read of the packed model (only the code cold). Their differences split the in-situ
+  loss into data and code; `kernel`'s figure over this one's hot is the Python call.
 * network: 30 ms of the stand-alone three-joint network (`physics.gas.network.step`), blocked and
   moving rails, and the cProfile top entries.
 * end-state: the push phase of titan4-flight and titan4-late-detonator (and titan4-flight with the
@@ -35,7 +42,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
 
 from plfsep_mb.core import gas as G
 from plfsep_mb.core import heat as H
@@ -199,7 +208,7 @@ def parts(cm, before, scratch, t, dt, d0, rate, n):
     dm, dU = wk[G.WDM], wk[G.WDU]
     out["rates (orifice flows)"] = _per_call_us(_loop_rates, n, par, link_ab, m, U, wk, lw, dm, dU)
     out["wall conductance"] = _per_call_us(_loop_conductance, n, hp, wk[G.WT], wk[G.WWALL], cells[G.V_A], lw[G.LFLOW], d1,
-                                           wk[G.WHA], np.zeros((H.N_SCRATCH, wk.shape[1])))
+                                           wk[G.WHEAT], np.zeros((H.N_SCRATCH, wk.shape[1])))
     out["surface temperatures"] = _per_call_us(_loop_surface, n, hp, gas.wall, par[G.T_WALL], wk[G.WTS])
     heat = hp[H.MULT] > 0.0
     warm = heat and hp[H.INV_EFFUSIVITY] > 0.0
@@ -212,8 +221,77 @@ def parts(cm, before, scratch, t, dt, d0, rate, n):
     else:
         out["update with wall heat"] = _per_call_us(_loop_update, n, par, m.copy(), U.copy(), dm * 0.0, dU * 0.0,
                                                     dt, heat, warm, wk)
-        out["wall absorb"] = _per_call_us(_loop_absorb, n, gas.wall.copy(), coef, wk[G.WFLUX])
+        out["wall absorb"] = _per_call_us(_loop_absorb, n, gas.wall.copy(), coef, wk[G.WHEAT])
     return out
+
+
+@intrinsic
+def _cycles(typingctx):
+    """The time-stamp counter (llvm.readcyclecounter)."""
+    def codegen(context, builder, sig, args):
+        fnty = ir.FunctionType(ir.IntType(64), [])
+        return builder.call(builder.module.declare_intrinsic("llvm.readcyclecounter", fnty=fnty), [])
+    return types.int64(), codegen
+
+
+@njit
+def _ticks():
+    return _cycles()
+
+
+@njit
+def _loop_cold(ticks, mode, buf, par, ipar, cells, link_ab, link_cda, m, U, op, ig, led, wall, wk, lw,
+               ref, t, dt, d0, rate, info):
+    """ticks[i] of the i-th call of gas_step after the restore of (m, U, op, ig, led, wall, wk, lw) from ref;
+    mode 1: buf streamed after the restore (all cold), 2: before it, then the packed model read (code cold)."""
+    m0, U0, op0, ig0, led0, wall0, wk0, lw0 = ref
+    acc = 0.0
+    for i in range(ticks.size):
+        if mode == 2:
+            buf += 1.0
+        m[:] = m0
+        U[:] = U0
+        op[:] = op0
+        ig[:] = ig0
+        led[:] = led0
+        wall[:] = wall0
+        wk[:] = wk0
+        lw[:] = lw0
+        if mode == 1:
+            buf += 1.0
+        elif mode == 2:
+            acc += cells.sum() + link_ab.sum() + link_cda.sum() + par.sum() + ipar.sum() + d0.sum() + rate.sum()
+        t0 = _cycles()
+        G.gas_step(par, ipar, cells, link_ab, link_cda, m, U, op, ig, led, wall, wk, lw, t, dt, d0, rate, info)
+        ticks[i] = _cycles() - t0
+    return acc
+
+
+def cold(case_name: str, at: list[int], repeat: int, evict_mb: float) -> None:
+    cm, snaps = capture(case_name, at)
+    t0, c0 = time.perf_counter(), _ticks()
+    time.sleep(0.2)
+    per_us = (_ticks() - c0) / ((time.perf_counter() - t0) * 1e6)
+    buf = np.ones(int(evict_mb * 1e6 / 8))
+    print(f"{case_name}: gas_step from a compiled loop, {repeat} calls each, time-stamp counter ({per_us:.0f} "
+          f"ticks/us): min / lower quartile / median us")
+    for n, before, scratch, t, dt, d0, rate, after in snaps:
+        gas = before.copy()
+        wk, lw = (a.copy() for a in scratch)
+        args = _gas_args(cm, gas, wk, lw)
+        ref = _gas_args(cm, before, *scratch)[5:]
+        info = np.zeros(4)
+        ticks = np.zeros(repeat, dtype=np.int64)
+        row = []
+        for mode in (0, 1, 2):
+            _loop_cold(ticks, mode, buf, *args, ref, t, dt, d0, rate, info)
+            us = ticks / per_us
+            row.append((us.min(), np.percentile(us, 25), np.median(us)))
+        if not all(np.array_equal(getattr(gas, k), getattr(after, k)) for k in GAS_ARRAYS):
+            sys.exit(f"step {n}: the captured inputs do not reproduce the push's step")
+        f = "  ".join(f"{name} {a:6.1f} {b:6.1f} {c:6.1f}" for name, (a, b, c) in
+                      zip(("hot", f"after {evict_mb:g} MB", "code cold"), row))
+        print(f"step {n}: {f}; data {row[1][1] - row[2][1]:5.1f} us, code {row[2][1] - row[0][1]:5.1f} us (quartiles)")
 
 
 def kernel(case_name: str, at: list[int], repeat: int) -> None:
@@ -354,6 +432,11 @@ def main(argv):
     k.add_argument("case", nargs="?", default="titan4-flight")
     k.add_argument("--at", type=int, nargs="+", default=[1500, 4000])
     k.add_argument("--repeat", type=int, default=300)
+    c = sub.add_parser("cold")
+    c.add_argument("case", nargs="?", default="titan4-flight")
+    c.add_argument("--at", type=int, nargs="+", default=[1500, 4000])
+    c.add_argument("--repeat", type=int, default=300)
+    c.add_argument("--evict-mb", type=float, default=8.0)
     nw_ = sub.add_parser("network")
     nw_.add_argument("--ms", type=float, default=30.0)
     nw_.add_argument("--method", default="euler")
@@ -365,6 +448,8 @@ def main(argv):
     a = ap.parse_args(argv)
     if a.mode == "kernel":
         kernel(a.case, a.at, a.repeat)
+    elif a.mode == "cold":
+        cold(a.case, a.at, a.repeat, a.evict_mb)
     elif a.mode == "network":
         network(a.ms, a.method, a.repeat)
     else:
