@@ -24,7 +24,7 @@ ambient is node N = 3 J n):
 * `ipar` (int): heun, cc_start, cc_stop, vent_start, vent_stop
 * `cells` (13, J n): V_A, V_B, V_C0, dV_C/ddelta, vent_area_full, wall_A, wall_B, wall_C0,
   dwall_C/ddelta, charge mass, charge internal energy, chemical energy, ignition time
-* `link_ab` (2, L) int: the subcells each link joins (b may be the ambient N); `link_cda` (L,) Cd A
+* `link_ab` (2, L) int32: the subcells each link joins (b may be the ambient N); `link_cda` (L,) Cd A
   of the fixed links (the C-C and vent areas follow the opening). Link order (`network._links`):
   A-B vent holes [0, nc), B-C vent holes [nc, 2 nc), A-A and B-B [2 nc, cc_start) (fixed areas), C-C
   [cc_start, cc_stop) and C-ambient [vent_start, vent_stop) (areas follow the opening)
