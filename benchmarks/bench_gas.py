@@ -12,7 +12,7 @@
   and minimum, and the same for each of the kernel's parts (each run `--repeat` times in a compiled
   loop on the same inputs; the parts that update the state in place are run on a scratch copy).
 * cold: gas_step called from a compiled loop (no Python call: as `core.push.advance` calls it), each call
-  timed by the time-stamp counter (wall time, so the minimum and lower quartile are the figures to read),
+  timed by the time-stamp counter (wall time, so the minimum is the figure to read; it splits by it),
   after restoring the captured state and work arrays: hot (all in cache), after streaming --evict-mb MB
   (data and code cold, as after the structure side's pass over Phi in the push), and after the stream then
   the restore and a read of the packed model (only the code cold). Their differences split the in-situ
@@ -291,7 +291,8 @@ def cold(case_name: str, at: list[int], repeat: int, evict_mb: float) -> None:
             sys.exit(f"step {n}: the captured inputs do not reproduce the push's step")
         f = "  ".join(f"{name} {a:6.1f} {b:6.1f} {c:6.1f}" for name, (a, b, c) in
                       zip(("hot", f"after {evict_mb:g} MB", "code cold"), row))
-        print(f"step {n}: {f}; data {row[1][1] - row[2][1]:5.1f} us, code {row[2][1] - row[0][1]:5.1f} us (quartiles)")
+        # the minima: the counter's quartiles hold the preemptions of a loaded machine
+        print(f"step {n}: {f}; data {row[1][0] - row[2][0]:5.1f} us, code {row[2][0] - row[0][0]:5.1f} us (minima)")
 
 
 def kernel(case_name: str, at: list[int], repeat: int) -> None:
