@@ -31,3 +31,47 @@ def test_numba_cache_dir_set_by_the_user_is_left_alone(tmp_path, monkeypatch):
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "elsewhere"))
     assert invalidate_stale_kernel_cache(tmp_path) == 0
     assert len(list((tmp_path / "core" / "__pycache__").glob("*.nb*"))) == 3
+
+
+_COMPILE_ELSEWHERE = r"""
+import numba
+from plfsep_mb import kernel_cache
+from plfsep_mb.core.modal import modal_energy
+
+sig = (numba.float64[::1],) * 3
+assert not kernel_cache.is_cached(modal_energy, sig)          # a fresh cache
+child = kernel_cache.compile_in_child(modal_energy, sig)
+kernel_cache.finish_child(child)
+assert child.returncode == 0, child.returncode
+assert kernel_cache.is_cached(modal_energy, sig)              # the child wrote it
+modal_energy.compile(sig)
+assert modal_energy.stats.cache_hits[sig] == 1 and not modal_energy.stats.cache_misses.get(sig)
+
+
+@numba.njit
+def local(x):                       # a kernel of __main__: a child cannot import it
+    return x + 1.0
+
+
+bad = kernel_cache.compile_in_child(local, (numba.float64,))
+kernel_cache.finish_child(bad)
+assert bad.returncode != 0
+assert local(1.0) == 2.0            # the caller's own compile is the result
+slow = kernel_cache.compile_in_child(modal_energy, (numba.float32[::1],) * 3)
+kernel_cache.finish_child(slow, kill=True)
+assert slow.poll() is not None      # killed and reaped: no process left behind
+print("ok")
+"""
+
+
+def test_a_kernel_compiled_by_a_child_process_is_loaded_from_the_cache(tmp_path):
+    """compile_in_child fills numba's disk cache for the caller (a cache hit, no compile), a child that
+    cannot compile leaves the caller's compile as the result, and a killed child is reaped."""
+    import os
+    import subprocess
+    import sys
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+    out = subprocess.run([sys.executable, "-c", _COMPILE_ELSEWHERE], env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "ok"

@@ -33,13 +33,18 @@ def _new_bound(forces, advance):
     raise NotImplementedError("compiled only (numba overload below)")
 
 
+def bound_type(forces, advance) -> BoundArgsType:
+    """The numba type of `bind`'s result for argument tuples of numba types forces, advance: it follows
+    the tuples' types, so one cached `bind` per distinct layout."""
+    return BoundArgsType([("forces", forces), ("advance", advance)])
+
+
 @overload(_new_bound)
 def _new_bound_typed(forces, advance):
-    # the structref type follows the tuples' types, so one cached `bind` per distinct layout
-    bound_type = BoundArgsType([("forces", forces), ("advance", advance)])
+    typ = bound_type(forces, advance)
 
     def impl(forces, advance):
-        b = structref.new(bound_type)
+        b = structref.new(typ)
         b.forces = forces
         b.advance = advance
         return b

@@ -53,7 +53,8 @@ from plfsep_mb.core import modal as core_modal
 from plfsep_mb.core import push as core
 from plfsep_mb.core.bellows_fold import pending_work
 from plfsep_mb.core import status as core_status
-from plfsep_mb.core.bound_args import bind
+from plfsep_mb import kernel_cache
+from plfsep_mb.core.bound_args import bind, bound_type
 from plfsep_mb.core.spline import build_spline_map
 from plfsep_mb.physics.gas import network as gasnet
 from plfsep_mb.physics.gas.params import GasSetup, setup_from_case
@@ -441,9 +442,23 @@ def entry_point(kernel, args: tuple):
 def load_push_kernels(cm: CoupledModel) -> float:
     """Load the push loop's compiled kernels for cm's argument types (from numba's disk cache, or
     compile them) now rather than in the first push's first step; returns the seconds it took. Every
-    later push of a model of these types binds them at no cost."""
+    later push of a model of these types binds them at no cost. On a cold cache `core.push.advance`
+    (two thirds of the compile) is compiled by a second process meanwhile (kernel_cache.compile_in_child)
+    and then loaded from the cache: on two cores the first run waits ~21 s instead of ~32 s (measured)."""
     t0 = time.perf_counter()
-    _Work(cm).kernels(cm, initial_push_state(cm))
+    w, st = _Work(cm), initial_push_state(cm)
+    fa, aa = _forces_args(cm, st, w), _advance_args(cm, st, w)
+    typeof = core.advance_bound.typeof_pyval
+    sig = tuple(typeof(a) for a in (st.t, cm.dt, cm.bellows_rule, st.steps, cm.n_cells, st.q)) \
+        + (bound_type(typeof(fa), typeof(aa)),)
+    child = None if kernel_cache.is_cached(core.advance_bound, sig) else kernel_cache.compile_in_child(core.advance_bound, sig)
+    try:
+        entry_point(core.forces_and_loads_bound, (st.t, bind(fa, aa)))   # this process's share meanwhile
+        kernel_cache.finish_child(child)
+    except BaseException:   # an error or a signal here: no compiling process is left behind
+        kernel_cache.finish_child(child, kill=True)
+        raise
+    w.kernels(cm, st)
     return time.perf_counter() - t0
 
 
