@@ -145,6 +145,7 @@ timed(cli, "resolve", "cli start (typer, progress bar)", "case (load, validate, 
 timed(R, "build_coupled", None, "model build (modal cache, gas, geometry)")
 timed(RC.ClearanceCheck, "__init__", None, "clearance set-up (collision meshes, speed weights)")
 timed(S, "initial_push_state", None, "first numba kernel (numba's target set-up) + initial state")
+timed(R, "load_push_kernels", None, "push kernels (cache load)")
 timed(R, "run_push", None, "push phase (with the clearance observer)")
 f = RES.save
 def save(*a, **k):

@@ -69,7 +69,7 @@ def test_batched_samples_are_the_per_state_samples_to_the_bit(flown):
     e = np.asarray(rec.energy)
     k, g = ENERGY_TERMS.index("kinetic"), ENERGY_TERMS.index("gravity_work")
     drift = (e[:, k] - e[:, g]) - (e_push["kinetic"] - e_push["gravity_work"])
-    assert np.max(np.abs(drift)) <= 2e-10 * e_push["kinetic"]
+    assert np.max(np.abs(drift)) <= 1.5e-10 * e_push["kinetic"]
 
 
 def test_samples_in_blocks_are_the_samples_at_once(flown):

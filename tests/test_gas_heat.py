@@ -285,7 +285,8 @@ def test_wall_conductance_with_flows_agrees_with_the_correlations_subcell_by_sub
     mdot[::7] = 0.0
     delta = rng.uniform(-1e-3, 20e-3, nc)
     hA = np.zeros(3 * nc)
-    heat.wall_conductance(hp, T, wall, cells[0], mdot, delta, hA, np.zeros((heat.N_SCRATCH, 3 * nc)))
+    # scratch full of NaN: a row the kernel reads without writing first would show
+    heat.wall_conductance(hp, T, wall, cells[0], mdot, delta, hA, np.full((heat.N_SCRATCH, 3 * nc), np.nan))
     ref = _conductance_reference(hp, T, wall, cells[0], mdot, delta)
     assert np.all(ref > 0.0)
     assert np.max(np.abs(hA - ref) / ref) < 1e-14

@@ -150,12 +150,20 @@ class Conversions:
 @functools.lru_cache(maxsize=1)
 def conversions() -> Conversions:
     """The process's Conversions, named by the bytes of this module and the installed pint's
-    __init__.py (its path, size and time: a reinstall or upgrade names another file)."""
+    __init__.py and default_en.txt (path, size and time: a reinstall, an upgrade or an edited unit
+    definition names another file)."""
     spec = importlib.util.find_spec("pint")
     if spec is None or spec.origin is None:
         return Conversions(None)
-    st = os.stat(spec.origin)
-    key = hashlib.sha256(Path(__file__).read_bytes() + f"{spec.origin}:{st.st_size}:{st.st_mtime_ns}".encode())
+    # pint's package file and its unit definitions (an edited default_en.txt names another file too)
+    stamps = []
+    for f in (Path(spec.origin), Path(spec.origin).with_name("default_en.txt")):
+        try:
+            st = os.stat(f)
+            stamps.append(f"{f}:{st.st_size}:{st.st_mtime_ns}")
+        except OSError:
+            stamps.append(f"{f}:missing")
+    key = hashlib.sha256(Path(__file__).read_bytes() + ";".join(stamps).encode())
     return Conversions(cache_dir() / "pint" / f"to_si-{key.hexdigest()[:24]}.json")
 
 

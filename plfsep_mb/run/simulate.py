@@ -409,9 +409,10 @@ class _Work:
         return self._bind(cm, st)[1:3]
 
     def kernels(self, cm: CoupledModel, st: PushState) -> tuple:
-        """(forces_and_loads_bound, advance_bound, rigid_increment) as the compiled entry points of
-        these arguments' types (`entry_point`), and kernel_args bound for st into the one structref
-        the first two take last (core.bound_args)."""
+        """(forces_and_loads_bound as the compiled entry point of its arguments' types (`entry_point`:
+        it takes only the clock and the structref), advance_bound and rigid_increment loaded for theirs
+        and called through their dispatchers, and kernel_args bound for st into the one structref the
+        first two take last (core.bound_args)."""
         return self._bind(cm, st)[3]
 
     def _bind(self, cm: CoupledModel, st: PushState) -> tuple:
@@ -419,9 +420,12 @@ class _Work:
             fa, aa = _forces_args(cm, st, self), _advance_args(cm, st, self)
             b = bind(fa, aa)
             forces = entry_point(core.forces_and_loads_bound, (st.t, b))
-            advance = entry_point(core.advance_bound, (st.t, cm.dt, cm.bellows_rule, st.steps, cm.n_cells, st.q, b))
-            rigid = entry_point(core.rigid_increment, (st.R, st.v, st.v, cm.dt, self.v_w, self.w, self.dq))
-            entries = (forces, advance, rigid, b)
+            # loaded for these types, but called through their dispatchers, which check the types: they
+            # take Pinocchio's fresh q and accelerations every step, and an entry point handed an array of
+            # another rank or layout would crash or misread it (~0.5 us a call more, measured)
+            entry_point(core.advance_bound, (st.t, cm.dt, cm.bellows_rule, st.steps, cm.n_cells, st.q, b))
+            entry_point(core.rigid_increment, (st.R, st.v, st.v, cm.dt, self.v_w, self.w, self.dq))
+            entries = (forces, core.advance_bound, core.rigid_increment, b)
             self._bound = (st, fa, aa, entries)
         return self._bound
 
@@ -430,9 +434,9 @@ def entry_point(kernel, args: tuple):
     """The compiled entry point of numba dispatcher `kernel` for the types of `args` (loaded from the
     cache or compiled on the first request). Called directly it skips the dispatcher's matching of
     the argument types (~0.5 us a call with the bound structref, ~1.5 us with forces_and_loads' 63
-    arguments, measured); only for arguments of exactly these types (arrays of the same dtype, rank
-    and layout, unchecked), which the push loop's are at every step (q and the accelerations are
-    Pinocchio's fresh float64 vectors)."""
+    arguments, measured); only for arguments of exactly these types: nothing is checked, and an array
+    of another dtype, rank or layout is misread or crashes the process. The push loop calls only
+    forces_and_loads_bound so (a float and the structref bound once)."""
     sig = tuple(kernel.typeof_pyval(a) for a in args)
     if sig not in kernel.overloads:
         kernel.compile(sig)
@@ -683,6 +687,9 @@ class Recorder:
         of q (the arrays may be reused by the caller after: what is kept is copied)."""
         n = len(t)
         r = _rates_at(cm, R, v, t)
+        # everything made before the first append: the lists stay of one length if making fails
+        rates = np.stack([r[k] for k in RATE_KEYS], axis=1)
+        vehicle, energy = cm.vehicle.position(np.asarray(t)), np.array(energy)
         self.t.extend(np.asarray(t).tolist())
         self.phase.extend([phase] * n)
         self.pressure.extend([pressures] * n)
@@ -690,9 +697,9 @@ class Recorder:
         self.quaternion.extend(np.asarray(q).reshape(n, 3, 7)[:, :, 3:].copy())
         self.velocity.extend(r["velocity"])
         self.omega.extend(r["omega"])
-        self.rates.extend(np.stack([r[k] for k in RATE_KEYS], axis=1))
-        self.vehicle.extend(cm.vehicle.position(np.asarray(t)))
-        self.energy.extend(np.array(energy))
+        self.rates.extend(rates)
+        self.vehicle.extend(vehicle)
+        self.energy.extend(energy)
 
 
 def station_pressures(cm: CoupledModel, st: PushState) -> np.ndarray:
@@ -875,12 +882,12 @@ class FreeFlightSamples:
         n, cm, rec = self.n, self.cm, self.rec
         if n == 0:
             return
+        self.n = 0   # first: a flush that fails part-way is not appended again by the run's final flush
         t, q, v, Q, V = (x[:n] for x in (self.t, self.q, self.v, self.Q, self.V))
         P, R = sector_poses(q.ravel())
         P, R = P.reshape(n, 3, 3), R.reshape(n, 3, 3, 3)
         rec.extend(cm, t, 1, q, v, self.pressures,
                    free_flight_energies(cm, self.data, self.e_push, self.p_push, P, q, v, Q, V), P, R)
-        self.n = 0
 
 
 def run_free_flight(cm: CoupledModel, st: PushState, rec: Recorder | None = None, progress=None,
