@@ -167,7 +167,7 @@ def _loop_update(n, par, m, U, dm, dU, h, heat, warm, wk):
 @njit
 def _loop_advance_cells(n, par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, delta):
     for _ in range(n):
-        G._advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, delta, 0, delta.size)
+        G._advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, delta)
 
 
 @njit

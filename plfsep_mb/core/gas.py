@@ -10,7 +10,7 @@ split, each part conservative; details in `physics.gas.network`'s docstring):
    choked psi = psi*; mdot = Cd A p_up psi / sqrt(R T_up); energy carried as c_e T_up mdot
    (c_e = cp: exact first law; cv: the paper's mixing rule, Eq 22); explicit Euler or Heun with the
    flux limiter (no link more than `limiter` x equalises its two pressures in one substep);
-3. wall heat loss Q = hA (T - T_s), hA per subcell from `core.heat.conductance_cells` (convective
+3. wall heat loss Q = hA (T - T_s), hA per subcell from `core.heat.wall_conductance` (convective
    correlations driven by the subcell's gas state and the vent-hole flows of step 2), T_s the wall
    surface temperature (`core.heat`, semi-infinite wall, or T_wall), exact exponential relaxation at
    fixed mass (stable for any h).
@@ -48,7 +48,7 @@ from numba import njit
 
 from . import status as S
 from .heat import INV_EFFUSIVITY, MULT as HEAT_MULT, \
-    N_SCRATCH, N_WALL, absorb, conductance_cells, surface_temperature, wall_coefficients
+    N_SCRATCH, N_WALL, absorb, surface_temperature, wall_conductance, wall_coefficients
 from .vecmath import FAST, exp_vec, log_vec
 
 TINY = 1e-300  # keeps U/(m cv) finite (= 0) in an empty subcell without a branch
@@ -68,7 +68,7 @@ VENT_M, VENT_E, HEAT, WORK, CHG_M, CHG_U, CHG_CHEM, SUBSTEPS, NEXT_IGN = range(9
 # wall heat exchange (core.heat's conductance, then the relaxation factor, then the flux: one row, as the
 # first is read only to make the second, the second only to make the third); WDM1, WDU1: Heun's first rates;
 # WKEY: what the cached parts of wk, lw were made for, `_refresh`; WIRT, WIP: 1 / (R T) and 1 / p of the
-# subcells, for the link loop of `_rates`; from WCOND the N_SCRATCH rows of core.heat.conductance_cells)
+# subcells, for the link loop of `_rates`; from WCOND the N_SCRATCH rows of core.heat.wall_conductance)
 WP, WT, WVINV, WDM, WDU, WM2, WU2, WWALL, WRSQ, WD0, WD1, WACC, WHEAT, WTS, WACC0, WDM1, WDU1, WKEY, WIRT, \
     WIP, WCOND = range(21)
 N_WK = WCOND + N_SCRATCH
@@ -196,14 +196,14 @@ def _g_max(wk):
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
-def _subcell_state(par, m, U, wk, q0, q1):
+def _subcell_state(par, m, U, wk):
     """p = (gamma - 1) U / V (paper Eq 24 written with U = m cv T), T = U / (m cv), 1 / (R T), its square
-    root and 1 / p of subcells q0..q1-1 into wk (the per-link divisions and roots of `_link_flows` done
+    root and 1 / p of every subcell into wk (the per-link divisions and roots of `_link_flows` done
     once per subcell)."""
     g = par[GAMMA]
     R = par[R_]
     cv = par[CV]
-    for k in range(q0, q1):
+    for k in range(m.size):
         pk = U[k] * wk[WVINV, k] * (g - 1.0)
         Tk = U[k] / (m[k] * cv + TINY)
         irt = 1.0 / (R * Tk + TINY)
@@ -311,7 +311,7 @@ def _rates(par, link_ab, m, U, wk, lw, dm, dU):
     """dm/dt, dU/dt (N + 1 with the ambient last): paper Eqs 16-19 with DESIGN 2.3 energy. The links of
     the range `_refresh` found closed (wk[WKEY, KEY_SHUT0:KEY_SHUT1 + 1]) carry no flow: they are skipped."""
     N = m.size
-    _subcell_state(par, m, U, wk, 0, N)
+    _subcell_state(par, m, U, wk)
     _ambient_state(par, wk, N)
     dm[:] = 0.0
     dU[:] = 0.0
@@ -444,8 +444,8 @@ def _heun_average(par, link_ab, m, U, m2, U2, wk, lw, dm, dU, h):
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
-def _advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, delta, c0, c1):
-    """(heat lost J, bad) of cells c0..c1-1: their subcells' m, U advanced by h along dm, dU, then the
+def _advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, delta):
+    """(heat lost J, bad) of every cell: its subcells' m, U advanced by h along dm, dU, then the
     wall heat loss Q = h_A (T - T_s) as the exact relaxation at fixed mass,
     U <- U_eq + (U - U_eq) exp(-h_A h / (m cv)) (stable for any h_A), h_A from `core.heat`'s
     correlations at the rates' temperatures and flows (wk[WT], lw[LFLOW]), T_s the wall surface
@@ -453,22 +453,22 @@ def _advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, 
     update also flags a negative or non-finite state. (Separate loops: each is simple enough to
     compile well; one fused loop over the subcells measured slower.)"""
     hp = par[HEAT0:]
-    q0, q1 = 3 * c0, 3 * c1
+    N = m.size
     # one row, in place: hA (W/K), then the relaxation factor, then the flux to the wall (W/m^2)
     T, area, xq, T_s = wk[WT], wk[WWALL], wk[WHEAT], wk[WTS]
     if heat:
-        conductance_cells(hp, T, area, cells[V_A], lw[LFLOW], delta, xq, wk[WCOND:], c0, c1)
+        wall_conductance(hp, T, area, cells[V_A], lw[LFLOW], delta, xq, wk[WCOND:])
     if warm:
-        for q in range(q0, q1):
+        for q in range(N):
             T_s[q] = surface_temperature(hp, wall, q, par[T_WALL])
     cv, T_wall = par[CV], par[T_WALL]
     if heat:
         # the relaxation factors first, in a loop of few arrays that the compiler vectorizes
-        for q in range(q0, q1):
+        for q in range(N):
             xq[q] = exp_vec(-h * xq[q] / ((m[q] + h * dm[q]) * cv + TINY))
     lost = 0.0
     ok = True
-    for q in range(q0, q1):
+    for q in range(N):
         mq = m[q] + h * dm[q]
         uq = U[q] + h * dU[q]
         if heat:
@@ -481,7 +481,7 @@ def _advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, 
         U[q] = uq
         ok &= (mq >= 0.0) & (uq >= 0.0) & (mq < math.inf) & (uq < math.inf)   # no branch: vectorizes
     if warm:
-        for q in range(q0, q1):
+        for q in range(N):
             absorb(wall, q, coef, xq[q])
     return lost, not ok
 
@@ -549,7 +549,7 @@ def gas_step(par, ipar, cells, link_ab, link_cda, m, U, opening, ignited, ledger
             _heun_average(par, link_ab, m, U, m2, U2, wk, lw, dm, dU, h)
         ledger[VENT_M] += h * dm[N]
         ledger[VENT_E] += h * dU[N]
-        lost, bad = _advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, d_prev, 0, nc)
+        lost, bad = _advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, d_prev)
         ledger[HEAT] += lost
         if bad:
             return _check(m, U, t + tau1, info)

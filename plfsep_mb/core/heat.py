@@ -176,7 +176,7 @@ def nusselt_jet(Re, Pr, H_D, r_D):
 
 @njit(cache=True, error_model="numpy")
 def conductance_constants(hp):
-    """The per-model constants of `conductance_cells`: f_h, cp / Pr, Gnielinski's c_pr (`_nu_pipe`), the
+    """The per-model constants of `wall_conductance`: f_h, cp / Pr, Gnielinski's c_pr (`_nu_pipe`), the
     A -> B jets' geometry factor (H/D and r/D fixed by the tube geometry) and the B -> C jets' D/r held to
     the range (their H is the bellows height, which follows the opening); r is the radius of the circle of facing
     wall one hole serves (facing width x pitch)."""
@@ -187,7 +187,7 @@ def conductance_constants(hp):
             1.0 / min(max(r_bc / hp[JET_D_BC], 2.5), 7.5))
 
 
-#: rows of the scratch of `conductance_cells`: per subcell, pipe Re and h / Nu, jet Re and h / (its Re factor)
+#: rows of the scratch of `wall_conductance`: per subcell, pipe Re and h / Nu, jet Re and h / (its Re factor)
 #: (0 where no jet flows) and the facing-wall area that takes the larger of the jet and the pipe h (the last
 #: three in B and C only); per cell, the mass flow of one A-B and of one B-C vent hole
 RE_PIPE, H_PIPE, RE_JET, H_JET, FACING, M_AB, M_BC = range(7)
@@ -195,30 +195,33 @@ N_SCRATCH = 7
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
-def conductance_cells(hp, T, wall, V_A, mdot, delta, hA, work, c0, c1):
-    """hA (W/K) of the subcells of cells c0..c1-1 into `hA` (arguments as `wall_conductance`; work
-    (N_SCRATCH, >= 3 c1) scratch). Per subcell, the module docstring's Re = G D_h / mu, h = Nu k / D_h
+def wall_conductance(hp, T, wall, V_A, mdot, delta, hA, work):
+    """hA (W/K) of every subcell into `hA` (3 nc): f_h h A_wall, h from the module docstring.
+
+    T: subcell temperatures (K); wall: wall areas (m^2); V_A: inner-tube volumes (m^3, gives the cell
+    length); mdot: the signed mass flows of the links (kg/s; links 0..nc-1 are A_c-B_c, nc..2nc-1
+    are B_c-C_c); delta: opening (m) per cell; work: scratch (N_SCRATCH, 3 nc). Per subcell, the module docstring's Re = G D_h / mu, h = Nu k / D_h
     with k = mu cp / Pr, f_h (h_pipe (A - F) + max(h_pipe, h_jet) F) with F the facing wall (0 in A);
     the per-model constants taken out (`conductance_constants`). Loops of few arrays each, which the
     compiler vectorizes: mu per subcell, the hole flows per cell, the inputs of A, B and C, then the
     correlations per subcell (no branch)."""
     nc = delta.size
-    q0, q1 = 3 * c0, 3 * c1
+    N = 3 * nc
     if hp[MODE] == CONSTANT:
-        for q in range(q0, q1):
+        for q in range(N):
             hA[q] = hp[MULT] * hp[H_CONST] * wall[q]
         return
     f, cpr, c_pr, geom_ab, dr_bc = conductance_constants(hp)
     re_p, h_p, re_j, h_j, face = work[RE_PIPE], work[H_PIPE], work[RE_JET], work[H_JET], work[FACING]
     m_ab, m_bc = work[M_AB], work[M_BC]
     mu_ref, mu_exp = hp[MU_REF], hp[MU_EXP]
-    for q in range(q0, q1):
+    for q in range(N):
         mu = gas_viscosity(T[q], mu_ref, mu_exp)
         h_p[q] = mu          # for now: mu and 1 / mu
         re_p[q] = 1.0 / mu
     inv_area_a = 1.0 / hp[AREA_A]
     pitch_ab, pitch_bc = hp[JET_PITCH_AB], hp[JET_PITCH_BC]
-    for c in range(c0, c1):
+    for c in range(nc):
         # mass flow of one vent hole (the link smears ell / pitch of them); half of it flows along the
         # passage from each side of the hole
         inv_ell = 1.0 / (V_A[c] * inv_area_a)
@@ -226,7 +229,7 @@ def conductance_cells(hp, T, wall, V_A, mdot, delta, hA, work, c0, c1):
         m_bc[c] = abs(mdot[nc + c]) * pitch_bc * inv_ell
     # A: the inner tube, G = m_ab / 2 over its bore
     g_a, k_a = 0.5 * inv_area_a * hp[D_A], cpr / hp[D_A]         # Re_A = g_a m_ab / mu, h / (Nu mu)
-    for c in range(c0, c1):
+    for c in range(nc):
         re_p[3 * c] = g_a * m_ab[c] * re_p[3 * c]
         h_p[3 * c] = k_a * h_p[3 * c]
     # B: the annulus, G = (m_ab + m_bc) / 4 over its cross-section; A -> B jets hit the outer tube
@@ -234,7 +237,7 @@ def conductance_cells(hp, T, wall, V_A, mdot, delta, hA, work, c0, c1):
     j_ab = 4.0 / (math.pi * hp[JET_D_AB])                        # Re_jet = j m_hole / mu
     kj_ab = geom_ab * hp[PR042] * cpr / hp[JET_D_AB]
     outer_b = hp[OUTER_FRAC_B]
-    for c in range(c0, c1):
+    for c in range(nc):
         q = 3 * c + 1
         inv_mu, mu = re_p[q], h_p[q]
         re_p[q] = g_b * (m_ab[c] + m_bc[c]) * inv_mu
@@ -250,7 +253,7 @@ def conductance_cells(hp, T, wall, V_A, mdot, delta, hA, work, c0, c1):
     j_bc = 4.0 / (math.pi * hp[JET_D_BC])
     kj_bc = hp[PR042] * cpr / hp[JET_D_BC]
     inv_dj_bc = 1.0 / hp[JET_D_BC]
-    for c in range(c0, c1):
+    for c in range(nc):
         q = 3 * c + 2
         inv_mu, mu = re_p[q], h_p[q]
         area = area_c0 + w * max(delta[c], 0.0)
@@ -262,24 +265,13 @@ def conductance_cells(hp, T, wall, V_A, mdot, delta, hA, work, c0, c1):
         h_j[q] = _jet_geometry_dr(height * inv_dj_bc, dr_bc) * kj_bc * mu if mdot[nc + c] > 0.0 else 0.0
         face[q] = min(w * V_A[c] * inv_area_a, wall[q])
     Pr = hp[PR]
-    for q in range(q0, q1):
+    for q in range(N):
         hpipe = _nu_pipe(re_p[q], Pr, c_pr) * h_p[q]
         hjet = h_j[q] * _jet_reynolds_factor(re_j[q])
         a = q % 3 == 0                            # A: no jet, no facing wall (and those rows not set)
         hjet = 0.0 if a or not h_j[q] > 0.0 else hjet   # (no jet: Re may be 0, its log NaN)
         F = 0.0 if a else face[q]
         hA[q] = f * (hpipe * (wall[q] - F) + max(hpipe, hjet) * F)
-
-
-@njit(cache=True, fastmath=FAST, error_model="numpy")
-def wall_conductance(hp, T, wall, V_A, mdot, delta, hA, work):
-    """hA (W/K) of every subcell into `hA` (3 nc): f_h h A_wall, h from the module docstring.
-
-    T: subcell temperatures (K); wall: wall areas (m^2); V_A: inner-tube volumes (m^3, gives the cell
-    length); mdot: the signed mass flows of the links (kg/s; links 0..nc-1 are A_c-B_c, nc..2nc-1
-    are B_c-C_c); delta: opening (m) per cell; work: scratch (N_SCRATCH, 3 nc).
-    """
-    conductance_cells(hp, T, wall, V_A, mdot, delta, hA, work, 0, delta.size)
 
 
 @njit(cache=True, error_model="numpy")

@@ -25,8 +25,8 @@ import numpy as np
 from plfsep_mb.outputs import results
 from plfsep_mb.physics.geometry import quads_to_triangles
 from plfsep_mb.physics.topology import JOINTS, SECTORS, sector_joint_indices
-from plfsep_mb.run.simulate import (ENERGY_TERMS, CoupledModel, PushState, Recorder, SimulationError,
-                                   build_coupled, energies, load_push_kernels, run_free_flight, run_push)
+from plfsep_mb.run.simulate import (ENERGY_TERMS, RATE_KEYS, RATE_UNITS, CoupledModel, PushState, Recorder,
+                                   SimulationError, build_coupled, energies, load_push_kernels, run_free_flight, run_push)
 
 
 def sector_summary(rates: np.ndarray, rivet_failure_time: np.ndarray | None) -> list[dict]:
@@ -132,11 +132,8 @@ def results_series(cm: CoupledModel, case, rec: Recorder, st: PushState | None,
         "sector_quaternion": (("time", "sector", "quat"), np.asarray(rec.quaternion)),
         "sector_velocity": (("time", "sector", "xyz"), np.asarray(rec.velocity), {"units": "m/s"}),
         "sector_omega": (("time", "sector", "xyz"), np.asarray(rec.omega), {"units": "rad/s"}),
-        "cg_velocity": (("time", "sector"), rates[:, 0], {"units": "m/s"}),
-        "radial_velocity": (("time", "sector"), rates[:, 1], {"units": "m/s"}),
-        "pitch_rate": (("time", "sector"), rates[:, 2], {"units": "rad/s"}),
-        "yaw_rate": (("time", "sector"), rates[:, 3], {"units": "rad/s"}),
-        "roll_rate": (("time", "sector"), rates[:, 4], {"units": "rad/s"}),
+        **{key: (("time", "sector"), rates[:, i], {"units": unit})
+           for i, (key, unit) in enumerate(zip(RATE_KEYS, RATE_UNITS))},
         "vehicle_position": (("time", "xyz"), np.asarray(rec.vehicle), {"units": "m"}),
         "rivet_s": ("rivet", cm.rivet_s, {"units": "m"}),
         **({"rivet_failure_time": (("joint", "rivet"), st.rivet_failure_time, {"units": "s"})}

@@ -650,6 +650,7 @@ def _rates_at(cm: CoupledModel, R, v, t) -> dict:
 
 
 RATE_KEYS = ("cg_velocity", "radial_velocity", "pitch_rate", "yaw_rate", "roll_rate")  # Recorder.rates rows
+RATE_UNITS = ("m/s", "m/s", "rad/s", "rad/s", "rad/s")  # of each RATE_KEYS row (SI)
 ENERGY_TERMS = ("charge", "gas_initial", "gas_internal", "vented", "heat_loss", "gas_work", "bellows_work",
                 "ambient_work", "rivet_work", "fold_work", "contact", "kinetic", "strain", "modal_kinetic", "damping",
                 "gravity_work", "closure_error")
