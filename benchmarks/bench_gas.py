@@ -209,7 +209,7 @@ def parts(cm, before, scratch, t, dt, d0, rate, n):
     out["rates (orifice flows)"] = _per_call_us(_loop_rates, n, par, link_ab, m, U, wk, lw, dm, dU)
     out["wall conductance"] = _per_call_us(_loop_conductance, n, hp, wk[G.WT], wk[G.WWALL], cells[G.V_A], lw[G.LFLOW], d1,
                                            wk[G.WHEAT], np.zeros((H.N_SCRATCH, wk.shape[1])))
-    out["surface temperatures"] = _per_call_us(_loop_surface, n, hp, gas.wall, par[G.T_WALL], wk[G.WTS])
+    out["surface temperatures"] = _per_call_us(_loop_surface, n, hp, gas.wall, par[G.T_WALL], np.empty(m.size))
     heat = hp[H.MULT] > 0.0
     warm = heat and hp[H.INV_EFFUSIVITY] > 0.0
     coef = np.empty((2, H.N_WALL))

@@ -163,7 +163,7 @@ def test_semi_infinite_wall_surface_temperature(dt):
     hp[heat.INV_EFFUSIVITY] = 1.0 / e
     coef = np.empty((2, heat.N_WALL))
     heat.wall_coefficients(dt, coef)
-    wall = np.zeros((1, heat.N_WALL))
+    wall = np.zeros((heat.WALL_ROWS, 1))
     T_s = np.zeros(1)
     n = int(round(0.05 / dt)) if dt > 1e-6 else 2000
     worst = 0.0
@@ -221,6 +221,26 @@ def test_vector_exp_and_log_agree_with_the_library_to_two_ulp():
     out = np.empty_like(bad)
     _vector_log_exp(bad, np.array([math.nan]), out, eo[:1])
     assert np.all(np.isnan(out)) and math.isnan(eo[0])
+
+
+@njit(fastmath=vecmath.FAST, error_model="numpy")
+def _vector_sqrt(x, out):
+    for i in range(x.size):
+        out[i] = vecmath.sqrt_vec(x[i])
+
+
+def test_vector_sqrt_is_the_library_root_bit_for_bit():
+    # LLVM's sqrt intrinsic is IEEE 754's correctly rounded root, as the C library's: equal bit for bit over
+    # the normal and subnormal range, 0, inf; NaN for x < 0 and NaN (achieved: identical)
+    rng = np.random.default_rng(5)
+    x = np.concatenate([np.exp(rng.uniform(-740.0, 709.0, 100000)), rng.uniform(0.0, 4.0, 10000),
+                        [0.0, 1.0, 2.0, 5e-324, math.inf]])
+    out = np.empty_like(x)
+    _vector_sqrt(x, out)
+    assert np.array_equal(out, np.sqrt(x))
+    bad = np.array([-1.0, -1e-300, -math.inf, math.nan])
+    _vector_sqrt(bad, out[:4])
+    assert np.all(np.isnan(out[:4]))
 
 
 def _conductance_reference(hp, T, wall, V_A, mdot, delta):
@@ -290,3 +310,29 @@ def test_wall_conductance_with_flows_agrees_with_the_correlations_subcell_by_sub
     ref = _conductance_reference(hp, T, wall, cells[0], mdot, delta)
     assert np.all(ref > 0.0)
     assert np.max(np.abs(hA - ref) / ref) < 1e-14
+
+
+def test_wall_absorb_keeps_the_weighted_sum_of_the_modes():
+    # the surface temperature reads the modes' weighted sum that wall_absorb keeps in row WALL_SUM: against
+    # the sum recomputed from the modes, and the modes against their exact update y exp(-lambda h) +
+    # q (1 - exp(-lambda h)) / lambda, after 50 absorbs of random fluxes; achieved 3.0e-15 (modes) and 1.2e-16
+    # (sum) relative, tolerances 3e-14 and 1e-15
+    rng = np.random.default_rng(11)
+    n, dt = 7, 2e-6
+    coef = np.empty((2, heat.N_WALL))
+    heat.wall_coefficients(dt, coef)
+    wall = np.zeros((heat.WALL_ROWS, n))
+    y = np.zeros((heat.N_WALL, n))
+    lam = heat.WALL_RATES[:, None]
+    for _ in range(50):
+        q = rng.uniform(-1e6, 1e7, n)
+        heat.wall_absorb(wall, coef, q)
+        y = y * np.exp(-lam * dt) - q * np.expm1(-lam * dt) / lam
+    assert np.max(np.abs(wall[:heat.N_WALL] - y) / np.max(np.abs(y), axis=1, keepdims=True)) < 3e-14
+    s = heat.WALL_WEIGHTS @ wall[:heat.N_WALL]
+    assert np.max(np.abs(wall[heat.WALL_SUM] - s) / np.max(np.abs(s))) < 1e-15
+    hp = np.zeros(heat.N_HP)
+    hp[heat.INV_EFFUSIVITY] = 1.0 / 7500.0
+    T_s = np.empty(n)
+    heat.surface_temperatures(hp, wall, 294.0, T_s)
+    assert np.array_equal(T_s, 294.0 + wall[heat.WALL_SUM] / 7500.0)

@@ -48,7 +48,7 @@ from numba import njit
 
 from . import status as S
 from .heat import INV_EFFUSIVITY, MULT as HEAT_MULT, \
-    N_SCRATCH, N_WALL, absorb, surface_temperature, wall_conductance, wall_coefficients
+    N_SCRATCH, N_WALL, surface_temperature, wall_absorb, wall_conductance, wall_coefficients
 from .vecmath import FAST, exp_vec, log_vec
 
 TINY = 1e-300  # keeps U/(m cv) finite (= 0) in an empty subcell without a branch
@@ -64,13 +64,13 @@ V_A, V_B, V_C0, DVC, VENT_FULL, WALL_A, WALL_B, WALL_C0, DWALL_C, CHARGE_M, CHAR
 # ledger entries
 VENT_M, VENT_E, HEAT, WORK, CHG_M, CHG_U, CHG_CHEM, SUBSTEPS, NEXT_IGN = range(9)
 # wk rows (WD0, WD1: the openings at the start / end of a substep; WACC: the C subcells' sum of Cd A, WACC0
-# the fixed links' share of it, both per cell; WTS: core.heat's surface temperature; WHEAT: `_advance_cells`'
+# the fixed links' share of it, both per cell; WHEAT: `_advance_cells`'
 # wall heat exchange (core.heat's conductance, then the relaxation factor, then the flux: one row, as the
 # first is read only to make the second, the second only to make the third); WDM1, WDU1: Heun's first rates;
 # WKEY: what the cached parts of wk, lw were made for, `_refresh`; WIRT, WIP: 1 / (R T) and 1 / p of the
 # subcells, for the link loop of `_rates`; from WCOND the N_SCRATCH rows of core.heat.wall_conductance)
-WP, WT, WVINV, WDM, WDU, WM2, WU2, WWALL, WRSQ, WD0, WD1, WACC, WHEAT, WTS, WACC0, WDM1, WDU1, WKEY, WIRT, \
-    WIP, WCOND = range(21)
+WP, WT, WVINV, WDM, WDU, WM2, WU2, WWALL, WRSQ, WD0, WD1, WACC, WHEAT, WACC0, WDM1, WDU1, WKEY, WIRT, \
+    WIP, WCOND = range(20)
 N_WK = WCOND + N_SCRATCH
 # WKEY entries:
 # * KEY_FIXED: the opening-independent parts made (1.0);
@@ -449,18 +449,16 @@ def _advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, 
     wall heat loss Q = h_A (T - T_s) as the exact relaxation at fixed mass,
     U <- U_eq + (U - U_eq) exp(-h_A h / (m cv)) (stable for any h_A), h_A from `core.heat`'s
     correlations at the rates' temperatures and flows (wk[WT], lw[LFLOW]), T_s the wall surface
-    (`core.heat`, before this substep's flux) or T_wall, and the wall modes advanced by the flux; the
+    (`core.heat`, before this substep's flux) or T_wall, and the wall modes (and their sum, the next
+    substep's T_s) advanced by the flux; the
     update also flags a negative or non-finite state. (Separate loops: each is simple enough to
     compile well; one fused loop over the subcells measured slower.)"""
     hp = par[HEAT0:]
     N = m.size
     # one row, in place: hA (W/K), then the relaxation factor, then the flux to the wall (W/m^2)
-    T, area, xq, T_s = wk[WT], wk[WWALL], wk[WHEAT], wk[WTS]
+    T, area, xq = wk[WT], wk[WWALL], wk[WHEAT]
     if heat:
         wall_conductance(hp, T, area, cells[V_A], lw[LFLOW], delta, xq, wk[WCOND:])
-    if warm:
-        for q in range(N):
-            T_s[q] = surface_temperature(hp, wall, q, par[T_WALL])
     cv, T_wall = par[CV], par[T_WALL]
     if heat:
         # the relaxation factors first, in a loop of few arrays that the compiler vectorizes
@@ -472,7 +470,7 @@ def _advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, 
         mq = m[q] + h * dm[q]
         uq = U[q] + h * dU[q]
         if heat:
-            U_eq = mq * cv * (T_s[q] if warm else T_wall)
+            U_eq = mq * cv * (surface_temperature(hp, wall, q, T_wall) if warm else T_wall)
             u_new = U_eq + (uq - U_eq) * xq[q]
             lost += uq - u_new
             xq[q] = (uq - u_new) / (h * area[q])
@@ -481,8 +479,7 @@ def _advance_cells(par, cells, m, U, dm, dU, h, heat, warm, wall, coef, wk, lw, 
         U[q] = uq
         ok &= (mq >= 0.0) & (uq >= 0.0) & (mq < math.inf) & (uq < math.inf)   # no branch: vectorizes
     if warm:
-        for q in range(N):
-            absorb(wall, q, coef, xq[q])
+        wall_absorb(wall, coef, xq[:N])
     return lost, not ok
 
 
@@ -491,7 +488,8 @@ def gas_step(par, ipar, cells, link_ab, link_cda, m, U, opening, ignited, ledger
              t, dt, delta0, rate, info):
     """Advance the gas (m, U, opening, ignited, ledger, wall: in place) from t to t + dt (s).
 
-    wall (N, core.heat.N_WALL): the wall modes of every subcell (its surface temperature, core.heat).
+    wall (core.heat.WALL_ROWS, N): the wall modes of every subcell and their weighted sum (its surface
+    temperature, core.heat).
     delta0: opening (m) of every cell at t; rate: its rate (m/s) over the step. A jump of delta0
     from the opening the state was left at is applied first as an instantaneous adiabatic volume
     change. Sub-steps k = ceil(dt sigma_max / cfl), sigma_max = c(T_max) max_k sum Cd A / V_k.

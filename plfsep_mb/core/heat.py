@@ -58,7 +58,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .vecmath import FAST, exp_vec, log_vec
+from .vecmath import FAST, exp_vec, log_vec, sqrt_vec
 
 NU_LAMINAR = 3.66            # fully developed laminar pipe flow, uniform wall temperature (Incropera Eq 8.55)
 RE_GNIELINSKI_ZERO = 1000.0  # the Gnielinski numerator vanishes here; below it the laminar floor holds
@@ -76,6 +76,10 @@ WALL_DU = 2.0
 WALL_RATES = np.exp(np.arange(-7.0, 19.0 + 1e-9, WALL_DU))           # 1/s
 WALL_WEIGHTS = WALL_DU * np.sqrt(WALL_RATES) / math.pi                 # 1/s^0.5
 N_WALL = WALL_RATES.size
+#: the wall state of a network: (WALL_ROWS, N), rows 0..N_WALL-1 the modes y_i (W s/m^2) of every subcell,
+#: row WALL_SUM their weighted sum sum_i w_i y_i (W s^0.5/m^2), which `wall_absorb` keeps
+WALL_SUM = N_WALL
+WALL_ROWS = N_WALL + 1
 
 # hp (heat parameter block) indices
 MODE, MULT, H_CONST, MU_REF, MU_EXP, PR, PR23, PR042, CP, D_A, D_B, AREA_A, AREA_B, OUTER_FRAC_B, \
@@ -116,8 +120,8 @@ def gas_viscosity(T, mu_ref, exponent):
     """mu (Pa s) = mu_ref (T / 300 K)^exponent (power law, White Table 1-2)."""
     x = T * (1.0 / VISCOSITY_T_REF)
     if exponent == 0.75:   # the PETN value: two square roots
-        r = math.sqrt(x)
-        return mu_ref * r * math.sqrt(r)
+        r = sqrt_vec(x)
+        return mu_ref * r * sqrt_vec(r)
     return mu_ref * exp_vec(exponent * log_vec(x))
 
 
@@ -159,7 +163,7 @@ def _jet_geometry_dr(H_D, d_r):
 @njit(cache=True, error_model="numpy", inline="always")
 def _jet_reynolds_factor(Re):
     """Martin's Re factor 2 Re^0.5 (1 + 0.005 Re^0.55)^0.5 (Re > 0)."""
-    return 2.0 * math.sqrt(Re * (1.0 + 0.005 * exp_vec(0.55 * log_vec(Re))))
+    return 2.0 * sqrt_vec(Re * (1.0 + 0.005 * exp_vec(0.55 * log_vec(Re))))
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -286,29 +290,29 @@ def wall_coefficients(h, coef):
 
 @njit(cache=True, fastmath=FAST, error_model="numpy", inline="always")
 def surface_temperature(hp, wall, q, T_w0):
-    """T_s (K) of subcell q's wall: T_w0 + (1/e) sum_i w_i y_i (module docstring)."""
-    acc = 0.0
-    for i in range(N_WALL):
-        acc += WALL_WEIGHTS[i] * wall[q, i]
-    return T_w0 + hp[INV_EFFUSIVITY] * acc
-
-
-@njit(cache=True, fastmath=FAST, error_model="numpy", inline="always")
-def absorb(wall, q, coef, flux):
-    """Advance subcell q's wall modes over a substep in which the gas gave it `flux` (W/m^2)."""
-    for i in range(N_WALL):
-        wall[q, i] = wall[q, i] * coef[0, i] + flux * coef[1, i]
+    """T_s (K) of subcell q's wall: T_w0 + (1/e) sum_i w_i y_i (module docstring), the sum kept in
+    wall[WALL_SUM] by `wall_absorb`."""
+    return T_w0 + hp[INV_EFFUSIVITY] * wall[WALL_SUM, q]
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
 def surface_temperatures(hp, wall, T_w0, out):
     """T_s (K) of every subcell's wall into out (N): `surface_temperature`."""
-    for q in range(wall.shape[0]):
+    for q in range(wall.shape[1]):
         out[q] = surface_temperature(hp, wall, q, T_w0)
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
 def wall_absorb(wall, coef, flux):
-    """Advance every subcell's wall modes over a substep in which the gas gave it flux[q] (W/m^2)."""
-    for q in range(wall.shape[0]):
-        absorb(wall, q, coef, flux[q])
+    """Advance every subcell's wall modes over a substep in which the gas gave it flux[q] (W/m^2):
+    y_i <- y_i exp(-lambda_i h) + flux (1 - exp(-lambda_i h)) / lambda_i, and their weighted sum
+    sum_i w_i y_i into wall[WALL_SUM] (the surface temperature's, in the same pass over the modes:
+    mode by mode over contiguous subcells, the sum in mode order)."""
+    s = wall[WALL_SUM]
+    s[:] = 0.0
+    for i in range(N_WALL):
+        y, d, g, w = wall[i], coef[0, i], coef[1, i], WALL_WEIGHTS[i]
+        for q in range(flux.size):
+            yq = y[q] * d + flux[q] * g
+            y[q] = yq
+            s[q] += w * yq

@@ -49,6 +49,20 @@ def _bits_float(typingctx, b):
     return types.float64(types.int64), codegen
 
 
+@intrinsic
+def sqrt_vec(typingctx, x):
+    """sqrt x (float64) as LLVM's sqrt intrinsic: the correctly rounded IEEE 754 root, as the C library's (NaN
+    for x < 0), but never the library call that numba otherwise emits for math.sqrt where it cannot show
+    x >= 0, which stops a loop from vectorizing."""
+    if x != types.float64:
+        return None
+
+    def codegen(context, builder, sig, args):
+        fn = builder.module.declare_intrinsic("llvm.sqrt", [ir.DoubleType()])
+        return builder.call(fn, args)
+    return types.float64(types.float64), codegen
+
+
 LN2_HI = 6.93147180369123816490e-01   # ln 2 to 32 bits: k LN2_HI is exact for |k| < 2^20 (fdlibm's split)
 LN2_LO = 1.90821492927058770002e-10
 INV_LN2 = 1.44269504088896338700e+00

@@ -156,7 +156,7 @@ class GasState:
     initial_mass: float = 0.0
     initial_energy: float = 0.0
     ledger: np.ndarray = field(default_factory=lambda: np.array([0.0] * 8 + [-math.inf]))
-    wall: np.ndarray = None             # (J n 3, core.heat.N_WALL) wall modes: the surface temperatures
+    wall: np.ndarray = None             # (core.heat.WALL_ROWS, J n 3) wall modes and their sum: surface temperatures
     work_arrays: object = field(default=None, repr=False, compare=False)  # kernel scratch, not state
 
     def copy(self) -> "GasState":
@@ -347,7 +347,7 @@ def initial_state(model: GasNetwork, opening=None) -> GasState:
     m = model.p_amb * V / (model.R * model.T_amb)  # ideal gas p = rho R T
     U = m * model.cv * model.T_amb
     return GasState(m=m, U=U, opening=opening, ignited=np.zeros((J, n), dtype=bool), t=0.0,
-                    wall=np.zeros((m.size, core_heat.N_WALL)),
+                    wall=np.zeros((core_heat.WALL_ROWS, m.size)),
                     initial_mass=float(m.sum()), initial_energy=float(U.sum()))
 
 
