@@ -49,7 +49,7 @@ from numba import njit
 from . import status as S
 from .heat import INV_EFFUSIVITY, MULT as HEAT_MULT, \
     N_SCRATCH, N_WALL, surface_temperature, wall_absorb, wall_conductance, wall_coefficients
-from .vecmath import FAST, exp_vec, log_vec
+from .vecmath import FAST, exp_vec, log_vec, sqrt_vec
 
 TINY = 1e-300  # keeps U/(m cv) finite (= 0) in an empty subcell without a branch
 
@@ -210,7 +210,7 @@ def _subcell_state(par, m, U, wk):
         wk[WP, k] = pk
         wk[WT, k] = Tk
         wk[WIRT, k] = irt
-        wk[WRSQ, k] = math.sqrt(irt)
+        wk[WRSQ, k] = sqrt_vec(irt)
         wk[WIP, k] = 1.0 / (pk + TINY)
 
 
@@ -239,7 +239,7 @@ def _link_flows(par, link_ab, wk, lw, dm, dU, l0, l1):
     for j in range(n):
         pr = psi[j]
         s = exp_vec(inv_g * log_vec(pr))         # paper Eq 17: pr^(2/g) - pr^((g+1)/g) = s (s - pr)
-        psi[j] = math.sqrt(max(k_unch * s * (s - pr), 0.0))
+        psi[j] = sqrt_vec(max(k_unch * s * (s - pr), 0.0))
     flow, mflux, tup = lw[LFLOW], lw[LMDOT], lw[LTUP]
     link, m_or, mlim = lw[LC_LINK], lw[LC_MOR], lw[LC_MLIM]
     for j in range(n):
@@ -298,7 +298,7 @@ def _classify_links(par, link_ab, wk, lw, k_unch, inv_g, l0, l1):
         elif mlim * mlim <= m_or * m_or * (k_lb * pr * (1.0 - pr)):
             # the limiter binds below even the lower bound of psi; for lw[LFLOW] the chord bound, 6-13 % low,
             # is enough
-            flow[l] = math.copysign(m_or * math.sqrt(k_lb * pr * (1.0 - pr)), dp)
+            flow[l] = math.copysign(m_or * sqrt_vec(k_lb * pr * (1.0 - pr)), dp)
             mflux[l] = math.copysign(mlim, dp)
         else:
             c_pr[n], c_link[n], c_mor[n], c_mlim[n] = pr, l, math.copysign(m_or, dp), mlim

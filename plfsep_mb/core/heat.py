@@ -191,11 +191,11 @@ def conductance_constants(hp):
             1.0 / min(max(r_bc / hp[JET_D_BC], 2.5), 7.5))
 
 
-#: rows of the scratch of `wall_conductance`: per subcell, pipe Re and h / Nu, jet Re and h / (its Re factor)
-#: (0 where no jet flows) and the facing-wall area that takes the larger of the jet and the pipe h (the last
-#: three in B and C only); per cell, the mass flow of one A-B and of one B-C vent hole
-RE_PIPE, H_PIPE, RE_JET, H_JET, FACING, M_AB, M_BC = range(7)
-N_SCRATCH = 7
+#: rows of the scratch of `wall_conductance`: per subcell, pipe Re and h / Nu; per jet (B's per cell, then C's),
+#: jet Re and h / (its Re factor) (0 where no jet flows); per cell, the mass flow of one A-B and of one B-C
+#: vent hole
+RE_PIPE, H_PIPE, RE_JET, H_JET, M_AB, M_BC = range(6)
+N_SCRATCH = 6
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
@@ -207,8 +207,9 @@ def wall_conductance(hp, T, wall, V_A, mdot, delta, hA, work):
     are B_c-C_c); delta: opening (m) per cell; work: scratch (N_SCRATCH, 3 nc). Per subcell, the module docstring's Re = G D_h / mu, h = Nu k / D_h
     with k = mu cp / Pr, f_h (h_pipe (A - F) + max(h_pipe, h_jet) F) with F the facing wall (0 in A);
     the per-model constants taken out (`conductance_constants`). Loops of few arrays each, which the
-    compiler vectorizes: mu per subcell, the hole flows per cell, the inputs of A, B and C, then the
-    correlations per subcell (no branch)."""
+    compiler vectorizes: mu per subcell, the hole flows per cell, the inputs of A, B and C, the pipe law
+    per subcell, the jet law over the B and C jets (per cell, contiguous: none in A), then hA per cell
+    (no branch)."""
     nc = delta.size
     N = 3 * nc
     if hp[MODE] == CONSTANT:
@@ -216,7 +217,8 @@ def wall_conductance(hp, T, wall, V_A, mdot, delta, hA, work):
             hA[q] = hp[MULT] * hp[H_CONST] * wall[q]
         return
     f, cpr, c_pr, geom_ab, dr_bc = conductance_constants(hp)
-    re_p, h_p, re_j, h_j, face = work[RE_PIPE], work[H_PIPE], work[RE_JET], work[H_JET], work[FACING]
+    re_p, h_p, re_j, h_j = work[RE_PIPE], work[H_PIPE], work[RE_JET, :2 * nc], work[H_JET, :2 * nc]
+    rj_b, hj_b, rj_c, hj_c = re_j[:nc], h_j[:nc], re_j[nc:], h_j[nc:]   # the jets: B's per cell, then C's
     m_ab, m_bc = work[M_AB], work[M_BC]
     mu_ref, mu_exp = hp[MU_REF], hp[MU_EXP]
     for q in range(N):
@@ -246,9 +248,8 @@ def wall_conductance(hp, T, wall, V_A, mdot, delta, hA, work):
         inv_mu, mu = re_p[q], h_p[q]
         re_p[q] = g_b * (m_ab[c] + m_bc[c]) * inv_mu
         h_p[q] = k_b * mu
-        re_j[q] = j_ab * m_ab[c] * inv_mu
-        h_j[q] = kj_ab * mu if mdot[c] > 0.0 else 0.0
-        face[q] = outer_b * wall[q]
+        rj_b[c] = j_ab * m_ab[c] * inv_mu
+        hj_b[c] = kj_ab * mu if mdot[c] > 0.0 else 0.0
     # C: the w x height bellows channel, D_h = 4 A / P = 2 area / (w + height), G = m_bc / 2 over its
     # area, so Re = m_bc / ((w + height) mu), h / Nu = k (w + height) / (2 area); B -> C jets cross it
     # to its far wall
@@ -265,17 +266,23 @@ def wall_conductance(hp, T, wall, V_A, mdot, delta, hA, work):
         r = 1.0 / ((w + height) * area)
         re_p[q] = m_bc[c] * inv_mu * area * r
         h_p[q] = 0.5 * mu * cpr * (w + height) * (w + height) * r
-        re_j[q] = j_bc * m_bc[c] * inv_mu
-        h_j[q] = _jet_geometry_dr(height * inv_dj_bc, dr_bc) * kj_bc * mu if mdot[nc + c] > 0.0 else 0.0
-        face[q] = min(w * V_A[c] * inv_area_a, wall[q])
+        rj_c[c] = j_bc * m_bc[c] * inv_mu
+        hj_c[c] = _jet_geometry_dr(height * inv_dj_bc, dr_bc) * kj_bc * mu if mdot[nc + c] > 0.0 else 0.0
     Pr = hp[PR]
     for q in range(N):
-        hpipe = _nu_pipe(re_p[q], Pr, c_pr) * h_p[q]
-        hjet = h_j[q] * _jet_reynolds_factor(re_j[q])
-        a = q % 3 == 0                            # A: no jet, no facing wall (and those rows not set)
-        hjet = 0.0 if a or not h_j[q] > 0.0 else hjet   # (no jet: Re may be 0, its log NaN)
-        F = 0.0 if a else face[q]
-        hA[q] = f * (hpipe * (wall[q] - F) + max(hpipe, hjet) * F)
+        h_p[q] = _nu_pipe(re_p[q], Pr, c_pr) * h_p[q]
+    for k in range(2 * nc):
+        hjet = h_j[k] * _jet_reynolds_factor(re_j[k])
+        h_j[k] = hjet if h_j[k] > 0.0 else 0.0       # (no jet: Re may be 0, its log NaN)
+    for c in range(nc):
+        # A: no jet, no facing wall; B, C: the facing wall F takes the larger of the jet and the pipe h
+        hA[3 * c] = f * (h_p[3 * c] * wall[3 * c])
+        hpipe, wq = h_p[3 * c + 1], wall[3 * c + 1]
+        F = outer_b * wq
+        hA[3 * c + 1] = f * (hpipe * (wq - F) + max(hpipe, hj_b[c]) * F)
+        hpipe, wq = h_p[3 * c + 2], wall[3 * c + 2]
+        F = min(w * V_A[c] * inv_area_a, wq)
+        hA[3 * c + 2] = f * (hpipe * (wq - F) + max(hpipe, hj_c[c]) * F)
 
 
 @njit(cache=True, error_model="numpy")
