@@ -55,7 +55,7 @@ def test_link_flows_match_the_orifice_law_on_every_branch():
     b = rng.integers(0, N + 1, L)                # N: the ambient
     b = np.where(b == a, N, b)
     a[:5], b[:5] = 0, 1
-    link_ab = np.stack([a, b]).astype(np.int32)   # as physics.gas.network packs it
+    link_ab = np.stack([a, b]).astype(np.uint32)   # as physics.gas.network packs it
     cda = rng.uniform(1e-7, 1e-5, L)
     cda[rng.random(L) < 0.1] = 0.0               # closed links
     lim = cda * np.exp(rng.uniform(-3.0, 3.0, L)) * 1e3   # the limiter binds on some links, not on others

@@ -24,7 +24,7 @@ ambient is node N = 3 J n):
 * `ipar` (int): heun, cc_start, cc_stop, vent_start, vent_stop
 * `cells` (13, J n): V_A, V_B, V_C0, dV_C/ddelta, vent_area_full, wall_A, wall_B, wall_C0,
   dwall_C/ddelta, charge mass, charge internal energy, chemical energy, ignition time
-* `link_ab` (2, L) int32: the subcells each link joins (b may be the ambient N); `link_cda` (L,) Cd A
+* `link_ab` (2, L) uint32: the subcells each link joins (b may be the ambient N); `link_cda` (L,) Cd A
   of the fixed links (the C-C and vent areas follow the opening). Link order (`network._links`):
   A-B vent holes [0, nc), B-C vent holes [nc, 2 nc), A-A and B-B [2 nc, cc_start) (fixed areas), C-C
   [cc_start, cc_stop) and C-ambient [vent_start, vent_stop) (areas follow the opening)
@@ -52,6 +52,9 @@ from .heat import INV_EFFUSIVITY, MULT as HEAT_MULT, \
 from .vecmath import FAST, exp_vec, log_vec, sqrt_vec
 
 TINY = 1e-300  # keeps U/(m cv) finite (= 0) in an empty subcell without a branch
+# subcells per cell, unsigned: a cell index from an (unsigned) link end stays unsigned, so indexing with it
+# needs no check for a negative index (which numba otherwise adds to every gather)
+SUBCELLS = np.uint32(3)
 
 # par indices
 R_, CV, GAMMA, _SPARE, T_WALL, P_AMB, T_AMB, CFL, LIMITER, PR_CRIT, PSI_CRIT, C_AREA0, WIDTH, STROKE, \
@@ -151,8 +154,8 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
             wk[WWALL, 3 * c + 2] = cells[WALL_C0, c] + cells[DWALL_C, c] * max(delta[c], 0.0)
     for l in range(ipar[CC_START], ipar[CC_STOP]):
         # passage between two bellows cells: the mean of their free cross-sections A0 + w delta
-        ca = link_ab[0, l] // 3
-        cb = link_ab[1, l] // 3
+        ca = link_ab[0, l] // SUBCELLS
+        cb = link_ab[1, l] // SUBCELLS
         cda[l] = par[CD_AXIAL_C] * (par[C_AREA0] + par[WIDTH] * 0.5 * (delta[ca] + delta[cb]))
         acc[ca] += cda[l]
         acc[cb] += cda[l]
@@ -160,7 +163,7 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
     shut = True
     for l in range(ipar[VENT_START], ipar[VENT_STOP]):
         # bellows vent: area ramps linearly from 0 at the stroke to full at stroke + vent_ramp
-        c = link_ab[0, l] // 3
+        c = link_ab[0, l] // SUBCELLS
         frac = min(max((delta[c] - par[STROKE]) / ramp, 0.0), 1.0)
         cda[l] = par[CD_VENT] * cells[VENT_FULL, c] * frac
         acc[c] += cda[l]

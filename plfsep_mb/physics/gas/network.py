@@ -405,7 +405,8 @@ def _pack(nc, R, cv, hp, T_wall, p_amb, T_amb, cfl, limiter, area0, w, stroke, v
     rows = [V_A, V_B, V_C0, dVC, vent_full, wall_A, wall_B, wall_C0, dwall_C, charge_m, charge_u, chem, t_ign]
     cells = np.stack([np.broadcast_to(np.asarray(r, dtype=float), (nc,)) if np.ndim(r) == 0
                       else np.asarray(r, dtype=float).ravel() for r in rows])
-    link_ab = np.stack([link_a, link_b]).astype(np.int32)   # int32: half the bytes the link loops read per step
+    # uint32: half the bytes of int64 the link loops read per step, and unsigned: no negative-index check
+    link_ab = np.stack([link_a, link_b]).astype(np.uint32)
     for a in (par, ipar, cells, link_ab):
         a.setflags(write=False)
     return par, ipar, cells, link_ab, np.asarray(link_cda, dtype=float)
