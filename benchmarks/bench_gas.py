@@ -29,6 +29,9 @@
 
       NUMBA_CACHE_DIR=/tmp/nb_old PYTHONPATH=<old tree> python benchmarks/bench_gas.py end-state old.npz --save
       NUMBA_CACHE_DIR=/tmp/nb_new python benchmarks/bench_gas.py end-state old.npz     # cold vs cold
+
+  A reference from before session 8 holds the wall modes as (N, N_WALL): they are compared with the modes
+  of today's (WALL_ROWS, N) (their kept sum has no counterpart there).
 """
 from __future__ import annotations
 
@@ -376,6 +379,8 @@ def end_state(path: str, save: bool, cases: list[str]) -> None:
     for k, v in res.items():
         if k not in ref:
             continue
+        if k.endswith("/wall") and v.shape == (ref[k].shape[1] + 1, ref[k].shape[0]):
+            v = v[:H.N_WALL].T   # a reference from before session 8: wall (N, N_WALL), the modes only
         same = v.shape == ref[k].shape and np.array_equal(v, ref[k])
         u = 0.0 if same else (_ulp(v, ref[k]) if v.shape == ref[k].shape else np.inf)
         worst = max(worst, u)
