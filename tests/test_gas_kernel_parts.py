@@ -1,6 +1,7 @@
 """Parts of the compiled gas step (`core.gas`) that were rewritten for speed, each against an independent
 evaluation in numpy: the bellows' adiabatic volume change (paper Eq 23), the filling-rate bound of the
-substep count that `_refresh` makes as it makes the areas, and the closed vent range `_rates` skips."""
+substep count that `_refresh` makes as it makes the areas, the closed vent range `_rates` skips, and the
+largest temperature of the substep count."""
 import numpy as np
 import pytest
 
@@ -123,3 +124,29 @@ def test_rates_skipping_the_closed_vents_equal_the_rates_over_every_link(titan4_
     assert np.array_equal(lw1, lw0)                           # link by link: the same, 0 in the closed range
     # the sums in link order less terms that are exactly 0: the same bits
     assert np.array_equal(dm1, dm0) and np.array_equal(dU1, dU0)
+
+
+@pytest.mark.parametrize("n", [1, 3, 4, 7, 1800])
+def test_max_of_and_the_largest_temperature_with_the_state_check(n):
+    # _max_of's four interleaved running maxima against numpy's maximum (every length mod 4, the initial
+    # value, NaN entries ignored): equal bit for bit; _max_temperature's T = U / (m cv) against numpy (achieved
+    # 1 ulp, 2.3e-16 relative, where the compiler fuses m cv + TINY; tolerance 2 ulp), its maximum the maximum
+    # of its T, and its check of m, U >= 0 flagging a negative or NaN entry
+    rng = np.random.default_rng(n)
+    x = rng.uniform(0.0, 1e4, n)
+    assert G._max_of(x, 0.0) == x.max()
+    assert G._max_of(x, 2e4) == 2e4
+    y = x.copy()
+    y[::2] = np.nan
+    assert G._max_of(y, -1.0) == (np.nanmax(y) if n > 1 else -1.0)
+    cv = 1500.0
+    m = rng.uniform(1e-6, 1e-4, n)
+    U = m * cv * rng.uniform(300.0, 3000.0, n)
+    T = np.empty(n)
+    T_max, ok = G._max_temperature(m, U, cv, T)
+    ref = U / (m * cv + G.TINY)
+    assert ok and T_max == T.max() and np.max(np.abs(T - ref) / ref) <= 4.5e-16
+    for bad in (-1e-9, np.nan):
+        U2 = U.copy()
+        U2[n // 2] = bad
+        assert not G._max_temperature(m, U2, cv, T)[1]

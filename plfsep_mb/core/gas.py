@@ -170,10 +170,10 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
         shut &= cda[l] == 0.0
     wk[WKEY, KEY_SHUT0] = ipar[VENT_START] if shut else 0.0
     wk[WKEY, KEY_SHUT1] = ipar[VENT_STOP] if shut else 0.0
-    g = wk[WKEY, KEY_G_AB]
+    rate = wk[WM2, :nc]   # (scratch: Heun's, made after this)
     for c in range(nc):
-        g = max(g, acc[c] * wk[WVINV, 3 * c + 2])
-    wk[WKEY, KEY_G] = g
+        rate[c] = acc[c] * wk[WVINV, 3 * c + 2]
+    wk[WKEY, KEY_G] = _max_of(rate, wk[WKEY, KEY_G_AB])
     if not full:
         return
     key = wk[WKEY]
@@ -406,19 +406,44 @@ def _ignite(cells, m, U, ignited, ledger, t_end):
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
+def _max_temperature(m, U, cv, T):
+    """(max over subcells of T = U / (m cv) (K, NaN ignored; >= 0), whether every m, U >= 0 (False also for a
+    NaN)); T (N) scratch. The temperatures first, in a loop the compiler vectorizes, then their maximum
+    (`_max_of`)."""
+    N = m.size
+    ok = True
+    for q in range(N):
+        T[q] = U[q] / (m[q] * cv + TINY)
+        ok &= (m[q] >= 0.0) & (U[q] >= 0.0)
+    return _max_of(T, 0.0), ok
+
+
+@njit(cache=True, fastmath=FAST, error_model="numpy")
+def _max_of(x, init):
+    """max(init, x[0], x[1], ...) (NaN entries ignored): four running maxima over interleaved entries, joined
+    at the end (the maximum of a set does not depend on the order; four chains of compares run at once where
+    one would wait on each)."""
+    n = x.size
+    t0 = t1 = t2 = t3 = init
+    n4 = n - n % 4
+    for q in range(0, n4, 4):
+        t0 = max(t0, x[q])
+        t1 = max(t1, x[q + 1])
+        t2 = max(t2, x[q + 2])
+        t3 = max(t3, x[q + 3])
+    for q in range(n4, n):
+        t0 = max(t0, x[q])
+    return max(max(t0, t1), max(t2, t3))
+
+
+@njit(cache=True, fastmath=FAST, error_model="numpy")
 def _substep_count(par, m, U, wk, t, dt, info):
     """(k, status): k = ceil(dt sigma_max / cfl) substeps, sigma_max = c(T_max) max_k sum Cd A / V_k
     (the fastest orifice filling rate); the state is checked on the way."""
-    N = m.size
     k = 1
     if par[CFL] > 0.0:
-        T_max = 0.0
-        bad = False
-        for q in range(N):
-            T_max = max(T_max, U[q] / (m[q] * par[CV] + TINY))
-            if not (m[q] >= 0.0 and U[q] >= 0.0):
-                bad = True
-        if bad or not (T_max < math.inf):
+        T_max, ok = _max_temperature(m, U, par[CV], wk[WT, :m.size])   # (WT: the rates' to make)
+        if not ok or not (T_max < math.inf):
             st = _check(m, U, t, info)
             if st != S.OK:
                 return 1, st
