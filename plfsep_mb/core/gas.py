@@ -71,7 +71,9 @@ VENT_M, VENT_E, HEAT, WORK, CHG_M, CHG_U, CHG_CHEM, SUBSTEPS, NEXT_IGN = range(9
 # wall heat exchange (core.heat's conductance, then the relaxation factor, then the flux: one row, as the
 # first is read only to make the second, the second only to make the third); WDM1, WDU1: Heun's first rates;
 # WKEY: what the cached parts of wk, lw were made for, `_refresh`; WIRT, WIP: 1 / (R T) and 1 / p of the
-# subcells, for the link loop of `_rates`; from WCOND the N_SCRATCH rows of core.heat.wall_conductance)
+# subcells, for the link loop of `_rates`; from WCOND the N_SCRATCH rows of core.heat.wall_conductance;
+# WM2, WU2: Heun's predictor state, WM2 before it `_refresh`'s scratch; WT, the rates' temperatures, before
+# them the substep count's)
 WP, WT, WVINV, WDM, WDU, WM2, WU2, WWALL, WRSQ, WD0, WD1, WACC, WHEAT, WACC0, WDM1, WDU1, WKEY, WIRT, \
     WIP, WCOND = range(20)
 N_WK = WCOND + N_SCRATCH
