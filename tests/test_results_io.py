@@ -1,13 +1,16 @@
-"""timeseries.nc written from a Series (h5netcdf directly, no xarray) is the file xarray writes."""
+"""timeseries.nc written from a Series (h5py directly, no xarray nor h5netcdf) is the file xarray writes."""
 
 from __future__ import annotations
 
+import hashlib
+
+import h5netcdf
 import h5py
 import numpy as np
 import pytest
 import xarray as xr
 
-from plfsep_mb.outputs import results
+from plfsep_mb.outputs import netcdf, results
 
 
 def _series() -> results.Series:
@@ -34,6 +37,53 @@ def _layout(path):
                 for k, d in f.items()}
 
 
+def _value(f, v):
+    """An attribute value comparable across files (object references as the names they point to)."""
+    if isinstance(v, h5py.Reference):
+        return f[v].name
+    if isinstance(v, np.ndarray) and (v.dtype.kind == "O" or v.dtype.names):
+        return [_value(f, x) for x in (v.tolist() if v.dtype.names else v.flat)]
+    if isinstance(v, (tuple, list)):
+        return [_value(f, x) for x in v]
+    return (v.dtype.str, v.shape, v.tobytes()) if isinstance(v, np.ndarray) else repr(v)
+
+
+def _attributes(f, obj):
+    return [(name, obj.attrs.get_id(name).get_type().get_class(), obj.attrs.get_id(name).shape,
+             str(obj.attrs.get_id(name).dtype), _value(f, obj.attrs[name])) for name in obj.attrs if name != "_NCProperties"]
+
+
+def _structure(path):
+    """Every HDF5 object in link order: type, shape, chunks, filters, fill value, storage, data digest and
+    the attributes in storage order (the dimension scales' references resolved to names)."""
+    with h5py.File(path, "r") as f:
+        rows = [("/", _attributes(f, f))]
+        for name, d in f.items():
+            p = d.id.get_create_plist()
+            data = d[()]
+            raw = repr(data.tolist()).encode() if data.dtype.kind == "O" else data.tobytes()
+            rows.append((name, d.shape, d.maxshape, str(d.dtype), d.id.get_type().get_size(), d.chunks, p.get_layout(),
+                         [p.get_filter(i)[:3] for i in range(p.get_nfilters())], p.get_attr_creation_order(),
+                         repr(d.fillvalue), d.id.get_storage_size(), hashlib.sha1(raw).hexdigest(), _attributes(f, d)))
+    return rows
+
+
+def _h5netcdf_file(series: results.Series, path, compress: bool):
+    """The file h5netcdf's own API makes of the same encoded variables, coordinates first (the writer
+    of session 7)."""
+    entries = [(name, *netcdf.encoded(path, name, *e, compress=False)) for name, e in series.coords.items()]
+    entries += [(name, *netcdf.encoded(path, name, *e, compress=compress)) for name, e in series.variables.items()]
+    sizes = {}
+    for _, dims, values, *_ in entries:
+        sizes.update((d, n) for d, n in zip(dims, values.shape) if d not in sizes)
+    with h5netcdf.File(path, "w") as f:
+        f.dimensions = sizes
+        for name, dims, values, dtype, fill, options, attrs in entries:
+            f.create_variable(name, dims, dtype, data=values, fillvalue=fill, **options).attrs.update(attrs)
+        f.attrs.update(series.attrs)
+    return path
+
+
 def test_series_file_is_the_file_xarray_writes(tmp_path):
     series = _series()
     ours = results.write_timeseries(series, tmp_path / "ours")
@@ -47,6 +97,28 @@ def test_series_file_is_the_file_xarray_writes(tmp_path):
     assert a.identical(b)
     assert a.identical(ds)  # values, dims, coordinates and attributes round-trip
     assert _layout(ours) == _layout(theirs)  # dtypes, chunks, compression, attribute names
+
+
+@pytest.mark.parametrize("compress", [True, False])
+def test_file_is_byte_for_byte_h5netcdfs(tmp_path, monkeypatch, compress):
+    """With h5netcdf's provenance string, netcdf.write makes h5netcdf's file byte for byte (floats of
+    more than 64 values compressed, strings, booleans, int8 and int32; and a size-0 dimension, which
+    h5netcdf makes unlimited and chunks); the structure is compared first to say where a file differs."""
+    monkeypatch.setattr(netcdf, "_provenance", lambda: f"version=2,h5netcdf={h5netcdf.__version__},"
+                        f"hdf5={h5py.version.hdf5_version},h5py={h5py.__version__}")
+    rng = np.random.default_rng(5)
+    series = _series().merged(results.Series(  # many chunks each (the order they reach the file matters)
+        {"track": (("sample", "joint", "xyz"), rng.normal(size=(4000, 3, 3)).cumsum(axis=0), {"units": "m"}),
+         "track_rate": (("sample", "joint"), np.cumsum(rng.normal(size=(4000, 3)), axis=0))},
+        coords={"joint": ["J1", "J2", "J3"], "xyz": ["x", "y", "z"]}))
+    empty = results.Series({"events": (("event", "joint"), np.zeros((0, 3)), {"units": "s"}),
+                            "event_count": ("event", np.zeros(0, dtype=np.int32))},
+                           coords={"event": ("event", np.zeros(0), {"units": "s"}), "joint": ["J1", "J2", "J3"]})
+    for k, s in enumerate((series, series.merged(empty))):
+        ours = results.write_timeseries(s, tmp_path / f"ours{k}", compress=compress)
+        theirs = _h5netcdf_file(s, tmp_path / f"theirs{k}.nc", compress)
+        assert _structure(ours) == _structure(theirs)
+        assert ours.read_bytes() == theirs.read_bytes()
 
 
 def test_dataset_round_trip_and_lazy_result(tmp_path):

@@ -47,10 +47,11 @@ notes for the replay and the plots:
 attributes: case (name), strands, case_json (the resolved case), summary_json
 
 A run hands its dataset over as a `Series` (plain NumPy arrays in this layout) and `save` writes
-timeseries.nc from it with h5netcdf directly, so that `plfsep run` never imports xarray (with
-pandas and dask, 0.5-0.7 s CPU of a 3 s run); `Result.dataset` builds the xarray.Dataset on first
-use, and `load` reads one. The file is the one xarray's `to_netcdf(engine="h5netcdf")` writes:
-the same variables, attributes, _FillValue NaN on floats and compression.
+timeseries.nc from it with h5py (plfsep_mb.outputs.netcdf), so that `plfsep run` never imports
+xarray (with pandas and dask, 0.5-0.7 s CPU of a 3 s run) nor h5netcdf's per-variable bookkeeping;
+`Result.dataset` builds the xarray.Dataset on first use, and `load` reads one. The file is the one
+xarray's `to_netcdf(engine="h5netcdf")` writes: the same variables, attributes, _FillValue NaN on
+floats and compression.
 """
 
 from __future__ import annotations
@@ -65,6 +66,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+
+from plfsep_mb.outputs import netcdf
 
 if TYPE_CHECKING:  # xarray only where a caller asks for a Dataset (import cost: see the docstring)
     import xarray as xr
@@ -203,56 +206,15 @@ def write_summary(summary: dict, out_dir: Path) -> Path:
 
 
 def write_timeseries(data: Series | xr.Dataset, out_dir: Path, compress: bool = True) -> Path:
-    """Write timeseries.nc with h5netcdf (float data variables of more than 64 values zlib level 4,
-    unless `compress` is False), atomically."""
+    """Write timeseries.nc (plfsep_mb.outputs.netcdf: float data variables of more than 64 values
+    zlib level 4, unless `compress` is False), atomically."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / TIMESERIES_FILE
     series = data if isinstance(data, Series) else Series.from_xarray(data)
     with atomic_path(path) as tmp:
-        _write_netcdf(series, tmp, compress)
+        netcdf.write(tmp, series.coords, series.variables, series.attrs, compress)
     return path
-
-
-def _write_netcdf(series: Series, path: Path, compress: bool = True) -> None:
-    """netCDF-4 as xarray writes it through h5netcdf (see `_encoded`)."""
-    import h5netcdf
-
-    entries = [(name, *_encoded(path, name, *entry, is_data=False)) for name, entry in series.coords.items()]
-    entries += [(name, *_encoded(path, name, *entry, is_data=compress)) for name, entry in series.variables.items()]
-    sizes: dict[str, int] = {}
-    for name, dims, values, *_ in entries:
-        for dim, n in zip(dims, values.shape, strict=True):
-            if sizes.setdefault(dim, n) != n:
-                raise ValueError(f"{path}: dimension {dim!r} of {name!r} has {n} values, expected {sizes[dim]}")
-    with h5netcdf.File(path, "w") as f:
-        f.dimensions = sizes
-        for name, dims, values, dtype, options, attrs in entries:
-            f.create_variable(name, dims, dtype, data=values, **options).attrs.update(attrs)
-        f.attrs.update(series.attrs)
-
-
-def _encoded(path: Path, name: str, dims, values, attrs=None, *, is_data: bool):
-    """(dims, values, dtype, create_variable options, attrs) of one variable, encoded as xarray does:
-    floats with _FillValue NaN (`is_data`: the data variables of more than 64 values zlib level 4),
-    strings as variable-length UTF-8, booleans as int8 with dtype = "bool"."""
-    import h5py
-
-    dims = (dims,) if isinstance(dims, str) else tuple(dims)
-    values, attrs, options = np.asarray(values), dict(attrs or {}), {}
-    kind = values.dtype.kind
-    if kind == "U":
-        values = values.astype(object)
-    if kind == "b":
-        values, attrs["dtype"] = values.astype(np.int8), "bool"
-    elif kind == "f":
-        options["fillvalue"] = np.nan
-        if is_data and values.size > 64:
-            options.update(compression="gzip", compression_opts=4)
-    elif kind not in "iuUO":
-        raise TypeError(f"{path}: variable {name!r} has dtype {values.dtype}, which timeseries.nc does not hold")
-    dtype = h5py.string_dtype() if values.dtype == object else values.dtype
-    return dims, values, dtype, options, attrs
 
 
 def clear_run_dir(out_dir: Path) -> None:
