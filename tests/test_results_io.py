@@ -144,3 +144,24 @@ def test_dimension_size_mismatch_names_the_variable(tmp_path):
     bad = results.Series({"x": ("time", np.zeros(4))}, coords={"time": ("time", np.zeros(5))})
     with pytest.raises(ValueError, match="dimension 'time' of 'x' has 4 values, expected 5"):
         results.write_timeseries(bad, tmp_path)
+
+
+def test_chunks_deflated_ahead_make_the_same_file(tmp_path):
+    """netcdf.Deflation (chunks deflated on a second thread before the write, as a run does while it
+    certifies its clearance) gives the file of the write that compresses through HDF5's filter, byte
+    for byte: zlib's stream is HDF5's, the edge chunks padded with NaN as HDF5 pads them; a variable
+    whose array is not the one deflated is compressed by the write itself."""
+    rng = np.random.default_rng(8)
+    series = _series().merged(results.Series(
+        {"track": (("sample", "joint", "xyz"), rng.normal(size=(3001, 3, 3)).cumsum(axis=0), {"units": "m"}),
+         "track_rate": (("sample", "joint"), rng.normal(size=(3001, 3)))},   # (3001: partial edge chunks)
+        coords={"joint": ["J1", "J2", "J3"], "xyz": ["x", "y", "z"]}))
+    plain = results.write_timeseries(series, tmp_path / "plain")
+    deflation = netcdf.Deflation(series.variables)
+    assert {"track", "track_rate", "pressure"} <= set(deflation._jobs)
+    ahead = results.write_timeseries(series, tmp_path / "ahead", deflation=deflation)
+    assert ahead.read_bytes() == plain.read_bytes()
+    assert deflation.chunks("track", np.array(series.variables["track"][1])) is None   # a copy: not used
+    with h5py.File(ahead, "r") as f:
+        assert f["track"].compression == "gzip" and f["track"].chunks != f["track"].shape
+        assert np.array_equal(f["track"][()], series.variables["track"][1])

@@ -15,13 +15,25 @@ two files object by object and byte by byte). The netCDF-4 conventions it follow
 * floats carry _FillValue NaN (the HDF5 fill value too); the data variables of more than 64 values
   are zlib level 4 (chunks as h5py guesses them); strings are variable-length UTF-8; booleans are
   int8 with the attribute dtype = "bool" (xarray's encoding).
+
+`Deflation` compresses the chunks of such variables ahead of the write on a second thread (zlib
+releases the GIL), e.g. while a run certifies its clearance: each chunk, padded at the edges with
+the fill value as HDF5 pads it, is deflated by Python's zlib, whose stream is the one HDF5's
+deflate filter makes (both zlib's compress2 at the level), and `write` stores it with
+H5Dwrite_chunk: the same bytes in the same file (tests/test_results_io.py).
 """
 
 from __future__ import annotations
 
+import itertools
+import zlib
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
+
+#: the zlib level of the compressed variables (xarray's and h5netcdf's default)
+ZLIB_LEVEL = 4
 
 #: the scale name of a dimension without a coordinate variable (netCDF-C's, followed by the size)
 NOT_A_VARIABLE = b"This is a netCDF dimension but not a netCDF variable."
@@ -40,9 +52,9 @@ def encoded(path: Path, name: str, dims, values, attrs=None, *, compress: bool):
     if kind == "b":
         values, attrs["dtype"] = values.astype(np.int8), "bool"
     elif kind == "f":
-        fill = np.array(np.nan).astype(values.dtype)
-        if compress and values.size > 64:
-            options.update(compression="gzip", compression_opts=4)
+        fill = _fill(values)
+        if compress and _compressed(values):
+            options.update(compression="gzip", compression_opts=ZLIB_LEVEL)
     elif kind not in "iuUO":
         raise TypeError(f"{path}: variable {name!r} has dtype {values.dtype}, which timeseries.nc does not hold")
     dtype = h5py.string_dtype() if values.dtype == object else values.dtype
@@ -51,9 +63,62 @@ def encoded(path: Path, name: str, dims, values, attrs=None, *, compress: bool):
     return dims, values, dtype, fill, options, attrs
 
 
-def write(path: Path, coords: dict, variables: dict, attrs: dict, compress: bool = True) -> None:
+def _compressed(values: np.ndarray) -> bool:
+    """Whether a data variable is zlib-compressed (when the file is): a float of more than 64 values."""
+    return values.dtype.kind == "f" and values.size > 64
+
+
+def _fill(values: np.ndarray) -> np.ndarray:
+    return np.array(np.nan).astype(values.dtype)
+
+
+class Deflation:
+    """The chunks of the compressed data variables of `variables` ({name: (dims, values[, attrs])}),
+    deflated on a background thread from now on (module docstring); `write(..., deflation=)` uses
+    them for the same array objects and deflates any other variable itself."""
+
+    def __init__(self, variables: dict):
+        pool = ThreadPoolExecutor(1, thread_name_prefix="netcdf-deflate")
+        self._jobs = {}
+        for name, entry in variables.items():
+            values = np.asarray(entry[1])
+            if _compressed(values):
+                self._jobs[name] = (values, pool.submit(deflated_chunks, values, _fill(values)))
+        pool.shutdown(wait=False)   # its thread ends with the last job
+
+    def chunks(self, name: str, values: np.ndarray):
+        """deflated_chunks of variable `name` if deflated from this very array, else None."""
+        job = self._jobs.get(name)
+        return job[1].result() if job is not None and job[0] is values else None
+
+
+def deflated_chunks(values: np.ndarray, fill) -> tuple[tuple, list] | None:
+    """(chunk shape, [(chunk offset, zlib stream)]) of a compressed variable as HDF5 stores it (h5py's
+    chunk guess; edge chunks padded with the fill value; C order of the chunks), or None if a chunk
+    does not shrink (HDF5's filter then decides)."""
+    from h5py._hl.filters import guess_chunk
+
+    shape = guess_chunk(values.shape, None, values.dtype.itemsize)
+    out = []
+    for offset in itertools.product(*(range(0, n, c) for n, c in zip(values.shape, shape))):
+        block = values[tuple(slice(o, o + c) for o, c in zip(offset, shape))]
+        if block.shape != shape:
+            full = np.full(shape, fill, dtype=values.dtype)
+            full[tuple(slice(0, n) for n in block.shape)] = block
+            block = full
+        raw = np.ascontiguousarray(block).tobytes()
+        z = zlib.compress(raw, ZLIB_LEVEL)
+        if len(z) >= len(raw):
+            return None
+        out.append((offset, z))
+    return shape, out
+
+
+def write(path: Path, coords: dict, variables: dict, attrs: dict, compress: bool = True,
+          deflation: Deflation | None = None) -> None:
     """Write `coords` and `variables` ({name: (dims, values[, attrs])}, coordinates first) and the
-    global `attrs` to the netCDF-4 file `path` (module docstring); `compress` False: no zlib."""
+    global `attrs` to the netCDF-4 file `path` (module docstring); `compress` False: no zlib;
+    `deflation`: chunks deflated before (Deflation)."""
     import h5py
 
     entries = [(name, *encoded(path, name, *e, compress=False)) for name, e in coords.items()]
@@ -65,7 +130,8 @@ def write(path: Path, coords: dict, variables: dict, attrs: dict, compress: bool
     with h5py.File(path, "w", track_order=True) as f:
         dimids = _dimension_scales(f, sizes)
         for entry in entries:
-            _variable(f, dimids, sizes, *entry)
+            chunks = deflation.chunks(entry[0], entry[2]) if deflation is not None and entry[5] else None
+            _variable(f, dimids, sizes, *entry, chunks=chunks)
         for key, value in attrs.items():
             _set_attr(f.attrs, key, value)
         provenance = _provenance()
@@ -101,8 +167,9 @@ def _dimension_scales(f, sizes: dict[str, int]) -> dict[str, int]:
     return dimids
 
 
-def _variable(f, dimids, sizes, name, dims, values, dtype, fill, options, attrs) -> None:
-    """One variable, with h5netcdf's calls in h5netcdf's order (module docstring)."""
+def _variable(f, dimids, sizes, name, dims, values, dtype, fill, options, attrs, chunks=None) -> None:
+    """One variable, with h5netcdf's calls in h5netcdf's order (module docstring); `chunks`: its
+    deflated_chunks, stored as they are."""
     from h5py import h5ds
 
     coordinate = name in dimids
@@ -113,8 +180,13 @@ def _variable(f, dimids, sizes, name, dims, values, dtype, fill, options, attrs)
         from h5netcdf.core import _get_default_chunksizes
 
         options = {**options, "maxshape": maxshape, "chunks": _get_default_chunksizes(values.shape, dtype)}
-    ds = f.create_dataset(name, values.shape, dtype=dtype, data=values, fillvalue=fill, track_order=True,
-                          **{"chunks": None, **options})
+    ds = f.create_dataset(name, values.shape, dtype=dtype, data=None if chunks else values, fillvalue=fill,
+                          track_order=True, **{"chunks": None, **options})
+    if chunks:
+        if ds.chunks != chunks[0]:
+            raise RuntimeError(f"{name}: h5py chose chunks {ds.chunks}, deflated_chunks {chunks[0]}")
+        for offset, z in chunks[1]:
+            ds.id.write_direct_chunk(offset, z, 0)
     if options:
         ds.id.flush()  # the chunks go to the file now, as h5netcdf's dataset handle is closed here
     a = ds.attrs

@@ -205,15 +205,16 @@ def write_summary(summary: dict, out_dir: Path) -> Path:
     return write_text_atomic(out_dir / SUMMARY_FILE, json.dumps(_jsonable(summary), indent=2) + "\n")
 
 
-def write_timeseries(data: Series | xr.Dataset, out_dir: Path, compress: bool = True) -> Path:
+def write_timeseries(data: Series | xr.Dataset, out_dir: Path, compress: bool = True,
+                     deflation: netcdf.Deflation | None = None) -> Path:
     """Write timeseries.nc (plfsep_mb.outputs.netcdf: float data variables of more than 64 values
-    zlib level 4, unless `compress` is False), atomically."""
+    zlib level 4, unless `compress` is False; `deflation`: chunks deflated before), atomically."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / TIMESERIES_FILE
     series = data if isinstance(data, Series) else Series.from_xarray(data)
     with atomic_path(path) as tmp:
-        netcdf.write(tmp, series.coords, series.variables, series.attrs, compress)
+        netcdf.write(tmp, series.coords, series.variables, series.attrs, compress, deflation)
     return path
 
 
@@ -228,15 +229,16 @@ def clear_run_dir(out_dir: Path) -> None:
         png.unlink()
 
 
-def save(result: Result, out_dir: Path, compress: bool = True) -> None:
+def save(result: Result, out_dir: Path, compress: bool = True, deflation: netcdf.Deflation | None = None) -> None:
     """Save a Result as summary.json + timeseries.nc (SIGINT/SIGTERM are held until both are written;
     the summary goes last, so a summary on disk always has its time series). `compress` False: the
-    time series without compression (a file soon replaced, e.g. the intermediate one of a run)."""
+    time series without compression (a file soon replaced, e.g. the intermediate one of a run);
+    `deflation`: the chunks of (some of) its variables deflated before (netcdf.Deflation)."""
     series = result.series
     series = Series(series.variables, series.coords,
                     {**series.attrs, "summary_json": json.dumps(_jsonable(result.summary))})
     with deferred_interrupt():
-        write_timeseries(series, out_dir, compress)
+        write_timeseries(series, out_dir, compress, deflation)
         write_summary(result.summary, out_dir)
 
 

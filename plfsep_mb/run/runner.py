@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from plfsep_mb.outputs import results
+from plfsep_mb.outputs import netcdf, results
 from plfsep_mb.physics.geometry import quads_to_triangles
 from plfsep_mb.physics.topology import JOINTS, SECTORS, sector_joint_indices
 from plfsep_mb.run.simulate import (ENERGY_TERMS, RATE_KEYS, RATE_UNITS, CoupledModel, PushState, Recorder,
@@ -254,6 +254,7 @@ def _run(case, out_dir, progress, elastic, free_flight, clearance, modal, sector
 
     solver = {"dt_s": cm.dt, "steps": 0, "wall_s": 0.0, "push_wall_s": None, "free_flight_dt_s": cm.free_dt}
     st, e_push, push_index, snapshot = None, None, None, None
+    run_series, deflation = None, None
     stop.live = True
     try:
         # the compiled push kernels loaded (or compiled) before the push's clock starts: a per-process
@@ -285,6 +286,9 @@ def _run(case, out_dir, progress, elastic, free_flight, clearance, modal, sector
                 solver["lock_loss_J"] = ff["lock_loss_J"]
             if checker is not None:
                 groups = [[SECTORS.index(s) for s in g] for g in ff["groups"]]
+                # the run's series is final: its chunks are deflated on a second thread while the check runs
+                run_series = results_series(cm, case, rec, st, snapshot=snapshot)
+                deflation = netcdf.Deflation(run_series.variables) if out_dir is not None else None
                 clearance_summary, clearance_series = checker.finish(groups, t_run=np.asarray(rec.t))
     except SimulationError as exc:
         st = st if st is not None else getattr(exc, "push_state", None)
@@ -297,9 +301,11 @@ def _run(case, out_dir, progress, elastic, free_flight, clearance, modal, sector
         raise
     solver["wall_s"] = time.perf_counter() - t_start
     summary = build_summary(cm, case, rec, st, push_index, e_push, clearance_summary, solver)
-    result = results.Result(summary, results_series(cm, case, rec, st, clearance=clearance_series, snapshot=snapshot))
+    series = (run_series.merged(clearance_series) if run_series is not None
+              else results_series(cm, case, rec, st, clearance=clearance_series, snapshot=snapshot))
+    result = results.Result(summary, series)
     if out_dir is not None:
-        results.save(result, out_dir)
+        results.save(result, out_dir, deflation=deflation)
     return result
 
 
