@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from plfsep_mb.outputs import results
+from plfsep_mb.outputs.results import RunDataError
 
 REPLAY_FILE = results.REPLAY_FILE
 MAX_HTML_BYTES = 20 * 1024 * 1024
@@ -36,10 +37,6 @@ MAX_HTML_BYTES = 20 * 1024 * 1024
 SECTOR_COLORS = {"S1": 0xD62728, "S2": 0x1F77B4, "S3": 0x2CA02C}
 PAYLOAD_COLOR = 0xE8C547
 BOOSTER_COLOR = 0x9A9A9A
-
-
-class RunDataError(ValueError):
-    """A run directory that cannot be replayed or plotted (missing file or variable); one message."""
 
 
 # ----------------------------------------------------------------------------------------------

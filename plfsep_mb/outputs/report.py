@@ -8,8 +8,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from plfsep_mb.outputs.replay import RunDataError
-from plfsep_mb.outputs.results import SUMMARY_FILE, status_line
+from plfsep_mb.outputs.results import SUMMARY_FILE, RunDataError, status_line
 
 
 def read_summary(run_dir) -> dict:

@@ -138,6 +138,10 @@ class Result:
         return self.summary["case"]
 
 
+class RunDataError(ValueError):
+    """A run directory that cannot be replayed or plotted (missing file or variable); one message."""
+
+
 class Interrupted(KeyboardInterrupt):
     """SIGINT or SIGTERM during a run or a write (a KeyboardInterrupt, so that every caller that
     stops on Ctrl-C also stops on SIGTERM); `signum` says which."""
