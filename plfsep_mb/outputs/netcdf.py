@@ -25,6 +25,7 @@ H5Dwrite_chunk: the same bytes in the same file (tests/test_results_io.py).
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import zlib
 from concurrent.futures import ThreadPoolExecutor
@@ -34,6 +35,8 @@ import numpy as np
 
 #: the zlib level of the compressed variables (xarray's and h5netcdf's default)
 ZLIB_LEVEL = 4
+#: the nice value of Deflation's thread (_yield_to_the_caller)
+DEFLATE_NICE = 10
 
 #: the scale name of a dimension without a coordinate variable (netCDF-C's, followed by the size)
 NOT_A_VARIABLE = b"This is a netCDF dimension but not a netCDF variable."
@@ -78,7 +81,7 @@ class Deflation:
     them for the same array objects and deflates any other variable itself."""
 
     def __init__(self, variables: dict):
-        pool = ThreadPoolExecutor(1, thread_name_prefix="netcdf-deflate")
+        pool = ThreadPoolExecutor(1, thread_name_prefix="netcdf-deflate", initializer=_yield_to_the_caller)
         self._jobs = {}
         for name, entry in variables.items():
             values = np.asarray(entry[1])
@@ -90,6 +93,17 @@ class Deflation:
         """deflated_chunks of variable `name` if deflated from this very array, else None."""
         job = self._jobs.get(name)
         return job[1].result() if job is not None and job[0] is values else None
+
+
+def _yield_to_the_caller() -> None:
+    """Lower this thread's scheduling priority (Linux: nice applies per thread): it then runs on a
+    core the caller and the machine's other work leave idle, and the caller's own work (a run's
+    clearance check) is not slowed when there is none; the write then waits for it."""
+    import os
+    import threading
+
+    with contextlib.suppress(AttributeError, OSError):
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), DEFLATE_NICE)
 
 
 def deflated_chunks(values: np.ndarray, fill) -> tuple[tuple, list] | None:
