@@ -218,6 +218,31 @@ def test_banded_elastic_speed_bound_lies_between_the_exact_sup_and_cauchy_schwar
     assert vs_cs.max() <= 1.0 + 1e-12 and np.median(vs_cs) <= 0.8, (np.median(vs_cs), vs_cs.max())
 
 
+def test_push_bounds_made_ahead_are_the_bounds_made_at_the_end():
+    # push_mode_bounds (made on a second thread during the free flight) then elastic_speed_bounds with
+    # them give the bounds of one elastic_speed_bounds call, bit for bit: 700 push steps (two whole
+    # blocks of 256 ahead, the rest and the push/free-flight boundary at the end) and 300 free-flight
+    # steps, 30 modes (synthetic, seeded)
+    from plfsep_mb.clearance.run_check import SPEED_BLOCK, elastic_speed_bounds, push_mode_bounds
+
+    rng = np.random.default_rng(11)
+    n_push, n_free, m = 701, 300, 30
+    N = n_push + n_free
+    QQ = np.cumsum(rng.normal(size=(N, 3, m)), axis=0) * 1e-4
+    h = np.where(np.arange(N - 1) < n_push - 1, 2e-6, 1e-3) * (1.0 + 0.01 * rng.random(N - 1))
+    W, F = rng.random((3, 8, m)), rng.random((3, 8))
+    phi_max, C, D = rng.random((3, m)), rng.random(3) + 1.0, rng.random(3) + 1.0
+    ffV, omega = rng.normal(size=(n_free, 3, m)), rng.random((3, m)) * 1e3 + 10.0
+    ahead = push_mode_bounds(QQ[:n_push], h[:n_push - 1], phi_max, C)
+    assert len(ahead[2]) == 2 * SPEED_BLOCK
+    u0, d0 = elastic_speed_bounds(QQ, h, W, F, phi_max, C, D, n_push - 1, ffV, omega)
+    u1, d1 = elastic_speed_bounds(QQ, h, W, F, phi_max, C, D, n_push - 1, ffV, omega, ahead=ahead)
+    assert np.array_equal(u0, u1) and np.array_equal(d0, d1)
+    assert np.all(d0 > 0) and np.all(u0 > 0)
+    with pytest.raises(ValueError, match="do not fit"):
+        elastic_speed_bounds(QQ, h, W, F, phi_max, C, D, 300, ffV, omega, ahead=ahead)   # ahead past ff0
+
+
 def test_spinning_plate_passing_the_booster_corner_stays_above_the_tent_bound(case):
     # A 1-m plate spins at 80 rad/s (vertical, its tip 5 cm above the edge, as it crosses the edge radius) (free-flight
     # steps of 1 ms): its true clearance, densely sampled, is never below the certified tent

@@ -38,6 +38,7 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
+from plfsep_mb.background import low_priority_pool
 from plfsep_mb.clearance.bounds import modal_energy_envelope
 from plfsep_mb.clearance.certification import State, certify
 from plfsep_mb.clearance.distances import ClearanceModel
@@ -111,11 +112,18 @@ def speed_weights(X: np.ndarray, norms2: np.ndarray, n_bands: int = SPEED_BANDS)
     return W, F
 
 
-def elastic_speed_bounds(QQ, h, W, F, phi_max, C, D, ff0=None, ffV=None, omega=None, block: int = 256):
+#: steps per block of elastic_speed_bounds (the per-mode bounds of a block stay in cache for its BLAS product)
+SPEED_BLOCK = 256
+
+
+def elastic_speed_bounds(QQ, h, W, F, phi_max, C, D, ff0=None, ffV=None, omega=None, block: int = SPEED_BLOCK,
+                         ahead=None):
     """Per step and sector (N-1, 3): the bounds u_max and u̇_max of the module docstring, from modal
     coordinates QQ (N, 3, m), step lengths h (N-1,), the band weights W (3, n_c, m), F (3, n_c), the
     mode maxima phi_max (3, m) = max_v |φ_k(v)| and the Cauchy–Schwarz constants C, D (3,); steps from
-    ff0 on are free flight from the modal velocities ffV (N-1-ff0, 3, m) (omega (3, m), rad/s)."""
+    ff0 on are free flight from the modal velocities ffV (N-1-ff0, 3, m) (omega (3, m), rad/s).
+    ahead: push_mode_bounds of the first steps (whole blocks), made before: their per-mode bounds are
+    not made again (the same numbers: each step's are its own, the blocks the same)."""
     N, m = QQ.shape[0], QQ.shape[-1]
     u_max, udot = np.zeros((N - 1, 3)), np.zeros((N - 1, 3))
     if m == 0 or N < 2:
@@ -123,19 +131,42 @@ def elastic_speed_bounds(QQ, h, W, F, phi_max, C, D, ff0=None, ffV=None, omega=N
     if ff0 is None:
         ff0, ffV, omega = N - 1, np.zeros((0, 3, m)), np.ones((3, m))
     QQ, ffV, omega = np.ascontiguousarray(QQ), np.ascontiguousarray(ffV), np.ascontiguousarray(omega)
-    # blocks of steps, so that the per-mode bounds x stay in cache for the BLAS product with W
+    X, XN, U = ahead if ahead is not None else (np.empty((3, 0, m)), np.empty((3, 0)), np.empty((0, 3)))
+    n_ahead = len(U)
+    if n_ahead % block or n_ahead > min(ff0, N - 1) or X.shape[1:] != (n_ahead, m):
+        raise ValueError(f"elastic_speed_bounds: {n_ahead} steps made ahead do not fit the push's whole blocks")
+    u_max[:n_ahead] = U
     x, xn = np.empty((block, m)), np.empty(block)
     for k in range(3):
         for n0 in range(0, N - 1, block):
             n1 = min(n0 + block, N - 1)
-            _mode_bounds(QQ, h, int(ff0), ffV, omega[k], k, float(C[k]), float(D[k]), phi_max[k], n0, n1, x, xn,
-                         u_max[:, k])
-            xb = x[:n1 - n0]
-            udot[n0:n1, k] = np.minimum(xb @ W[k].T, xn[:n1 - n0, None] * F[k][None, :]).max(axis=1)
+            if n1 <= n_ahead:
+                xb, xnb = X[k, n0:n1], XN[k, n0:n1]
+            else:
+                _mode_bounds(QQ, h, int(ff0), ffV, omega[k], k, float(C[k]), float(D[k]), phi_max[k], n0, n1, x, xn,
+                             u_max[:, k])
+                xb, xnb = x[:n1 - n0], xn[:n1 - n0]
+            udot[n0:n1, k] = np.minimum(xb @ W[k].T, xnb[:, None] * F[k][None, :]).max(axis=1)
     return u_max, udot
 
 
-@njit(cache=True)
+def push_mode_bounds(QQ, h, phi_max, C, block: int = SPEED_BLOCK):
+    """The `ahead` of elastic_speed_bounds for the whole blocks of push-phase steps: QQ (N, 3, m) the
+    push's states, h (N-1,) its steps. Returns X (3, n, m), XN (3, n), U (n, 3): the per-mode bounds of
+    |Q̇|, their norms and u_max of the first n = block ⌊(N-1)/block⌋ steps. Made on a second thread
+    during the free flight (_mode_bounds releases the GIL)."""
+    N, m = QQ.shape[0], QQ.shape[-1]
+    n = (N - 1) // block * block
+    X, XN, U = np.empty((3, n, m)), np.empty((3, n)), np.zeros((n, 3))
+    QQ, none, ones = np.ascontiguousarray(QQ), np.zeros((0, 3, m)), np.ones((3, m))
+    for k in range(3):
+        for n0 in range(0, n, block):
+            _mode_bounds(QQ, h, N - 1, none, ones[k], k, float(C[k]), 0.0, phi_max[k], n0, n0 + block,
+                         X[k, n0:n0 + block], XN[k, n0:n0 + block], U[:, k])
+    return X, XN, U
+
+
+@njit(cache=True, nogil=True)
 def _mode_bounds(QQ, h, ff0, ffV, omega, k, C, D, phi_max, n0, n1, x, xn, u_max):
     """Steps n0 ≤ n < n1 of sector k: the per-mode bounds x[n - n0] of |Q̇| and their norm xn, and
     u_max[n] = min(Σ_j φmax_j a_j, Cauchy–Schwarz) from the per-mode bounds a of |Q| (module docstring)."""
@@ -229,6 +260,7 @@ class ClearanceCheck:
         self.last_push_V = None            # the caller's array (the push's last state is not changed after)
         self.g_rel = cm.gravity - np.array([0.0, 0.0, cm.vehicle.acceleration])
         self.result = None
+        self._push_bounds = None            # Future of push_mode_bounds (push_finished)
 
     def set_speed_weights(self, verts, modes) -> None:
         """The constants of the elastic speed bound (module docstring) from the vertices (V, 3) and mode
@@ -265,8 +297,15 @@ class ClearanceCheck:
         self.ff_V.append(np.asarray(V).reshape(3, -1))
 
     def push_finished(self, v_end) -> None:
-        """The push phase ended with generalized velocity v_end (and the free flight starts)."""
+        """The push phase ended with generalized velocity v_end (and the free flight starts): the
+        per-mode speed bounds of its steps are made on a second thread meanwhile (push_mode_bounds)."""
         self._v_push_end = np.array(v_end, dtype=float)
+        if self.cm.elastic and self.n_push > SPEED_BLOCK:
+            QQ = np.asarray(self.Q)[:self.n_push]      # (the rows the free flight appends come after)
+            h = np.maximum(np.diff(np.asarray(self.t[:self.n_push])), 1e-300)
+            pool = low_priority_pool("clearance-speed")
+            self._push_bounds = pool.submit(push_mode_bounds, QQ, h, self.phi_max, self.C)
+            pool.shutdown(wait=False)
 
     def ff_velocity(self, i: int) -> np.ndarray:
         """World c.g. velocities (3, 3) of free-flight state i (made when first asked for: the check
@@ -330,7 +369,9 @@ class ClearanceCheck:
         v_rig = np.maximum(np.linalg.norm(vel - va, axis=2), np.linalg.norm(vel - vb, axis=2))
         theta = geodesic_angle(self.quat[:-1], self.quat[1:])
         free = (self.ff0, self.ff_V[:-1], self.omega) if self.ff_twist else ()
-        u_max, udot = elastic_speed_bounds(self.QQ, h[:, 0], self.W, self.F, self.phi_max, self.C, self.D, *free)
+        ahead = getattr(self, "_push_bounds", None)
+        u_max, udot = elastic_speed_bounds(self.QQ, h[:, 0], self.W, self.F, self.phi_max, self.C, self.D, *free,
+                                           ahead=ahead.result() if ahead is not None else None)
         return v_rig + theta / h * (self.r_max + u_max) + udot
 
     def speed_bound(self, ta: float, tb: float) -> np.ndarray:

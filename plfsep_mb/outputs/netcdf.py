@@ -16,27 +16,25 @@ two files object by object and byte by byte). The netCDF-4 conventions it follow
   are zlib level 4 (chunks as h5py guesses them); strings are variable-length UTF-8; booleans are
   int8 with the attribute dtype = "bool" (xarray's encoding).
 
-`Deflation` compresses the chunks of such variables ahead of the write on a second thread (zlib
-releases the GIL), e.g. while a run certifies its clearance: each chunk, padded at the edges with
-the fill value as HDF5 pads it, is deflated by Python's zlib, whose stream is the one HDF5's
-deflate filter makes (both zlib's compress2 at the level), and `write` stores it with
-H5Dwrite_chunk: the same bytes in the same file (tests/test_results_io.py).
+`Deflation` compresses the chunks of such variables ahead of the write on a second thread of low
+priority (plfsep_mb.background; zlib releases the GIL), e.g. while a run certifies its clearance:
+each chunk, padded at the edges with the fill value as HDF5 pads it, is deflated by Python's zlib,
+whose stream is the one HDF5's deflate filter makes (both zlib's compress2 at the level), and
+`write` stores it with H5Dwrite_chunk: the same bytes in the same file (tests/test_results_io.py).
 """
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import zlib
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
+from plfsep_mb.background import low_priority_pool
+
 #: the zlib level of the compressed variables (xarray's and h5netcdf's default)
 ZLIB_LEVEL = 4
-#: the nice value of Deflation's thread (_yield_to_the_caller)
-DEFLATE_NICE = 10
 
 #: the scale name of a dimension without a coordinate variable (netCDF-C's, followed by the size)
 NOT_A_VARIABLE = b"This is a netCDF dimension but not a netCDF variable."
@@ -81,7 +79,7 @@ class Deflation:
     them for the same array objects and deflates any other variable itself."""
 
     def __init__(self, variables: dict):
-        pool = ThreadPoolExecutor(1, thread_name_prefix="netcdf-deflate", initializer=_yield_to_the_caller)
+        pool = low_priority_pool("netcdf-deflate")
         self._jobs = {}
         for name, entry in variables.items():
             values = np.asarray(entry[1])
@@ -93,17 +91,6 @@ class Deflation:
         """deflated_chunks of variable `name` if deflated from this very array, else None."""
         job = self._jobs.get(name)
         return job[1].result() if job is not None and job[0] is values else None
-
-
-def _yield_to_the_caller() -> None:
-    """Lower this thread's scheduling priority (Linux: nice applies per thread): it then runs on a
-    core the caller and the machine's other work leave idle, and the caller's own work (a run's
-    clearance check) is not slowed when there is none; the write then waits for it."""
-    import os
-    import threading
-
-    with contextlib.suppress(AttributeError, OSError):
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), DEFLATE_NICE)
 
 
 def deflated_chunks(values: np.ndarray, fill) -> tuple[tuple, list] | None:
