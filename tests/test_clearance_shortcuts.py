@@ -237,6 +237,51 @@ def test_joint_strip_distance_equals_the_whole_mesh_distance(flexible, monkeypat
         is not None
 
 
+def test_banded_bound_skipped_below_the_witness_upper_bound_changes_nothing(case, flexible, monkeypatch):
+    """A sector pair's banded bound is skipped when the two vertices kept from its last exact distance
+    are nearer than the refine band (_witness_upper_bound: points of the meshes, so an upper bound of
+    their distance): over a separation from near contact, symmetric and not, every value, witness and
+    flag is the one computed with the banded bound each time, and the kept vertices' distance is never
+    below the exact distance."""
+    base, _, cg = flexible
+    rng = np.random.default_rng(9)
+    q = 0.01 * rng.standard_normal(48)
+    states = [_symmetric_state(cg, lift, 0.2 * lift, 0.0, q * (1 + lift), rng, 0.0 if n % 3 else 1e-4)
+              for n, lift in enumerate(np.linspace(0.0, 0.12, 13))]
+    ss = [k for k, p in enumerate(base.pairs) if p.other >= 0]
+    for symmetry in (True, False):
+        # (fresh models: no witnesses kept from other tests)
+        model, ref = (ClearanceModel.from_case(case, base.vertices, base.faces, modes=base.modes, symmetry=symmetry)
+                      for _ in range(2))
+        calls, gap = [0, 0], math.inf
+        banded = D.banded_bound
+
+        def counted(*args, **kw):
+            calls[args[0] is model] += 1
+            return banded(*args, **kw)
+
+        with monkeypatch.context() as m:
+            m.setattr(D, "banded_bound", counted)
+            for R, p, Q in states:
+                for k in ss:
+                    i, j = model.pairs[k].sector, model.pairs[k].other
+                    if (i, j) in model._witness_vertices:
+                        disp = [D._Deformation(model, s, Q[s]) for s in range(3)]
+                        ub = D._witness_upper_bound(model, i, j, R, p, disp)
+                        exact = distances_detailed(ref, R, p, np.zeros(3), modal_amplitudes=Q, exact_pairs=True,
+                                                   only=[k], vehicle_R=np.eye(3)).d[k]
+                        gap = min(gap, ub - exact)
+                a = distances_detailed(model, R, p, np.zeros(3), modal_amplitudes=Q, only=ss)
+                with monkeypatch.context() as m2:
+                    m2.setattr(D, "_witness_upper_bound", lambda *args: math.inf)
+                    b = distances_detailed(ref, R, p, np.zeros(3), modal_amplitudes=Q, only=ss)
+                for name in D.PairDistances._fields:
+                    assert np.array_equal(getattr(a, name)[ss], getattr(b, name)[ss], equal_nan=True), name
+        skipped = calls[0] - calls[1]
+        assert skipped >= 10, calls    # achieved: 20 of 23 banded bounds skipped (symmetric), 36 of 39 (not)
+        assert gap >= -1e-12, gap      # a bound (achieved: ≥ 2.5e-4 m above the exact distance)
+
+
 @pytest.mark.parametrize("name", sorted(builtin_cases()))
 def test_coal_path_brackets_the_exact_field_on_every_builtin_case(name):
     """vehicle='coal' (sector BVH against circumscribed polygonal coal.Convex) against the exact field

@@ -9,7 +9,9 @@ state, exact or a certified lower bound (DESIGN 2.6).
 * sector vs sector: coal, in tiers, each only while the previous bound is below the refine band
   (refine_factor × required clearance): the two sectors' convex hulls (coal.Convex GJK, ~5 µs; hull ⊇
   sector) less the largest elastic displacements; the banded bound (meridional bands, rigid BVHs and
-  hulls built once, less the largest displacement within each band); the exact distance of the
+  hulls built once, less the largest displacement within each band; skipped when the two deformed
+  vertices nearest the pair's last exact witnesses are within the band: then so is the distance,
+  and the bound would be too); the exact distance of the
   deformed meshes: from the joint strips alone when the rest of each sector is provably farther
   (`_strip_distance`: u = Φ Q on the strip rows and a refit of the strips only), else the whole
   BVHModelOBBRSS meshes (vertices replaced + refit, a few ms). The displacement bounds of the first
@@ -131,6 +133,8 @@ class ClearanceModel:
         #: joint strips of the sector–sector pairs, made at their first exact query (_JointStrips)
         self._strips = {}
         self._scratch_strip = {}
+        #: per sector–sector pair (i, j): the vertices nearest the witnesses of its last exact distance
+        self._witness_vertices = {}
         self._modal_cache = [dict() for _ in range(ns)]
         #: per sector: the mode split of the partial evaluation (_partial_body_distance), or None
         self._split = _PerSector(ns, lambda i: _mode_split(modes[i], self._norms2[i]) if modes is not None else None)
@@ -597,7 +601,11 @@ def _sector_sector(model, i, j, sector_R, sector_p, disp, band, elastic, image=N
         if d_hull >= band:
             return d_hull, np.array(res.getNearestPoint1()), np.array(res.getNearestPoint2()), False, u_i + u_j
     flexible = disp[i] is not None or disp[j] is not None
-    if elastic == "bound" or (flexible and math.isfinite(band)):
+    # the banded bound (a lower bound of the distance) is below the band, and so not needed, when two
+    # vertices are: those nearest the pair's last witnesses (the push phase's attached and separating
+    # pairs skip it)
+    if elastic == "bound" or (flexible and math.isfinite(band)
+                              and not _witness_upper_bound(model, i, j, sector_R, sector_p, disp) < band - SKIP_MARGIN):
         # adjacent sectors' hulls overlap, and a BVH refit of the deformed meshes costs several times
         # the banded bound (the vibrating nose does not widen the margin at the base)
         d_b, w_i, w_j, m = banded_bound(model, i, j, tf_i, tf_j, disp[i], disp[j],
@@ -606,14 +614,49 @@ def _sector_sector(model, i, j, sector_R, sector_p, disp, band, elastic, image=N
             return d_b, w_i, w_j, not flexible, m
     if image is not None:
         tf_j = coal.Transform3s(image[0], image[1])
-    strip = _strip_distance(model, i, j, tf_i, tf_j, disp, image)
-    if strip is not None:
-        return strip
-    res.clear()
-    bvh_i = _deformed_bvh(model, i, disp[i])
-    bvh_j = bvh_i if image is not None else _deformed_bvh(model, j, disp[j])
-    dist = coal.distance(bvh_i, tf_i, bvh_j, tf_j, req, res)
-    return dist, np.array(res.getNearestPoint1()), np.array(res.getNearestPoint2()), True, 0.0
+    exact = _strip_distance(model, i, j, tf_i, tf_j, disp, image)
+    if exact is None:
+        res.clear()
+        bvh_i = _deformed_bvh(model, i, disp[i])
+        bvh_j = bvh_i if image is not None else _deformed_bvh(model, j, disp[j])
+        dist = coal.distance(bvh_i, tf_i, bvh_j, tf_j, req, res)
+        exact = dist, np.array(res.getNearestPoint1()), np.array(res.getNearestPoint2()), True, 0.0
+    # (the image stands for j: it is sector i's mesh, whose vertices are j's rotated, in the same order)
+    model._witness_vertices[(i, j)] = (_nearest_vertex(model, i, tf_i, exact[1]),
+                                       _nearest_vertex(model, i if image is not None else j, tf_j, exact[2]))
+    return exact
+
+
+#: how far (m) below the band the witness upper bound must be for the banded bound to be skipped
+#: (the bounds' round-off is ~1e-12 m)
+SKIP_MARGIN = 1e-9
+
+
+def _nearest_vertex(model, i: int, tf, w: np.ndarray) -> int:
+    """The vertex of sector i's rigid mesh nearest the world point w, with sector i at the pose tf."""
+    X = tf.getRotation().T @ (np.asarray(w) - tf.getTranslation())
+    return int(np.argmin(((model.vertices[i] - X) ** 2).sum(axis=1)))
+
+
+def _witness_upper_bound(model, i, j, sector_R, sector_p, disp) -> float:
+    """The distance (m) between the deformed vertices of sectors i and j kept from the pair's last
+    exact distance: vertices are points of the meshes, so it bounds their distance from above; ∞
+    before the first exact distance, or when only a bound of the displacement is known."""
+    kept = model._witness_vertices.get((i, j))
+    if kept is None:
+        return math.inf
+    x = []
+    for s, v in ((i, kept[0]), (j, kept[1])):
+        u = disp[s]
+        if isinstance(u, _ModalBound):
+            return math.inf
+        if isinstance(u, _Deformation):
+            u = u.vertex(v)
+        elif u is not None:
+            u = u[v]
+        X = model.vertices[s][v] if u is None else model.vertices[s][v] + u
+        x.append(sector_R[s] @ X + sector_p[s])
+    return float(np.linalg.norm(x[0] - x[1]))
 
 
 #: vertices of a sector within this distance (m) of the other sector at the first exact query form
@@ -925,6 +968,10 @@ class _Deformation:
         if self._u is None:
             self._u = _modal_displacement_cached(self.model, self.i, self.q)
         return self._u
+
+    def vertex(self, v: int) -> np.ndarray:
+        """u (3,) at vertex v: its rows of Φ times q."""
+        return self._u[v] if self._u is not None else self.model.modes[self.i][v] @ self.q
 
     def norms(self) -> np.ndarray:
         """Bound (m) of |u| at every vertex (V,)."""
