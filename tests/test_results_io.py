@@ -49,8 +49,8 @@ def _value(f, v):
 
 
 def _attributes(f, obj):
-    return [(name, obj.attrs.get_id(name).get_type().get_class(), obj.attrs.get_id(name).shape,
-             str(obj.attrs.get_id(name).dtype), _value(f, obj.attrs[name])) for name in obj.attrs if name != "_NCProperties"]
+    ids = {name: obj.attrs.get_id(name) for name in obj.attrs if name != "_NCProperties"}
+    return [(name, a.get_type().get_class(), a.shape, str(a.dtype), _value(f, obj.attrs[name])) for name, a in ids.items()]
 
 
 def _structure(path):
