@@ -600,26 +600,46 @@ def _ledger_delta(cm: CoupledModel, st: PushState) -> np.ndarray:
 
 
 def energies(cm: CoupledModel, data: pin.Data, st: PushState) -> dict:
-    """Energy ledger (J) at the current state; closure as in the module docstring."""
-    audit = gasnet.energy_audit(cm.gas.model, st.gas)
-    kinetic = float(pin.computeKineticEnergy(cm.pin_model, data, st.q, st.v))
-    strain = 0.5 * float(np.sum((cm.rec_push.omega * st.Q) ** 2))
-    modal_kinetic = 0.5 * float(np.sum(st.V ** 2))
+    """Energy ledger (J) at the current state; closure as in the module docstring (`ledger_rows` of one state)."""
+    row = ledger_rows(cm, data, st.gas.initial_energy, *(np.asarray(x)[None] for x in ledger_inputs(cm, st)))[0]
+    return dict(zip(ENERGY_TERMS, row.tolist()))
+
+
+def ledger_inputs(cm: CoupledModel, st: PushState) -> tuple:
+    """What the energy ledger of st is made from (`ledger_rows`' arguments of one state): q, v, Q, V, the
+    gas's ledger (GasState's layout) and the terms that are sums over the state's arrays (J): the gas's
+    internal energy, the ambient work p_amb ΔV, the rail contact energy, the rivets' and the fold work,
+    and the push ledger (core.push L_*)."""
     ambient = cm.p_amb * float(np.sum(cm.bellows_width * cm.cell_length * st.d_gas))
-    rivet = st.rivets.total_work
-    fold = st.fold_work
     contact = 0.5 * cm.contact_stiffness * float(np.sum(np.minimum(_ledger_delta(cm, st), 0.0) ** 2))
-    gas_initial = audit["charge_energy_J"]
+    return (st.q, st.v, st.Q, st.V, st.gas.ledger, float(np.sum(st.gas.U)), ambient, contact,
+            st.rivets.total_work, st.fold_work, st.ledger)
+
+
+def ledger_rows(cm: CoupledModel, data: pin.Data, gas_initial_energy: float, q, v, Q, V, gas_ledger, gas,
+                ambient, contact, rivet, fold, ledger) -> np.ndarray:
+    """Energy ledger rows (n, len(ENERGY_TERMS)) (J) of n push states from their `ledger_inputs` (each with
+    a leading axis of n states; gas_initial_energy: the ambient gas the network starts with, J); closure
+    as in the module docstring. The modal energies are NumPy's sums over one state's row, so a row is
+    the same to the bit whether its state is made alone or among others."""
+    n = len(q)
+    # the gas ledger's entries by name (GasState's layout; its properties read one state's)
+    gl = {name: gas_ledger[:, i] for i, name in enumerate(gasnet._LEDGER)}
+    kinetic = np.array([pin.computeKineticEnergy(cm.pin_model, data, q[i], v[i]) for i in range(n)])
+    strain = 0.5 * np.sum((cm.rec_push.omega * Q) ** 2, axis=1)
+    modal_kinetic = 0.5 * np.sum(V ** 2, axis=1)
+    gas_initial = gl["charge_energy"]
+    damping, gravity = ledger[:, core.L_DAMPING], ledger[:, core.L_GRAVITY_WORK]
     # the ambient gas the network starts with is in the ledger too
-    closure = gas_initial + audit["initial_energy_J"] + st.gravity_work - (audit["gas_energy_J"] + audit["vented_energy_J"]
-                                               + audit["heat_loss_J"] + ambient + rivet + fold + contact + kinetic
-                                               + strain + modal_kinetic + st.damping_loss)
-    return {"charge": audit["chemical_energy_J"], "gas_initial": gas_initial, "gas_internal": audit["gas_energy_J"],
-            "vented": audit["vented_energy_J"], "heat_loss": audit["heat_loss_J"], "gas_work": audit["work_J"],
-            "bellows_work": st.bellows_work, "ambient_work": ambient, "rivet_work": rivet, "fold_work": fold,
-            "contact": contact, "kinetic": kinetic,
-            "strain": strain, "modal_kinetic": modal_kinetic, "damping": st.damping_loss,
-            "gravity_work": st.gravity_work, "closure_error": closure}
+    closure = gas_initial + gas_initial_energy + gravity - (gas + gl["vented_energy"] + gl["heat_loss"] + ambient
+                                                          + rivet + fold + contact + kinetic + strain
+                                                          + modal_kinetic + damping)
+    terms = {"charge": gl["chemical_energy"], "gas_initial": gas_initial, "gas_internal": gas,
+             "vented": gl["vented_energy"], "heat_loss": gl["heat_loss"], "gas_work": gl["work"],
+             "bellows_work": ledger[:, core.L_BELLOWS_WORK], "ambient_work": ambient, "rivet_work": rivet,
+             "fold_work": fold, "contact": contact, "kinetic": kinetic, "strain": strain,
+             "modal_kinetic": modal_kinetic, "damping": damping, "gravity_work": gravity, "closure_error": closure}
+    return np.stack([terms[k] for k in ENERGY_TERMS], axis=1)
 
 
 def sector_rates(cm: CoupledModel, q, v, t: float) -> dict:
@@ -684,16 +704,19 @@ class Recorder:
 
     def extend(self, cm: CoupledModel, t, phase: int, q, v, pressures, energy, P, R) -> None:
         """Append n states of one phase without their modal state: t (n,), q (n, 21), v (n, 18), the
-        ledger rows energy (n, len(ENERGY_TERMS)), c.g. positions P (n, 3, 3) and rotations R (n, 3, 3, 3)
-        of q (the arrays may be reused by the caller after: what is kept is copied)."""
+        station pressures (n, 12), or (12,) for every state, the ledger rows energy (n, len(ENERGY_TERMS)),
+        c.g. positions P (n, 3, 3) and rotations R (n, 3, 3, 3) of q (the arrays may be reused by the
+        caller after: what is kept is copied)."""
         n = len(t)
+        pressures = np.asarray(pressures)
+        pressures = list(pressures.copy()) if pressures.ndim == 2 else [pressures] * n
         r = _rates_at(cm, R, v, t)
         # everything made before the first append: the lists stay of one length if making fails
         rates = np.stack([r[k] for k in RATE_KEYS], axis=1)
         vehicle, energy = cm.vehicle.position(np.asarray(t)), np.array(energy)
         self.t.extend(np.asarray(t).tolist())
         self.phase.extend([phase] * n)
-        self.pressure.extend([pressures] * n)
+        self.pressure.extend(pressures)
         self.position.extend(np.array(P))
         self.quaternion.extend(np.asarray(q).reshape(n, 3, 7)[:, :, 3:].copy())
         self.velocity.extend(r["velocity"])
@@ -709,48 +732,100 @@ def station_pressures(cm: CoupledModel, st: PushState) -> np.ndarray:
     return p_c[cm.gas.station_joint, cm.gas.station_cell]
 
 
+class PushSamples:
+    """The push phase's Recorder samples, made in one batch: `add` copies a state's raw inputs (its
+    `ledger_inputs` and station pressures) into rows, and `flush` makes the samples of
+    the rows added since the last flush at once (the ledger by `ledger_rows`, the rest by Recorder.extend),
+    the same samples as Recorder.sample state by state, to the bit. A sample during the push is then a
+    few copies (~10 us) instead of ~200 us of NumPy calls on small arrays and the cache they evict
+    (measured: the 224 samples of titan4-flight added 0.07 s to its push). The rows are never reused:
+    the Recorder's Q and V are views of them."""
+
+    def __init__(self, cm: CoupledModel, rec: Recorder, st: PushState, capacity: int):
+        self.cm, self.rec, self.n, self.done = cm, rec, 0, 0
+        self.data = cm.pin_model.createData()
+        self.initial_energy = st.gas.initial_energy
+        self.t = np.empty(capacity)
+        self.inputs = [np.empty((capacity,) + np.shape(x)) for x in ledger_inputs(cm, st)]
+        self.pressures = np.empty((capacity, cm.gas.station_joint.size))
+
+    def add(self, st: PushState) -> None:
+        i = self.n
+        self.t[i] = st.t
+        for row, x in zip(self.inputs, ledger_inputs(self.cm, st)):
+            row[i] = x
+        self.pressures[i] = station_pressures(self.cm, st)
+        self.n = i + 1
+
+    def flush(self) -> float | None:
+        """Append the samples of the rows added since the last flush to the Recorder. Returns None, or
+        the time of the first of them whose ledger is not finite: the samples are then appended up to
+        it, the later ones dropped."""
+        a, b, cm, rec = self.done, self.n, self.cm, self.rec
+        self.done = b
+        if a == b:
+            return None
+        ins = [x[a:b] for x in self.inputs]
+        energy = ledger_rows(cm, self.data, self.initial_energy, *ins)
+        bad = np.flatnonzero(~np.isfinite(energy[:, ENERGY_TERMS.index("closure_error")]))
+        stop = bad[0] + 1 if bad.size else b - a
+        t, energy, ins = self.t[a:a + stop], energy[:stop], [x[:stop] for x in ins]
+        q, v, Q, V = ins[:4]
+        P, R = sector_poses(q.ravel())
+        rec.extend(cm, t, 0, q, v, self.pressures[a:a + stop], energy, P.reshape(stop, 3, 3),
+                   R.reshape(stop, 3, 3, 3))
+        rec.Q.extend(Q.reshape(stop, 3, -1))
+        rec.V.extend(V.reshape(stop, 3, -1))
+        return float(t[-1]) if bad.size else None
+
+
 def run_push(cm: CoupledModel, rec: Recorder | None = None, progress=None,
              on_step=None) -> tuple[PushState, pin.Data, dict]:
     """Run the push phase until the joints have released (push_finished) or push_t_max.
 
     `on_step(t, q, Q, V)` (an observer such as the clearance check) is handed the initial state and
-    the state after every integrator step. Returns (state, pin data, info) with info = {"steps",
-    "wall_s", "released"}.
+    the state after every integrator step. `rec` gets a sample every output interval (PushSamples:
+    made at the end of the push, or when it stops; a sample whose energy ledger is not finite then
+    raises a SimulationError naming its time, and the later ones are dropped). Returns (state, pin data,
+    info) with info = {"steps", "wall_s", "released"}.
     """
     st = initial_push_state(cm)
     data = cm.pin_model.createData()
     every = max(1, int(round(cm.output_interval / cm.dt)))
     n_max = int(math.ceil(cm.push_t_max / cm.dt - 1e-9))
     t0 = time.perf_counter()
-    if rec is not None:
-        rec.sample(cm, st.t, 0, st.q, st.v, st.Q, st.V, station_pressures(cm, st), energies(cm, data, st))
+    samples = PushSamples(cm, rec, st, n_max // every + 2) if rec is not None else None
+    if samples is not None:
+        samples.add(st)
     released = False
     work = _Work(cm)
     try:
         if on_step is not None:
             on_step(st.t, st.q, st.Q, st.V)
         for n in range(1, n_max + 1):
-            released = _push_one(cm, data, st, work, rec, progress, on_step, every, n, n_max)
+            released = _push_one(cm, data, st, work, samples, progress, on_step, every, n, n_max)
             if released:
                 break
+        bad = samples.flush() if samples is not None else None
+        if bad is not None:
+            raise SimulationError(f"t = {bad:.6f} s: non-finite energy ledger")
     except BaseException as exc:
+        if samples is not None:
+            samples.flush()   # the samples before the stop (none twice: a flush appends only new rows)
         # what was computed stays with the error (the runner writes it as a failed/interrupted run)
         exc.push_state = st
         raise
     return st, data, {"steps": st.steps, "wall_s": time.perf_counter() - t0, "released": released}
 
 
-def _push_one(cm, data, st, work, rec, progress, on_step, every, n, n_max) -> bool:
-    """Step n of run_push: the step, the observer, the record, the progress; True once released."""
+def _push_one(cm, data, st, work, samples, progress, on_step, every, n, n_max) -> bool:
+    """Step n of run_push: the step, the observer, the sample, the progress; True once released."""
     push_step(cm, data, st, work)
     if on_step is not None:
         on_step(st.t, st.q, st.Q, st.V)
     released = push_finished(cm, st)
-    if rec is not None and (n % every == 0 or released or n == n_max):
-        e = energies(cm, data, st)
-        rec.sample(cm, st.t, 0, st.q, st.v, st.Q, st.V, station_pressures(cm, st), e)
-        if not np.isfinite(e["closure_error"]):
-            raise SimulationError(f"t = {st.t:.6f} s: non-finite energy ledger")
+    if samples is not None and (n % every == 0 or released or n == n_max):
+        samples.add(st)
     if progress is not None and n % every == 0:
         progress(st.t, cm.push_t_max)
     return released
