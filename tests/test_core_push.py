@@ -376,6 +376,28 @@ def test_edges_on_separate_spline_maps_give_the_shared_map_result(model):
         assert np.array_equal(x, y)
 
 
+@pytest.mark.parametrize("rule", [core.BELLOWS_LATCHED, core.BELLOWS_V1])
+@pytest.mark.parametrize("rivets_on", [True, False])
+def test_push_done_is_every_rivet_failed_and_every_bellows_let_go(rule, rivets_on):
+    """push_done (set by advance every step) against its definition on the state arrays: the rivets'
+    failed flags (through the live query points) and the bellows' latch (latched) or openings (v1)."""
+    rng = np.random.default_rng(7)
+    n_cells, n_r, limit = 4, 3, 0.01
+    for _ in range(200):
+        failed = rng.random((3, n_r)) < 0.8
+        queries = np.zeros((3, n_cells + n_r), dtype=np.int64)
+        n_queries = np.array([core.live_queries(n_cells, failed[j], queries[j]) for j in range(3)])
+        engaged = rng.random((3, n_cells)) < 0.1
+        delta_prev = np.where(rng.random((3, n_cells + n_r)) < 0.9, 0.02, 0.005)
+        rivets_done = (not rivets_on) or bool(failed.all())
+        bellows_done = (np.all(delta_prev[:, :n_cells] >= limit) if rule == core.BELLOWS_V1
+                        else not engaged.any())
+        assert core.push_done(rule, rivets_on, n_cells, n_queries, engaged, delta_prev, limit) == (
+            rivets_done and bellows_done)
+    delta_prev[0, 0] = np.nan   # a NaN opening has not let go (as NumPy's comparison says)
+    assert not core.push_done(core.BELLOWS_V1, False, n_cells, n_queries, engaged, delta_prev, limit)
+
+
 def _direct_step(cm, data, st, w):
     """One push step with core.push's kernels called on the state's arrays (no structref, no entry
     points): what simulate.push_step does through core.bound_args."""

@@ -472,15 +472,36 @@ def bellows_gas_opening(rule, steps, dt, n_cells, delta, delta_prev, engaged, f_
 
 
 @njit(cache=True, error_model="numpy")
+def push_done(rule, rivets_on, n_cells, n_queries, engaged, delta_prev, engage_limit):
+    """The push phase is over: every rivet failed (or rivets off; a joint whose rivets have all failed
+    has only its cells as live query points, `live_queries`) and every bellows cell let go (latched:
+    disengaged; v1: every cell opening of the last force evaluation, delta_prev, at stroke + vent
+    ramp, engage_limit, or more)."""
+    if rivets_on:
+        for j in range(n_queries.size):
+            if n_queries[j] > n_cells:
+                return False
+    for j in range(engaged.shape[0]):
+        for i in range(n_cells):
+            if rule == BELLOWS_V1:
+                if not delta_prev[j, i] >= engage_limit:
+                    return False
+            elif engaged[j, i]:
+                return False
+    return True
+
+
+@njit(cache=True, error_model="numpy")
 def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, twozw,
             Qf, Vf, f_modal, R0, Phi, nn, side_sector, side_edge, side_sign, normals, points, cg0,
             edge_map, bands, B, B_start, q_index, q_weight, queries, n_queries, p, R, Y, nbs, delta,
             delta_prev, engaged, f_bellows, engage_limit, min_gas_opening, d_gas,
             gpar, gipar, gcells, link_ab, link_cda, gm, gU, gopening, gignited, gledger, gwall, wk, lw,
-            ledger, info, omega, amp, order, shapes, flex, limit):
+            ledger, info, omega, amp, order, shapes, flex, limit, rivets_on, done):
     """Everything after the rigid step: v_n+1, the modes, the openings at t_n+1, the gas from t_n to
-    t_n+1, the ledger (bellows work, modal damping, gravity work) and the linear modal model's validity
-    limit at t_n+1 (core.modal.elastic_displacement_check: omega ... limit). Returns a status."""
+    t_n+1, the ledger (bellows work, modal damping, gravity work), done[0] = push_done at t_n+1 and the
+    linear modal model's validity limit at t_n+1 (core.modal.elastic_displacement_check: omega ...
+    limit). Returns a status."""
     n_sec = R.shape[0]
     p_old = p.copy()
     # modes: exact recurrence, zero-order hold of f_n; damping dissipation by the trapezoid rule
@@ -528,6 +549,7 @@ def advance(t, dt, rule, steps, n_cells, q1, v1, v_w, w, masses, gravity, coef, 
     rate = np.empty(nj * n_cells)
     bellows_gas_opening(rule, steps, dt, n_cells, delta, delta_prev, engaged, f_bellows, engage_limit,
                         min_gas_opening, d_gas, d0, rate, ledger)
+    done[0] = push_done(rule, rivets_on, n_cells, n_queries, engaged, delta_prev, engage_limit)
     status = gas_step(gpar, gipar, gcells, link_ab, link_cda, gm, gU, gopening, gignited, gledger, gwall, wk,
                       lw, t, dt, d0, rate, info)
     if status != S.OK:

@@ -306,6 +306,7 @@ class PushState:
     steps: int = 0
     fold_plastic: np.ndarray | None = None  # (3, n_cells) the bellows' unfolded (plastic) opening (m)
     f_fold: np.ndarray | None = None     # (3, n_cells) unfolding resistance of the last step (N)
+    done: np.ndarray = field(default_factory=lambda: np.zeros(1, dtype=bool))  # [core.push.push_done]
 
     @property
     def delta_cells(self) -> np.ndarray:
@@ -376,6 +377,8 @@ def initial_push_state(cm: CoupledModel) -> PushState:
     st.delta_prev[:] = st.delta
     # the assembled opening (zero up to round-off) is where the folds start unstressed
     st.fold_plastic[:] = st.delta_cells
+    st.done[0] = core.push_done(cm.bellows_rule, cm.rivets_enabled, n, st.n_queries, st.engaged, st.delta_prev,
+                                cm.engage_limit)
     return st
 
 
@@ -488,7 +491,7 @@ def _advance_args(cm: CoupledModel, st: PushState, w: _Work) -> tuple:
             st.engaged, st.f_bellows, cm.engage_limit, cm.min_gas_opening, st.d_gas, *gm.packed,
             gs.m.reshape(-1), gs.U.reshape(-1),
             gs.opening.reshape(-1), gs.ignited.reshape(-1), gs.ledger, gs.wall, *gasnet.work_arrays(gm, gs),
-            st.ledger, w.info, *w.vertex_check, cm.max_elastic_displacement)
+            st.ledger, w.info, *w.vertex_check, cm.max_elastic_displacement, cm.rivets_enabled, st.done)
 
 
 def _joint_args(cm: CoupledModel) -> tuple:
@@ -585,13 +588,9 @@ def push_step(cm: CoupledModel, data: pin.Data, st: PushState, work: _Work | Non
 
 
 def push_finished(cm: CoupledModel, st: PushState) -> bool:
-    """Every rivet failed (or rivets off) and every bellows cell disengaged (past stroke + vent ramp)."""
-    # count_nonzero: a plain C scan, several times cheaper per step than a ufunc reduction
-    failed = st.rivets.failed
-    rivets_done = (not cm.rivets_enabled) or np.count_nonzero(failed) == failed.size
-    if cm.bellows_rule == core.BELLOWS_V1:
-        return rivets_done and bool(np.all(st.delta_prev[:, : cm.n_cells] >= cm.engage_limit))
-    return rivets_done and np.count_nonzero(st.engaged) == 0
+    """Every rivet failed (or rivets off) and every bellows cell disengaged (past stroke + vent ramp):
+    core.push.push_done of st, as its last step (or initial_push_state) found it."""
+    return bool(st.done[0])
 
 
 def _ledger_delta(cm: CoupledModel, st: PushState) -> np.ndarray:
