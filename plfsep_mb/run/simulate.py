@@ -736,9 +736,10 @@ class PushSamples:
     `ledger_inputs` and station pressures) into rows, and `flush` makes the samples of
     the rows added since the last flush at once (the ledger by `ledger_rows`, the rest by Recorder.extend),
     the same samples as Recorder.sample state by state, to the bit. A sample during the push is then a
-    few copies (~10 us) instead of ~200 us of NumPy calls on small arrays and the cache they evict
-    (measured: the 224 samples of titan4-flight added 0.07 s to its push). The rows are never reused:
-    the Recorder's Q and V are views of them."""
+    few reductions and copies, ~21 us hot and ~90 us in the push (where the kernels have evicted the
+    interpreter's data), instead of ~200 us of NumPy calls on small arrays and the caches they evicted
+    (measured on titan4-flight: its 224 samples added ~0.07 s to the push before, ~0.02 s now). The rows
+    are never reused: the Recorder's Q and V are views of them."""
 
     def __init__(self, cm: CoupledModel, rec: Recorder, st: PushState, capacity: int):
         self.cm, self.rec, self.n, self.done = cm, rec, 0, 0
