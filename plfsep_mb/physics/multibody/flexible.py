@@ -19,7 +19,8 @@ over-damped), as the blocks of the matrix exponential of the dimensionless augme
     expm([[S, e2, 0], [0, 0, 1], [0, 0, 0]]) = [[e^S, phi1(S) e2, phi2(S) e2], ...],
     S = [[0, 1], [-w^2, -2 zeta w]],   w = Omega h,
 
-by ``scipy.linalg.expm`` for w <= 1 and in closed form (e^S a damped rotation, phi_k by S^-1) for
+by ``scipy.linalg.expm`` for w <= 1 (its results kept in the on-disk cache, keyed by the matrices'
+bytes and the installed scipy and numpy: a warm run does not import scipy.linalg) and in closed form (e^S a damped rotation, phi_k by S^-1) for
 w > 1, where the scaling-and-squaring of a stiff non-normal matrix would lose digits. Because the recurrence is the exact solution, it is
 unconditionally stable (spectral radius e^{-zeta w} <= 1) for any Omega*h, and exact for any
 piecewise-linear force history. Omega -> 0 is handled exactly (the coefficients tend to the double
@@ -45,12 +46,15 @@ Kernels: the step is compiled (`core.modal`); SI, no I/O. Arrays are flat over m
 from __future__ import annotations
 
 import functools
+import hashlib
+import importlib.util
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
-from scipy.linalg import expm
 
 from plfsep_mb.core import modal as core_modal
+from plfsep_mb.physics.structure import cache as structure_cache
 
 
 @dataclass(frozen=True)
@@ -84,10 +88,41 @@ def _expm_one_thread(M: np.ndarray) -> np.ndarray:
     """``scipy.linalg.expm`` of each 4x4 slice of M with BLAS/LAPACK on one thread: OpenBLAS hands
     even a 4x4 to its threads, and on a loaded 2-core machine the hand-off costs 4-20 ms per matrix
     against 1 us on one thread (measured); the result is the same to the bit."""
+    # scipy.linalg (0.15 s of import with the numpy.ma, f2py ... it pulls in) only on a cache miss
+    from scipy.linalg import expm
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1, user_api="blas"):
         return expm(M)
+
+
+def _scipy_stamp() -> str:
+    """The installed scipy (its folder and the bytes of its version.py, which name the release and
+    git revision) without importing it: expm's last bits are scipy's (and its bundled LAPACK's)."""
+    spec = importlib.util.find_spec("scipy")
+    if spec is None or spec.origin is None:
+        return "missing"
+    version = Path(spec.origin).with_name("version.py")
+    try:
+        return f"{version.parent}:{hashlib.sha256(version.read_bytes()).hexdigest()}"
+    except OSError:
+        return f"{version.parent}:no version.py"
+
+
+def _expm_cached(M: np.ndarray) -> np.ndarray:
+    """:func:`_expm_one_thread` of the stack of matrices M, through the on-disk cache (folder
+    ``expm``) keyed by M's bytes, dtype and shape and the installed scipy and numpy."""
+    M = np.ascontiguousarray(M, dtype=float)
+    inputs = {
+        "what": "scipy.linalg.expm of each slice",
+        "matrices_sha256": hashlib.sha256(M.tobytes()).hexdigest(),
+        "dtype": M.dtype.str,
+        "shape": list(M.shape),
+        "scipy": _scipy_stamp(),
+        "numpy": np.__version__,
+    }
+    E, _ = structure_cache.cached_array(inputs, lambda: _expm_one_thread(M), folder="expm")
+    return E
 
 
 def _augmented_exponentials(w: np.ndarray, zeta: np.ndarray) -> np.ndarray:
@@ -112,7 +147,7 @@ def _augmented_exponentials(w: np.ndarray, zeta: np.ndarray) -> np.ndarray:
         M[:, 1, 1] = -2.0 * wz[:, 1] * wz[:, 0]
         M[:, 1, 2] = 1.0
         M[:, 2, 3] = 1.0
-        out[small] = _expm_one_thread(M)[inverse.ravel(), 0:2, :]
+        out[small] = _expm_cached(M)[inverse.ravel(), 0:2, :]
     big = ~small
     if np.any(big):
         wb, zb = w[big], zeta[big]

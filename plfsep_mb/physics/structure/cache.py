@@ -4,6 +4,8 @@
 One ``<key>.npz`` per model under ``$PLFSEP_CACHE`` (default ``~/.cache/plfsep_mb``); the key is
 the SHA-256 of a canonical JSON of every structural input plus :data:`SCHEMA`, so any changed
 input (mesh, material, masses, cutoff, damping, external file bytes, code schema) rebuilds.
+:func:`cached_array` keeps other derived arrays (e.g. the modal recurrence's matrix exponentials) the
+same way, one ``<key>.npy`` per array under a sub-folder.
 """
 from __future__ import annotations
 
@@ -57,14 +59,19 @@ def save(mm: ModalModel, path) -> None:
         else:
             meta[f.name] = {"value": v}
     arrays["__meta__"] = np.array(json.dumps(meta, default=_json_default))
+    _write_atomic(path, lambda fh: np.savez(fh, **arrays))
+
+
+def _write_atomic(path, write) -> None:
+    """``write(binary file)`` into a temporary file beside ``path``, then rename it to ``path``:
+    a concurrent reader never sees a half-written file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    # write-then-rename: a concurrent reader never sees a half-written file
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=path.suffix + ".tmp")
     os.close(fd)
     os.chmod(tmp, 0o644)  # mkstemp makes 0600; a shared cache must stay readable
     with open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
+        write(fh)
     os.replace(tmp, path)
 
 
@@ -108,3 +115,21 @@ def cached(inputs: dict, build, directory=None):
     mm = build()
     save(mm, path)
     return mm, False
+
+
+def cached_array(inputs: dict, build, folder: str, directory=None):
+    """Return (array, hit: bool): ``<directory>/<folder>/<key>.npy`` if present, else ``build()`` and
+    save it; ``inputs`` must name everything the array depends on (its key is :func:`input_key`)."""
+    directory = Path(directory) if directory is not None else cache_dir()
+    path = directory / folder / f"{input_key(inputs)}.npy"
+    if path.exists():
+        try:
+            return np.load(path, allow_pickle=False), True
+        except Exception:  # a corrupt file (cut short by a killed process) is rebuilt, never trusted
+            pass
+    a = np.asarray(build())
+    try:
+        _write_atomic(path, lambda fh: np.save(fh, a, allow_pickle=False))
+    except OSError:
+        pass  # an unwritable cache: built again next time
+    return a, False
