@@ -138,3 +138,54 @@ def test_spectral_radius_sweep():
         assert np.all(rho <= 1.0 + 1e-12)
         if z < 1.0:
             np.testing.assert_allclose(np.linalg.det(A), np.exp(-2 * z * w), rtol=1e-9, atol=1e-300)
+
+
+def test_expm_cache_hit_is_bit_identical_and_changed_inputs_miss(tmp_path, monkeypatch):
+    # the w <= 1 exponentials come from the on-disk cache on a second call: the same bits as computed,
+    # and any changed mode, damping, step or scipy install computes them afresh
+    from plfsep_mb.physics.multibody import flexible
+
+    monkeypatch.setenv("PLFSEP_CACHE", str(tmp_path))
+    computed = []
+    real = flexible._expm_one_thread
+    monkeypatch.setattr(flexible, "_expm_one_thread", lambda M: computed.append(M.shape) or real(M))
+    om, z, dt = OMEGA, np.array([0.0, 0.02, 0.02, 0.3, 0.02]), 1e-4
+
+    first = modal_recurrence(om, z, dt).coef
+    again = modal_recurrence(om, z, dt).coef
+    assert len(computed) == 1 and len(list((tmp_path / "expm").glob("*.npy"))) == 1
+    assert again.tobytes() == first.tobytes()
+    changed = [(om * (1 + 2**-52), z, dt), (om, np.nextafter(z, 1.0), dt), (om, z, np.nextafter(dt, 1.0)),
+               (om[:4], z[:4], dt)]
+    for i, args in enumerate(changed, start=2):
+        modal_recurrence(*args)
+        assert len(computed) == i, f"changed input {i - 2} reused the cached exponentials"
+    monkeypatch.setattr(flexible, "_scipy_stamp", lambda: "another scipy")
+    assert modal_recurrence(om, z, dt).coef.tobytes() == first.tobytes()
+    assert len(computed) == len(changed) + 2
+    # a file cut short by a killed process is recomputed, never trusted
+    monkeypatch.undo()
+    monkeypatch.setenv("PLFSEP_CACHE", str(tmp_path))
+    for f in (tmp_path / "expm").glob("*.npy"):
+        f.write_bytes(f.read_bytes()[:100])
+    assert modal_recurrence(om, z, dt).coef.tobytes() == first.tobytes()
+
+
+def test_warm_modal_step_imports_no_scipy_linalg(tmp_path):
+    # a fresh process with the exponentials cached and a kernel loaded: scipy.linalg (0.11-0.16 s of
+    # import) is not imported, neither by the recurrence nor by numba's BLAS check
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np\n"
+        "from plfsep_mb.physics.multibody.flexible import modal_recurrence, modal_step\n"
+        "rec = modal_recurrence(np.array([30.0, 900.0]), 0.02, 1e-4)\n"
+        "modal_step(rec, np.zeros(2), np.zeros(2), np.ones(2))\n"
+        "print(sorted(m for m in sys.modules if m.startswith('scipy.linalg')))\n"
+    )
+    env = {**__import__("os").environ, "PLFSEP_CACHE": str(tmp_path)}
+    runs = [subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+            for _ in range(2)]
+    assert runs[0].stdout.strip() != "[]"  # the first computes expm (a test that can fail)
+    assert runs[1].stdout.strip() == "['scipy.linalg.cython_blas']", runs[1].stdout + runs[1].stderr

@@ -20,9 +20,9 @@ over-damped), as the blocks of the matrix exponential of the dimensionless augme
     S = [[0, 1], [-w^2, -2 zeta w]],   w = Omega h,
 
 by ``scipy.linalg.expm`` for w <= 1 (its results kept in the on-disk cache, keyed by the matrices'
-bytes and the installed scipy and numpy: a warm run does not import scipy.linalg) and in closed form (e^S a damped rotation, phi_k by S^-1) for
-w > 1, where the scaling-and-squaring of a stiff non-normal matrix would lose digits. Because the recurrence is the exact solution, it is
-unconditionally stable (spectral radius e^{-zeta w} <= 1) for any Omega*h, and exact for any
+bytes and the installed scipy and numpy: a warm run does not import scipy.linalg) and in closed
+form (e^S a damped rotation, phi_k by S^-1) for w > 1, where the scaling-and-squaring of a stiff
+non-normal matrix would lose digits. Because the recurrence is the exact solution, it is unconditionally stable (spectral radius e^{-zeta w} <= 1) for any Omega*h, and exact for any
 piecewise-linear force history. Omega -> 0 is handled exactly (the coefficients tend to the double
 integrator Q'' = f); it should not arise, since the rigid-body modes are carried by the free-flyer.
 
