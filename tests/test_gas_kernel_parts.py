@@ -73,6 +73,20 @@ def _refreshed(model, delta):
     return wk, lw
 
 
+def _openings(par, nc, seed, venting, every):
+    """Random openings below the stroke; where venting, every `every`-th cell's vent part-open or open."""
+    rng = np.random.default_rng(seed)
+    delta = rng.uniform(0.0, par[G.STROKE], nc)
+    if venting:
+        delta[::every] = par[G.STROKE] + rng.uniform(0.0, 2.0 * par[G.VENT_RAMP], delta[::every].size)
+    return delta
+
+
+def _volumes(cells, delta):
+    """V of every subcell (A, B, C of each cell in turn) from the cell table."""
+    return np.stack([cells[G.V_A], cells[G.V_B], cells[G.V_C0] + cells[G.DVC] * delta], axis=1).reshape(-1)
+
+
 @pytest.mark.parametrize("venting", [False, True])
 def test_refresh_makes_the_filling_rate_bound_of_the_substep_count(titan4_gas, venting):
     # sigma_max / c = max over subcells of sum over their links of Cd A / V: here with np.add.at over the
@@ -80,18 +94,14 @@ def test_refresh_makes_the_filling_rate_bound_of_the_substep_count(titan4_gas, v
     model = titan4_gas
     par, ipar, cells, link_ab, _ = model.packed
     nc = cells.shape[1]
-    rng = np.random.default_rng(5)
-    delta = rng.uniform(0.0, par[G.STROKE], nc)
-    if venting:
-        delta[::3] = par[G.STROKE] + rng.uniform(0.0, 2.0 * par[G.VENT_RAMP], delta[::3].size)
+    delta = _openings(par, nc, 5, venting, 3)
     wk, lw = _refreshed(model, delta)
     cda = lw[G.LCDA]
     N = 3 * nc
     acc = np.zeros(N + 1)
     np.add.at(acc, link_ab[0], cda)
     np.add.at(acc, link_ab[1], cda)
-    V = np.stack([cells[G.V_A], cells[G.V_B], cells[G.V_C0] + cells[G.DVC] * delta], axis=1).reshape(-1)
-    ref = np.max(acc[:N] / V)
+    ref = np.max(acc[:N] / _volumes(cells, delta))
     # achieved 0 (closed vents), 2.0e-16 (venting): the same sums in the same order, 1 / V against / V
     assert abs(G._g_max(wk) - ref) <= 2e-15 * ref
     # the vent range is recorded as closed exactly when every vent's area is 0
@@ -150,3 +160,19 @@ def test_max_of_and_the_largest_temperature_with_the_state_check(n):
         U2 = U.copy()
         U2[n // 2] = bad
         assert not G._max_temperature(m, U2, cv, T)[1]
+
+
+@pytest.mark.parametrize("venting", [False, True])
+def test_refresh_limiter_coefficients_of_every_link(titan4_gas, venting):
+    # lim = limiter / (h gamma (1/V_a + 1/V_b)) of every link (the dm that equalises its two pressures, over
+    # limiter h), in numpy from the link ends and the cell table's volumes; _refresh makes the B-C vent holes'
+    # and the bellows vents' by cell (their link order, network._pack), the rest through the link ends.
+    # The closed vent range is skipped (not made): compared where venting
+    par, ipar, cells, link_ab, _ = titan4_gas.packed
+    delta = _openings(par, cells.shape[1], 8, venting, 2)
+    wk, lw = _refreshed(titan4_gas, delta)
+    vinv = np.append(1.0 / _volumes(cells, delta), 0.0)                              # the ambient: no volume term
+    ref = par[G.LIMITER] / (2e-6 * par[G.GAMMA] * (vinv[link_ab[0]] + vinv[link_ab[1]]))
+    made = slice(None) if venting else slice(0, ipar[G.VENT_START])
+    # achieved 4.9e-16 (venting; 1/V_C with V_C0 + dV_C delta fused in the kernel)
+    assert np.max(np.abs(lw[G.LLIM][made] - ref[made]) / ref[made]) <= 1e-15

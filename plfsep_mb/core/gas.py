@@ -137,6 +137,27 @@ def _limiter_coefficients(par, link_ab, wk, lim, h, start, stop):
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
+def _limiter_coefficients_bc(par, wk, lim, h):
+    """`_limiter_coefficients` of the B-C vent holes, lim[c] that of cell c's (it joins subcells 3 c + 1,
+    3 c + 2): the same numbers, by cell rather than through the link ends (a loop that vectorizes)."""
+    g = par[GAMMA]
+    vinv = wk[WVINV]
+    for c in range(lim.size):
+        lim[c] = par[LIMITER] / (h * g * (vinv[3 * c + 1] + vinv[3 * c + 2]))
+
+
+@njit(cache=True, fastmath=FAST, error_model="numpy")
+def _limiter_coefficients_vent(par, wk, lim, h):
+    """`_limiter_coefficients` of the bellows vents, lim[c] that of cell c's (subcell 3 c + 2 to the
+    ambient, node 3 nc), by cell (a loop that vectorizes)."""
+    g = par[GAMMA]
+    vinv = wk[WVINV]
+    v_amb = vinv[3 * lim.size]
+    for c in range(lim.size):
+        lim[c] = par[LIMITER] / (h * g * (vinv[3 * c + 2] + v_amb))
+
+
+@njit(cache=True, fastmath=FAST, error_model="numpy")
 def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
     """Opening-dependent link areas, C volumes, wall areas and limiter coefficients at `delta`
     (`full` False: areas and volumes only, all the substep count needs). Only what touches a bellows
@@ -163,13 +184,13 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
         acc[cb] += cda[l]
     ramp = max(par[VENT_RAMP], 1e-12)
     shut = True
-    for l in range(ipar[VENT_START], ipar[VENT_STOP]):
+    vent = cda[ipar[VENT_START]:ipar[VENT_STOP]]   # cell c's bellows vent: link VENT_START + c
+    for c in range(nc):
         # bellows vent: area ramps linearly from 0 at the stroke to full at stroke + vent_ramp
-        c = link_ab[0, l] // SUBCELLS
         frac = min(max((delta[c] - par[STROKE]) / ramp, 0.0), 1.0)
-        cda[l] = par[CD_VENT] * cells[VENT_FULL, c] * frac
-        acc[c] += cda[l]
-        shut &= cda[l] == 0.0
+        vent[c] = par[CD_VENT] * cells[VENT_FULL, c] * frac
+        acc[c] += vent[c]
+        shut &= vent[c] == 0.0
     wk[WKEY, KEY_SHUT0] = ipar[VENT_START] if shut else 0.0
     wk[WKEY, KEY_SHUT1] = ipar[VENT_STOP] if shut else 0.0
     rate = wk[WM2, :nc]   # (scratch: Heun's, made after this)
@@ -185,10 +206,10 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
         _limiter_coefficients(par, link_ab, wk, lim, h, 2 * nc, ipar[CC_START])
         key[KEY_H], key[KEY_LIMITER], key[KEY_GAMMA] = h, par[LIMITER], par[GAMMA]
     # links with a C end: B-C vent holes, C-C, C-ambient (not the range found closed: `_rates` skips it)
-    _limiter_coefficients(par, link_ab, wk, lim, h, nc, 2 * nc)
+    _limiter_coefficients_bc(par, wk, lim[nc:2 * nc], h)
     _limiter_coefficients(par, link_ab, wk, lim, h, ipar[CC_START], ipar[CC_STOP])
     if not shut:
-        _limiter_coefficients(par, link_ab, wk, lim, h, ipar[VENT_START], ipar[VENT_STOP])
+        _limiter_coefficients_vent(par, wk, lim[ipar[VENT_START]:ipar[VENT_STOP]], h)
 
 
 @njit(cache=True, error_model="numpy")
