@@ -126,10 +126,10 @@ def test_rates_skipping_the_closed_vents_equal_the_rates_over_every_link(titan4_
     for skip in (True, False):
         if not skip:
             wk[G.WKEY, G.KEY_SHUT0:G.KEY_SHUT1 + 1] = 0.0    # no range known closed: every link
-        lw[G.LFLOW:G.LTUP + 1] = np.nan                       # what a previous call might have left
+        lw[G.LFLOW:G.LMDOT + 1] = np.nan                       # what a previous call might have left
         dm, dU = wk[G.WDM], wk[G.WDU]
         G._rates(par, link_ab, m, U, wk, lw, dm, dU)
-        out[skip] = dm.copy(), dU.copy(), lw[G.LFLOW:G.LTUP + 1].copy()
+        out[skip] = dm.copy(), dU.copy(), lw[G.LFLOW:G.LMDOT + 1].copy()
     (dm1, dU1, lw1), (dm0, dU0, lw0) = out[True], out[False]
     assert np.array_equal(lw1, lw0)                           # link by link: the same, 0 in the closed range
     # the sums in link order less terms that are exactly 0: the same bits

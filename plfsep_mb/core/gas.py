@@ -89,10 +89,10 @@ N_WK = WCOND + N_SCRATCH
 KEY_FIXED, KEY_H, KEY_LIMITER, KEY_GAMMA, KEY_G_AB, KEY_G, KEY_AT_D0, KEY_SHUT0, KEY_SHUT1 = range(9)
 N_KEY = 9
 # lw rows: Cd A, limiter coefficient, unlimited orifice flow (documented above), and `_link_flows`' scratch:
-# the signed mass flow and upstream temperature of each link, and for the list of unchoked links their
-# pressure ratio (then psi), link index, orifice flow / psi signed as p_a - p_b, and limiter flow
-LCDA, LLIM, LFLOW, LMDOT, LTUP, LC_PR, LC_LINK, LC_MOR, LC_MLIM = range(9)
-N_LW = 9
+# the signed mass flow of each link, and for the list of unchoked links their pressure ratio (then psi),
+# link index, orifice flow / psi signed as p_a - p_b, and limiter flow
+LCDA, LLIM, LFLOW, LMDOT, LC_PR, LC_LINK, LC_MOR, LC_MLIM = range(8)
+N_LW = 8
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
@@ -266,7 +266,7 @@ def _link_flows(par, link_ab, wk, lw, dm, dU, l0, l1):
         pr = psi[j]
         s = exp_vec(inv_g * log_vec(pr))         # paper Eq 17: pr^(2/g) - pr^((g+1)/g) = s (s - pr)
         psi[j] = sqrt_vec(max(k_unch * s * (s - pr), 0.0))
-    flow, mflux, tup = lw[LFLOW], lw[LMDOT], lw[LTUP]
+    flow, mflux = lw[LFLOW], lw[LMDOT]
     link, m_or, mlim = lw[LC_LINK], lw[LC_MOR], lw[LC_MLIM]
     for j in range(n):
         l = int(link[j])
@@ -274,11 +274,15 @@ def _link_flows(par, link_ab, wk, lw, dm, dU, l0, l1):
         mflux[l] = math.copysign(min(abs(m_or[j]) * psi[j], mlim[j]), m_or[j])
     la, lb = link_ab[0], link_ab[1]
     c_e = par[C_E]
+    T = wk[WT]
     for l in range(l0, l1):
         a = la[l]
         b = lb[l]
         mdot = mflux[l]
-        e = (mdot * tup[l]) * c_e
+        # the energy leaves at the upstream temperature: mdot has the sign of p_a - p_b (0 on a closed link,
+        # where either end's T gives e = 0); both read, then selected: no branch
+        ta, tb = T[a], T[b]
+        e = (mdot * (ta if mdot > 0.0 else tb)) * c_e
         dm[a] -= mdot
         dm[b] += mdot
         dU[a] -= e
@@ -287,14 +291,14 @@ def _link_flows(par, link_ab, wk, lw, dm, dU, l0, l1):
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
 def _classify_links(par, link_ab, wk, lw, k_unch, inv_g, l0, l1):
-    """The signed mass flow (kg/s, positive a -> b; lw[LMDOT]), the orifice flow before the limiter
-    (lw[LFLOW]) and the upstream temperature (lw[LTUP]) of the closed, choked and limiter-bound links
+    """The signed mass flow (kg/s, positive a -> b; lw[LMDOT]) and the orifice flow before the limiter
+    (lw[LFLOW]) of the closed, choked and limiter-bound links
     among l0..l1-1; the others (unchoked, paper Eq 17) listed in the LC_ rows for `_link_flows`, their
     count returned. lw[LFLOW] drives the wall heat transfer (core.heat): the orifice law at these
     pressures, as the limited flux of an equalising link scales as 1/h and would make h a property of
     the step."""
-    p, T, irt, rsq, ip = wk[WP], wk[WT], wk[WIRT], wk[WRSQ], wk[WIP]
-    cda, lim, flow, mflux, tup = lw[LCDA], lw[LLIM], lw[LFLOW], lw[LMDOT], lw[LTUP]
+    p, irt, rsq, ip = wk[WP], wk[WIRT], wk[WRSQ], wk[WIP]
+    cda, lim, flow, mflux = lw[LCDA], lw[LLIM], lw[LFLOW], lw[LMDOT]
     c_pr, c_link, c_mor, c_mlim = lw[LC_PR], lw[LC_LINK], lw[LC_MOR], lw[LC_MLIM]
     la, lb = link_ab[0], link_ab[1]
     # psi^2 = k s (s - pr) >= k pr (s - pr), and s - pr = pr^(1/g) - pr is concave, so on [pr*, 1] it
@@ -310,13 +314,12 @@ def _classify_links(par, link_ab, wk, lw, k_unch, inv_g, l0, l1):
         pa, pb = p[a], p[b]
         dp = pa - pb
         if cda[l] == 0.0 or dp == 0.0:
-            flow[l] = mflux[l] = tup[l] = 0.0
+            flow[l] = mflux[l] = 0.0
             continue
         u = a if dp >= 0.0 else b
         pr = min(pa, pb) * ip[u]                 # paper Eq 16
         mlim = abs(dp) * lim[l] * irt[u]
         m_or = cda[l] * max(pa, pb) * rsq[u]     # the orifice flow / psi
-        tup[l] = T[u]
         if pr < pr_crit:
             psi = par[PSI_CRIT]                  # paper Eq 18, choked
             flow[l] = math.copysign(m_or * psi, dp)
@@ -342,7 +345,7 @@ def _rates(par, link_ab, m, U, wk, lw, dm, dU):
     dm[:] = 0.0
     dU[:] = 0.0
     s0, s1 = int(wk[WKEY, KEY_SHUT0]), int(wk[WKEY, KEY_SHUT1])
-    for row in (LFLOW, LMDOT, LTUP):
+    for row in (LFLOW, LMDOT):
         lw[row, s0:s1] = 0.0
     _link_flows(par, link_ab, wk, lw, dm, dU, 0, s0)
     _link_flows(par, link_ab, wk, lw, dm, dU, s1, link_ab.shape[1])
