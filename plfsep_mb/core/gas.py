@@ -70,13 +70,16 @@ VENT_M, VENT_E, HEAT, WORK, CHG_M, CHG_U, CHG_CHEM, SUBSTEPS, NEXT_IGN = range(9
 # the fixed links' share of it, both per cell; WHEAT: `_advance_cells`'
 # wall heat exchange (core.heat's conductance, then the relaxation factor, then the flux: one row, as the
 # first is read only to make the second, the second only to make the third); WDM1, WDU1: Heun's first rates;
-# WKEY: what the cached parts of wk, lw were made for, `_refresh`; WIRT, WIP: 1 / (R T) and 1 / p of the
-# subcells, for the link loop of `_rates`; from WCOND the N_SCRATCH rows of core.heat.wall_conductance;
-# WM2, WU2: Heun's predictor state, WM2 before it `_refresh`'s scratch; WT, the rates' temperatures, before
-# them the substep count's)
-WP, WT, WVINV, WDM, WDU, WM2, WU2, WWALL, WRSQ, WD0, WD1, WACC, WHEAT, WACC0, WDM1, WDU1, WKEY, WIRT, \
-    WIP, WCOND = range(20)
+# WKEY: what the cached parts of wk, lw were made for, `_refresh`; WIRT, WIP, WRSQ, WP: 1 / (R T), 1 / p,
+# sqrt(1 / (R T)) and p of the subcells, for the link loop of `_rates`; WM2, WU2: Heun's predictor state, WM2
+# before it `_refresh`'s scratch; WT, the rates' temperatures, before them the substep count's).
+# From WCOND the N_SCRATCH rows of core.heat.wall_conductance: WIRT .. WDU1, which `_advance_cells` no longer
+# needs when it calls it (the rates are made), so the step touches fewer rows
+WT, WVINV, WDM, WDU, WM2, WU2, WWALL, WD0, WD1, WACC, WHEAT, WACC0, WKEY, WIRT, WIP, WRSQ, WP, WDM1, \
+    WDU1 = range(19)
+WCOND = WIRT
 N_WK = WCOND + N_SCRATCH
+assert N_WK == WDU1 + 1
 # WKEY entries:
 # * KEY_FIXED: the opening-independent parts made (1.0);
 # * KEY_H, KEY_LIMITER, KEY_GAMMA: the substep h, limiter and gamma of the cached limiter coefficients;
