@@ -70,13 +70,16 @@ VENT_M, VENT_E, HEAT, WORK, CHG_M, CHG_U, CHG_CHEM, SUBSTEPS, NEXT_IGN = range(9
 # the fixed links' share of it, both per cell; WHEAT: `_advance_cells`'
 # wall heat exchange (core.heat's conductance, then the relaxation factor, then the flux: one row, as the
 # first is read only to make the second, the second only to make the third); WDM1, WDU1: Heun's first rates;
-# WKEY: what the cached parts of wk, lw were made for, `_refresh`; WIRT, WIP: 1 / (R T) and 1 / p of the
-# subcells, for the link loop of `_rates`; from WCOND the N_SCRATCH rows of core.heat.wall_conductance;
-# WM2, WU2: Heun's predictor state, WM2 before it `_refresh`'s scratch; WT, the rates' temperatures, before
-# them the substep count's)
-WP, WT, WVINV, WDM, WDU, WM2, WU2, WWALL, WRSQ, WD0, WD1, WACC, WHEAT, WACC0, WDM1, WDU1, WKEY, WIRT, \
-    WIP, WCOND = range(20)
+# WKEY: what the cached parts of wk, lw were made for, `_refresh`; WIRT, WIP, WRSQ, WP: 1 / (R T), 1 / p,
+# sqrt(1 / (R T)) and p of the subcells, for the link loop of `_rates`; WM2, WU2: Heun's predictor state, WM2
+# before it `_refresh`'s scratch; WT, the rates' temperatures, before them the substep count's).
+# From WCOND the N_SCRATCH rows of core.heat.wall_conductance: WIRT .. WDU1, which `_advance_cells` no longer
+# needs when it calls it (the rates are made), so the step touches fewer rows
+WT, WVINV, WDM, WDU, WM2, WU2, WWALL, WD0, WD1, WACC, WHEAT, WACC0, WKEY, WIRT, WIP, WRSQ, WP, WDM1, \
+    WDU1 = range(19)
+WCOND = WIRT
 N_WK = WCOND + N_SCRATCH
+assert N_WK == WDU1 + 1
 # WKEY entries:
 # * KEY_FIXED: the opening-independent parts made (1.0);
 # * KEY_H, KEY_LIMITER, KEY_GAMMA: the substep h, limiter and gamma of the cached limiter coefficients;
@@ -89,10 +92,10 @@ N_WK = WCOND + N_SCRATCH
 KEY_FIXED, KEY_H, KEY_LIMITER, KEY_GAMMA, KEY_G_AB, KEY_G, KEY_AT_D0, KEY_SHUT0, KEY_SHUT1 = range(9)
 N_KEY = 9
 # lw rows: Cd A, limiter coefficient, unlimited orifice flow (documented above), and `_link_flows`' scratch:
-# the signed mass flow and upstream temperature of each link, and for the list of unchoked links their
-# pressure ratio (then psi), link index, orifice flow / psi signed as p_a - p_b, and limiter flow
-LCDA, LLIM, LFLOW, LMDOT, LTUP, LC_PR, LC_LINK, LC_MOR, LC_MLIM = range(9)
-N_LW = 9
+# the signed mass flow of each link, and for the list of unchoked links their pressure ratio (then psi),
+# link index, orifice flow / psi signed as p_a - p_b, and limiter flow
+LCDA, LLIM, LFLOW, LMDOT, LC_PR, LC_LINK, LC_MOR, LC_MLIM = range(8)
+N_LW = 8
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
@@ -137,6 +140,27 @@ def _limiter_coefficients(par, link_ab, wk, lim, h, start, stop):
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
+def _limiter_coefficients_bc(par, wk, lim, h):
+    """`_limiter_coefficients` of the B-C vent holes, lim[c] that of cell c's (it joins subcells 3 c + 1,
+    3 c + 2): the same numbers, by cell rather than through the link ends (a loop that vectorizes)."""
+    g = par[GAMMA]
+    vinv = wk[WVINV]
+    for c in range(lim.size):
+        lim[c] = par[LIMITER] / (h * g * (vinv[3 * c + 1] + vinv[3 * c + 2]))
+
+
+@njit(cache=True, fastmath=FAST, error_model="numpy")
+def _limiter_coefficients_vent(par, wk, lim, h):
+    """`_limiter_coefficients` of the bellows vents, lim[c] that of cell c's (subcell 3 c + 2 to the
+    ambient, node 3 nc), by cell (a loop that vectorizes)."""
+    g = par[GAMMA]
+    vinv = wk[WVINV]
+    v_amb = vinv[3 * lim.size]
+    for c in range(lim.size):
+        lim[c] = par[LIMITER] / (h * g * (vinv[3 * c + 2] + v_amb))
+
+
+@njit(cache=True, fastmath=FAST, error_model="numpy")
 def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
     """Opening-dependent link areas, C volumes, wall areas and limiter coefficients at `delta`
     (`full` False: areas and volumes only, all the substep count needs). Only what touches a bellows
@@ -163,13 +187,13 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
         acc[cb] += cda[l]
     ramp = max(par[VENT_RAMP], 1e-12)
     shut = True
-    for l in range(ipar[VENT_START], ipar[VENT_STOP]):
+    vent = cda[ipar[VENT_START]:ipar[VENT_STOP]]   # cell c's bellows vent: link VENT_START + c
+    for c in range(nc):
         # bellows vent: area ramps linearly from 0 at the stroke to full at stroke + vent_ramp
-        c = link_ab[0, l] // SUBCELLS
         frac = min(max((delta[c] - par[STROKE]) / ramp, 0.0), 1.0)
-        cda[l] = par[CD_VENT] * cells[VENT_FULL, c] * frac
-        acc[c] += cda[l]
-        shut &= cda[l] == 0.0
+        vent[c] = par[CD_VENT] * cells[VENT_FULL, c] * frac
+        acc[c] += vent[c]
+        shut &= vent[c] == 0.0
     wk[WKEY, KEY_SHUT0] = ipar[VENT_START] if shut else 0.0
     wk[WKEY, KEY_SHUT1] = ipar[VENT_STOP] if shut else 0.0
     rate = wk[WM2, :nc]   # (scratch: Heun's, made after this)
@@ -185,10 +209,10 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
         _limiter_coefficients(par, link_ab, wk, lim, h, 2 * nc, ipar[CC_START])
         key[KEY_H], key[KEY_LIMITER], key[KEY_GAMMA] = h, par[LIMITER], par[GAMMA]
     # links with a C end: B-C vent holes, C-C, C-ambient (not the range found closed: `_rates` skips it)
-    _limiter_coefficients(par, link_ab, wk, lim, h, nc, 2 * nc)
+    _limiter_coefficients_bc(par, wk, lim[nc:2 * nc], h)
     _limiter_coefficients(par, link_ab, wk, lim, h, ipar[CC_START], ipar[CC_STOP])
     if not shut:
-        _limiter_coefficients(par, link_ab, wk, lim, h, ipar[VENT_START], ipar[VENT_STOP])
+        _limiter_coefficients_vent(par, wk, lim[ipar[VENT_START]:ipar[VENT_STOP]], h)
 
 
 @njit(cache=True, error_model="numpy")
@@ -245,7 +269,7 @@ def _link_flows(par, link_ab, wk, lw, dm, dU, l0, l1):
         pr = psi[j]
         s = exp_vec(inv_g * log_vec(pr))         # paper Eq 17: pr^(2/g) - pr^((g+1)/g) = s (s - pr)
         psi[j] = sqrt_vec(max(k_unch * s * (s - pr), 0.0))
-    flow, mflux, tup = lw[LFLOW], lw[LMDOT], lw[LTUP]
+    flow, mflux = lw[LFLOW], lw[LMDOT]
     link, m_or, mlim = lw[LC_LINK], lw[LC_MOR], lw[LC_MLIM]
     for j in range(n):
         l = int(link[j])
@@ -253,11 +277,15 @@ def _link_flows(par, link_ab, wk, lw, dm, dU, l0, l1):
         mflux[l] = math.copysign(min(abs(m_or[j]) * psi[j], mlim[j]), m_or[j])
     la, lb = link_ab[0], link_ab[1]
     c_e = par[C_E]
+    T = wk[WT]
     for l in range(l0, l1):
         a = la[l]
         b = lb[l]
         mdot = mflux[l]
-        e = (mdot * tup[l]) * c_e
+        # the energy leaves at the upstream temperature: mdot has the sign of p_a - p_b (0 on a closed link,
+        # where either end's T gives e = 0); both read, then selected: no branch
+        ta, tb = T[a], T[b]
+        e = (mdot * (ta if mdot > 0.0 else tb)) * c_e
         dm[a] -= mdot
         dm[b] += mdot
         dU[a] -= e
@@ -266,14 +294,14 @@ def _link_flows(par, link_ab, wk, lw, dm, dU, l0, l1):
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
 def _classify_links(par, link_ab, wk, lw, k_unch, inv_g, l0, l1):
-    """The signed mass flow (kg/s, positive a -> b; lw[LMDOT]), the orifice flow before the limiter
-    (lw[LFLOW]) and the upstream temperature (lw[LTUP]) of the closed, choked and limiter-bound links
+    """The signed mass flow (kg/s, positive a -> b; lw[LMDOT]) and the orifice flow before the limiter
+    (lw[LFLOW]) of the closed, choked and limiter-bound links
     among l0..l1-1; the others (unchoked, paper Eq 17) listed in the LC_ rows for `_link_flows`, their
     count returned. lw[LFLOW] drives the wall heat transfer (core.heat): the orifice law at these
     pressures, as the limited flux of an equalising link scales as 1/h and would make h a property of
     the step."""
-    p, T, irt, rsq, ip = wk[WP], wk[WT], wk[WIRT], wk[WRSQ], wk[WIP]
-    cda, lim, flow, mflux, tup = lw[LCDA], lw[LLIM], lw[LFLOW], lw[LMDOT], lw[LTUP]
+    p, irt, rsq, ip = wk[WP], wk[WIRT], wk[WRSQ], wk[WIP]
+    cda, lim, flow, mflux = lw[LCDA], lw[LLIM], lw[LFLOW], lw[LMDOT]
     c_pr, c_link, c_mor, c_mlim = lw[LC_PR], lw[LC_LINK], lw[LC_MOR], lw[LC_MLIM]
     la, lb = link_ab[0], link_ab[1]
     # psi^2 = k s (s - pr) >= k pr (s - pr), and s - pr = pr^(1/g) - pr is concave, so on [pr*, 1] it
@@ -289,13 +317,12 @@ def _classify_links(par, link_ab, wk, lw, k_unch, inv_g, l0, l1):
         pa, pb = p[a], p[b]
         dp = pa - pb
         if cda[l] == 0.0 or dp == 0.0:
-            flow[l] = mflux[l] = tup[l] = 0.0
+            flow[l] = mflux[l] = 0.0
             continue
         u = a if dp >= 0.0 else b
         pr = min(pa, pb) * ip[u]                 # paper Eq 16
         mlim = abs(dp) * lim[l] * irt[u]
         m_or = cda[l] * max(pa, pb) * rsq[u]     # the orifice flow / psi
-        tup[l] = T[u]
         if pr < pr_crit:
             psi = par[PSI_CRIT]                  # paper Eq 18, choked
             flow[l] = math.copysign(m_or * psi, dp)
@@ -321,7 +348,7 @@ def _rates(par, link_ab, m, U, wk, lw, dm, dU):
     dm[:] = 0.0
     dU[:] = 0.0
     s0, s1 = int(wk[WKEY, KEY_SHUT0]), int(wk[WKEY, KEY_SHUT1])
-    for row in (LFLOW, LMDOT, LTUP):
+    for row in (LFLOW, LMDOT):
         lw[row, s0:s1] = 0.0
     _link_flows(par, link_ab, wk, lw, dm, dU, 0, s0)
     _link_flows(par, link_ab, wk, lw, dm, dU, s1, link_ab.shape[1])
