@@ -7,10 +7,14 @@ decompositions, and numpy.ma, numpy.testing, unittest ... through scipy._lib, 0.
 run (measured), against 3 ms for the extension module alone. :func:`load_cython_blas` loads the
 extension module by itself under its own name, where numba (and any later ``import
 scipy.linalg``, whose own Cython modules import it the same way) finds it in ``sys.modules``.
+Python sets a submodule as its package's attribute only when it imports the submodule itself, so
+a one-shot finder (`_AttachCythonBlas`) sets ``scipy.linalg.cython_blas`` when scipy.linalg is
+imported later, as a plain import of scipy would have it.
 """
 
 from __future__ import annotations
 
+import importlib.abc
 import importlib.machinery
 import importlib.util
 import sys
@@ -40,4 +44,27 @@ def load_cython_blas() -> bool:
     except Exception:  # an unusual scipy: numba's own import then stands
         return False
     sys.modules[NAME] = module
+    sys.meta_path.insert(0, _AttachCythonBlas())
     return True
+
+
+class _AttachCythonBlas(importlib.abc.MetaPathFinder):
+    """Finds nothing itself: the first import of scipy.linalg gets the spec the path finder gives,
+    whose loader then also sets the cython_blas loaded here as the package's attribute. It leaves
+    sys.meta_path at that first import (or finds nothing more if that spec is not a plain one)."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name != "scipy.linalg":
+            return None
+        sys.meta_path.remove(self)
+        spec = importlib.machinery.PathFinder.find_spec(name, path, target)
+        if spec is None or not hasattr(spec.loader, "exec_module"):
+            return None   # the other finders take it; scipy.linalg then has no cython_blas attribute
+        run = spec.loader.exec_module   # (the path finder makes a loader per spec: patching it is local)
+
+        def exec_module(module):
+            run(module)
+            if NAME in sys.modules:
+                module.cython_blas = sys.modules[NAME]
+        spec.loader.exec_module = exec_module
+        return spec

@@ -1,5 +1,5 @@
 """scipy.linalg.cython_blas loaded alone (plfsep_mb.numba_blas): numba's BLAS calls work through it,
-and scipy.linalg imported afterwards works and shares it."""
+and scipy.linalg imported afterwards works, shares it and has it as its attribute."""
 
 import subprocess
 import sys
@@ -22,6 +22,8 @@ assert "scipy.linalg" not in sys.modules
 import scipy.linalg
 import scipy.linalg.cython_blas as blas
 assert blas is sys.modules["scipy.linalg.cython_blas"]
+assert scipy.linalg.cython_blas is blas   # the attribute a plain import of scipy sets
+assert not any(type(f).__name__ == "_AttachCythonBlas" for f in sys.meta_path)   # one shot
 print(np.abs(scipy.linalg.expm(np.zeros((2, 2))) - np.eye(2)).max())
 """
 

@@ -76,4 +76,6 @@ def test_a_non_finite_ledger_row_ends_the_record_there(cm):
         with pytest.raises(SimulationError, match=r"t = 0\.000150 s: non-finite energy ledger") as err:
             run_push(cm, rec)
     assert rec.t[-1] == pytest.approx(1.5e-4) and len(rec.t) == 4
-    assert err.value.push_state.steps == 1000   # the push ran to its end (the record is made there)
+    # the push stopped at the flush of its first BATCH samples, not at its end (1000 steps)
+    every = round(cm.output_interval / cm.dt)
+    assert err.value.push_state.steps == (PushSamples.BATCH - 1) * every

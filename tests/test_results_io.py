@@ -165,3 +165,18 @@ def test_chunks_deflated_ahead_make_the_same_file(tmp_path):
     with h5py.File(ahead, "r") as f:
         assert f["track"].compression == "gzip" and f["track"].chunks != f["track"].shape
         assert np.array_equal(f["track"][()], series.variables["track"][1])
+
+
+def test_a_failed_deflation_falls_back_to_hdf5s_filter(tmp_path, monkeypatch):
+    """A Deflation job that raised (e.g. h5py's private chunk guess gone) costs the write its
+    shortcut, not the file: the file is the plain write's, byte for byte."""
+    series = _series()
+    plain = results.write_timeseries(series, tmp_path / "plain")
+
+    def broken(values, fill):
+        raise MemoryError("deflation")
+    monkeypatch.setattr(netcdf, "deflated_chunks", broken)
+    deflation = netcdf.Deflation(series.variables)
+    assert deflation._jobs   # jobs were made, and each raised
+    ahead = results.write_timeseries(series, tmp_path / "ahead", deflation=deflation)
+    assert ahead.read_bytes() == plain.read_bytes()

@@ -88,9 +88,15 @@ class Deflation:
         pool.shutdown(wait=False)   # its thread ends with the last job
 
     def chunks(self, name: str, values: np.ndarray):
-        """deflated_chunks of variable `name` if deflated from this very array, else None."""
+        """deflated_chunks of variable `name` if deflated from this very array, else None (also when
+        the deflation failed: the write then compresses it through HDF5's filter, the same file)."""
         job = self._jobs.get(name)
-        return job[1].result() if job is not None and job[0] is values else None
+        if job is None or job[0] is not values:
+            return None
+        try:
+            return job[1].result()
+        except Exception:   # a finished run is not failed by a shortcut of its write
+            return None
 
 
 def deflated_chunks(values: np.ndarray, fill) -> tuple[tuple, list] | None:

@@ -42,6 +42,7 @@ ambient + rivet + fold + contact + kinetic + modal + damping).
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from dataclasses import dataclass, field
@@ -739,7 +740,12 @@ class PushSamples:
     few reductions and copies, ~21 us hot and ~90 us in the push (where the kernels have evicted the
     interpreter's data), instead of ~200 us of NumPy calls on small arrays and the caches they evicted
     (measured on titan4-flight: its 224 samples added ~0.07 s to the push before, ~0.02 s now). The rows
-    are never reused: the Recorder's Q and V are views of them."""
+    are never reused: the Recorder's Q and V are views of them. Every BATCH rows are made into samples
+    as they come (`add` returns what that flush returns), so a non-finite ledger stops the push within
+    BATCH samples of it."""
+
+    #: rows made into samples at a time (~0.2 ms each flush; 224 samples on titan4-flight)
+    BATCH = 16
 
     def __init__(self, cm: CoupledModel, rec: Recorder, st: PushState, capacity: int):
         self.cm, self.rec, self.n, self.done = cm, rec, 0, 0
@@ -749,20 +755,21 @@ class PushSamples:
         self.inputs = [np.empty((capacity,) + np.shape(x)) for x in ledger_inputs(cm, st)]
         self.pressures = np.empty((capacity, cm.gas.station_joint.size))
 
-    def add(self, st: PushState) -> None:
+    def add(self, st: PushState) -> float | None:
+        """Copy the state's inputs into the next row; every BATCH rows, flush (its return value)."""
         i = self.n
         self.t[i] = st.t
         for row, x in zip(self.inputs, ledger_inputs(self.cm, st)):
             row[i] = x
         self.pressures[i] = station_pressures(self.cm, st)
         self.n = i + 1
+        return self.flush() if self.n - self.done >= self.BATCH else None
 
     def flush(self) -> float | None:
         """Append the samples of the rows added since the last flush to the Recorder. Returns None, or
         the time of the first of them whose ledger is not finite: the samples are then appended up to
         it, the later ones dropped."""
         a, b, cm, rec = self.done, self.n, self.cm, self.rec
-        self.done = b
         if a == b:
             return None
         ins = [x[a:b] for x in self.inputs]
@@ -776,6 +783,7 @@ class PushSamples:
                    R.reshape(stop, 3, 3, 3))
         rec.Q.extend(Q.reshape(stop, 3, -1))
         rec.V.extend(V.reshape(stop, 3, -1))
+        self.done = b   # (after the appends: rows an interrupted flush did not append are still due)
         return float(t[-1]) if bad.size else None
 
 
@@ -785,9 +793,10 @@ def run_push(cm: CoupledModel, rec: Recorder | None = None, progress=None,
 
     `on_step(t, q, Q, V)` (an observer such as the clearance check) is handed the initial state and
     the state after every integrator step. `rec` gets a sample every output interval (PushSamples:
-    made at the end of the push, or when it stops; a sample whose energy ledger is not finite then
-    raises a SimulationError naming its time, and the later ones are dropped). Returns (state, pin data,
-    info) with info = {"steps", "wall_s", "released"}.
+    made PushSamples.BATCH at a time, and at the end of the push or when it stops; a sample whose
+    energy ledger is not finite raises a SimulationError naming its time, the later ones dropped, with
+    the state then reached as the error's push_state). Returns (state, pin data, info) with
+    info = {"steps", "wall_s", "released"}.
     """
     st = initial_push_state(cm)
     data = cm.pin_model.createData()
@@ -808,14 +817,19 @@ def run_push(cm: CoupledModel, rec: Recorder | None = None, progress=None,
                 break
         bad = samples.flush() if samples is not None else None
         if bad is not None:
-            raise SimulationError(f"t = {bad:.6f} s: non-finite energy ledger")
+            raise _non_finite_ledger(bad)
     except BaseException as exc:
-        if samples is not None:
-            samples.flush()   # the samples before the stop (none twice: a flush appends only new rows)
         # what was computed stays with the error (the runner writes it as a failed/interrupted run)
         exc.push_state = st
+        if samples is not None:
+            with contextlib.suppress(Exception):   # (the error to report is this one)
+                samples.flush()   # the samples before the stop (none twice: a flush appends only new rows)
         raise
     return st, data, {"steps": st.steps, "wall_s": time.perf_counter() - t0, "released": released}
+
+
+def _non_finite_ledger(t: float) -> SimulationError:
+    return SimulationError(f"t = {t:.6f} s: non-finite energy ledger")
 
 
 def _push_one(cm, data, st, work, samples, progress, on_step, every, n, n_max) -> bool:
@@ -825,7 +839,9 @@ def _push_one(cm, data, st, work, samples, progress, on_step, every, n, n_max) -
         on_step(st.t, st.q, st.Q, st.V)
     released = push_finished(cm, st)
     if samples is not None and (n % every == 0 or released or n == n_max):
-        samples.add(st)
+        bad = samples.add(st)
+        if bad is not None:
+            raise _non_finite_ledger(bad)
     if progress is not None and n % every == 0:
         progress(st.t, cm.push_t_max)
     return released

@@ -406,8 +406,11 @@ def _pack(nc, R, cv, hp, T_wall, p_amb, T_amb, cfl, limiter, area0, w, stroke, v
     cells = np.stack([np.broadcast_to(np.asarray(r, dtype=float), (nc,)) if np.ndim(r) == 0
                       else np.asarray(r, dtype=float).ravel() for r in rows])
     # the kernel takes cell c's B-C vent hole as link nc + c and its bellows vent as link cc_stop + c
-    assert vent_stop - cc_stop == nc and np.array_equal(link_a[cc_stop:vent_stop], 3 * np.arange(nc) + 2)
-    assert np.array_equal(link_a[nc:2 * nc], 3 * np.arange(nc) + 1)
+    # (raised, not asserted: under python -O the kernel would read the wrong links' volumes)
+    if not (vent_stop - cc_stop == nc and np.array_equal(link_a[cc_stop:vent_stop], 3 * np.arange(nc) + 2)
+            and np.array_equal(link_a[nc:2 * nc], 3 * np.arange(nc) + 1)):
+        raise RuntimeError("gas network: the B-C vent holes and bellows vents are not in the link order "
+                           "core.gas takes (cell c: links nc + c and cc_stop + c)")
     # uint32: half the bytes of int64 the link loops read per step, and unsigned: no negative-index check
     link_ab = np.stack([link_a, link_b]).astype(np.uint32)
     for a in (par, ipar, cells, link_ab):
