@@ -30,10 +30,22 @@ def _series() -> results.Series:
     )
 
 
+#: attributes whose presence or place differs across h5netcdf releases and that readers ignore:
+#: 1.8 also gives a variable that is not a dimension the _Netcdf4Dimid of its first dimension, 1.9 not
+VERSION_DEPENDENT = ("_Netcdf4Dimid",)
+
+
+def _compared(d, name: str) -> bool:
+    """Whether attribute `name` of dataset d is compared across files (not a version-dependent one on a
+    dataset that is not a dimension scale)."""
+    return name != "_NCProperties" and not (name in VERSION_DEPENDENT and "CLASS" not in d.attrs)
+
+
 def _layout(path):
     with h5py.File(path, "r") as f:
         return {k: (d.dtype.str if d.dtype.kind != "O" else "O", d.shape, d.chunks, d.compression,
-                    d.compression_opts, sorted(a for a in d.attrs if a not in ("DIMENSION_LIST", "REFERENCE_LIST")))
+                    d.compression_opts, sorted(a for a in d.attrs if a not in ("DIMENSION_LIST", "REFERENCE_LIST")
+                                               and _compared(d, a)))
                 for k, d in f.items()}
 
 
@@ -49,13 +61,15 @@ def _value(f, v):
 
 
 def _attributes(f, obj):
-    ids = {name: obj.attrs.get_id(name) for name in obj.attrs if name != "_NCProperties"}
-    return [(name, a.get_type().get_class(), a.shape, str(a.dtype), _value(f, obj.attrs[name])) for name, a in ids.items()]
+    """The compared attributes, by name (the order they are stored in differs across h5netcdf releases)."""
+    ids = {name: obj.attrs.get_id(name) for name in obj.attrs if _compared(obj, name)}
+    return sorted((name, a.get_type().get_class(), a.shape, str(a.dtype), _value(f, obj.attrs[name]))
+                  for name, a in ids.items())
 
 
 def _structure(path):
     """Every HDF5 object in link order: type, shape, chunks, filters, fill value, storage, data digest and
-    the attributes in storage order (the dimension scales' references resolved to names)."""
+    the attributes by name (the dimension scales' references resolved to names; `_compared`)."""
     with h5py.File(path, "r") as f:
         rows = [("/", _attributes(f, f))]
         for name, d in f.items():
@@ -100,10 +114,11 @@ def test_series_file_is_the_file_xarray_writes(tmp_path):
 
 
 @pytest.mark.parametrize("compress", [True, False])
-def test_file_is_byte_for_byte_h5netcdfs(tmp_path, monkeypatch, compress):
-    """With h5netcdf's provenance string, netcdf.write makes h5netcdf's file byte for byte (floats of
-    more than 64 values compressed, strings, booleans, int8 and int32; and a size-0 dimension, which
-    h5netcdf makes unlimited and chunks); the structure is compared first to say where a file differs."""
+def test_file_is_h5netcdfs_object_for_object(tmp_path, monkeypatch, compress):
+    """netcdf.write makes the file of h5netcdf's own API object for object (floats of more than 64 values
+    compressed, strings, booleans, int8 and int32; and a size-0 dimension, which h5netcdf makes
+    unlimited and chunks): the same datasets, data, chunks, filters, fill values, storage and attributes
+    (`_compared`). With h5netcdf 1.8, whose calls it makes, and its provenance string, byte for byte."""
     monkeypatch.setattr(netcdf, "_provenance", lambda: f"version=2,h5netcdf={h5netcdf.__version__},"
                         f"hdf5={h5py.version.hdf5_version},h5py={h5py.__version__}")
     rng = np.random.default_rng(5)
@@ -118,7 +133,8 @@ def test_file_is_byte_for_byte_h5netcdfs(tmp_path, monkeypatch, compress):
         ours = results.write_timeseries(s, tmp_path / f"ours{k}", compress=compress)
         theirs = _h5netcdf_file(s, tmp_path / f"theirs{k}.nc", compress)
         assert _structure(ours) == _structure(theirs)
-        assert ours.read_bytes() == theirs.read_bytes()
+        if h5netcdf.__version__.startswith("1.8."):
+            assert ours.read_bytes() == theirs.read_bytes()
 
 
 def test_dataset_round_trip_and_lazy_result(tmp_path):

@@ -2,9 +2,12 @@
 
 h5netcdf spends ~2 ms of Python bookkeeping per variable (it re-opens the HDF5 group and datasets
 on every attribute it reads or writes); timeseries.nc has ~65. `write` makes the same HDF5 calls in
-the same order as h5netcdf 1.8 does, so the file is byte for byte h5netcdf's, but for the
-_NCProperties provenance attribute, which names this writer (tests/test_results_io.py compares the
-two files object by object and byte by byte). The netCDF-4 conventions it follows:
+the same order as h5netcdf 1.8 does, so the file is byte for byte h5netcdf 1.8's, but for the
+_NCProperties provenance attribute, which names this writer. Later h5netcdf releases store a few
+attributes in another order and give no _Netcdf4Dimid to a variable that is not a dimension (1.9),
+which readers ignore: tests/test_results_io.py compares the files of the installed h5netcdf object
+by object (datasets, data, chunks, filters, storage, attributes by name; and byte by byte under 1.8),
+so a release that changes more fails it. The netCDF-4 conventions it follows:
 
 * every dimension is an HDF5 dimension scale with `_Netcdf4Dimid` (its number, in order of first
   use); a dimension without a coordinate variable is an empty ">f4" dataset whose scale NAME is
