@@ -27,13 +27,15 @@ ambient is node N = 3 J n):
 * `link_ab` (2, L) uint32: the subcells each link joins (b may be the ambient N); `link_cda` (L,) Cd A
   of the fixed links (the C-C and vent areas follow the opening). Link order (`network._links`):
   A-B vent holes [0, nc), B-C vent holes [nc, 2 nc), A-A and B-B [2 nc, cc_start) (fixed areas), C-C
-  [cc_start, cc_stop) and C-ambient [vent_start, vent_stop) (areas follow the opening)
+  [cc_start, cc_stop) and C-ambient [vent_start, vent_stop) (areas follow the opening); cell c's B-C
+  hole is link nc + c and its bellows vent link vent_start + c (the by-cell loops of `_refresh` take
+  them so; `network._pack` checks it)
 * `ledger` (9,): vented mass, vented energy, heat loss, p dV work, charge mass, charge internal
   energy, chemical energy, substeps taken, next ignition time
-* work arrays: `wk` (N_WK, N + 1) and `lw` (N_LW, L: Cd A, limiter, signed orifice flow before the
+* work arrays: `wk` (N_WK, max(N + 1, N_KEY)) and `lw` (N_LW, L: Cd A, limiter, signed orifice flow before the
   limiter, and scratch), owned by the state (scratch, not state). They also cache what does not change with the
-  opening (`_refresh`): A/B volumes and walls, the fixed links' areas, their share of the per-subcell
-  Cd A sums and the A/B part of its max, and the limiter coefficients of the links between fixed
+  opening (`_refresh`): A/B volumes and walls, the fixed links' areas, their share of the C subcells'
+  Cd A sums (per cell) and the A/B part of the max of sum Cd A / V, and the limiter coefficients of the links between fixed
   volumes for the last substep h (all bit for bit what recomputing them gives). And what the last
   `_refresh` made at the opening the last step ended at: when the next step starts there (no jump),
   its substep count takes those areas and volumes as they are.
@@ -54,7 +56,7 @@ from .vecmath import FAST, exp_vec, log_vec, sqrt_vec
 TINY = 1e-300  # keeps U/(m cv) finite (= 0) in an empty subcell without a branch
 # subcells per cell, unsigned: a cell index from an (unsigned) link end stays unsigned, so indexing with it
 # needs no check for a negative index (which numba otherwise adds to every gather)
-SUBCELLS = np.uint32(3)
+SUBCELLS_PER_CELL = np.uint32(3)
 
 # par indices
 R_, CV, GAMMA, _SPARE, T_WALL, P_AMB, T_AMB, CFL, LIMITER, PR_CRIT, PSI_CRIT, C_AREA0, WIDTH, STROKE, \
@@ -130,34 +132,38 @@ def _refresh_fixed(ipar, cells, link_ab, link_cda, wk, lw):
     wk[WKEY, KEY_H] = 0.0   # no limiter coefficients cached yet
 
 
+@njit(cache=True, fastmath=FAST, error_model="numpy", inline="always")
+def _limiter_coefficient(par, h, vinv_a, vinv_b):
+    """The limiter coefficient of a link between volumes 1/vinv_a, 1/vinv_b (m^3): the dm that equalises
+    p_a, p_b is |dp| / (gamma R T_up (1/V_a + 1/V_b)), so lim = limiter / (h gamma (1/V_a + 1/V_b)),
+    times 1 / (R T_up) in `_rates`."""
+    return par[LIMITER] / (h * par[GAMMA] * (vinv_a + vinv_b))
+
+
 @njit(cache=True, fastmath=FAST, error_model="numpy")
 def _limiter_coefficients(par, link_ab, wk, lim, h, start, stop):
-    """lim of links start..stop-1: the dm that equalises p_a, p_b is |dp| / (gamma R T_up (1/V_a + 1/V_b)),
-    so lim = limiter / (h gamma (1/V_a + 1/V_b)), times 1 / (R T_up) in `_rates`."""
-    g = par[GAMMA]
+    """`_limiter_coefficient` of links start..stop-1, through their ends."""
     for l in range(start, stop):
-        lim[l] = par[LIMITER] / (h * g * (wk[WVINV, link_ab[0, l]] + wk[WVINV, link_ab[1, l]]))
+        lim[l] = _limiter_coefficient(par, h, wk[WVINV, link_ab[0, l]], wk[WVINV, link_ab[1, l]])
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
 def _limiter_coefficients_bc(par, wk, lim, h):
-    """`_limiter_coefficients` of the B-C vent holes, lim[c] that of cell c's (it joins subcells 3 c + 1,
+    """`_limiter_coefficient` of the B-C vent holes, lim[c] that of cell c's (it joins subcells 3 c + 1,
     3 c + 2): the same numbers, by cell rather than through the link ends (a loop that vectorizes)."""
-    g = par[GAMMA]
     vinv = wk[WVINV]
     for c in range(lim.size):
-        lim[c] = par[LIMITER] / (h * g * (vinv[3 * c + 1] + vinv[3 * c + 2]))
+        lim[c] = _limiter_coefficient(par, h, vinv[3 * c + 1], vinv[3 * c + 2])
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
 def _limiter_coefficients_vent(par, wk, lim, h):
-    """`_limiter_coefficients` of the bellows vents, lim[c] that of cell c's (subcell 3 c + 2 to the
+    """`_limiter_coefficient` of the bellows vents, lim[c] that of cell c's (subcell 3 c + 2 to the
     ambient, node 3 nc), by cell (a loop that vectorizes)."""
-    g = par[GAMMA]
     vinv = wk[WVINV]
     v_amb = vinv[3 * lim.size]
     for c in range(lim.size):
-        lim[c] = par[LIMITER] / (h * g * (vinv[3 * c + 2] + v_amb))
+        lim[c] = _limiter_coefficient(par, h, vinv[3 * c + 2], v_amb)
 
 
 @njit(cache=True, fastmath=FAST, error_model="numpy")
@@ -180,8 +186,8 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
             wk[WWALL, 3 * c + 2] = cells[WALL_C0, c] + cells[DWALL_C, c] * max(delta[c], 0.0)
     for l in range(ipar[CC_START], ipar[CC_STOP]):
         # passage between two bellows cells: the mean of their free cross-sections A0 + w delta
-        ca = link_ab[0, l] // SUBCELLS
-        cb = link_ab[1, l] // SUBCELLS
+        ca = link_ab[0, l] // SUBCELLS_PER_CELL
+        cb = link_ab[1, l] // SUBCELLS_PER_CELL
         cda[l] = par[CD_AXIAL_C] * (par[C_AREA0] + par[WIDTH] * 0.5 * (delta[ca] + delta[cb]))
         acc[ca] += cda[l]
         acc[cb] += cda[l]
@@ -196,10 +202,10 @@ def _refresh(par, ipar, cells, link_ab, link_cda, delta, h, wk, lw, full):
         shut &= vent[c] == 0.0
     wk[WKEY, KEY_SHUT0] = ipar[VENT_START] if shut else 0.0
     wk[WKEY, KEY_SHUT1] = ipar[VENT_STOP] if shut else 0.0
-    rate = wk[WM2, :nc]   # (scratch: Heun's, made after this)
+    g_c = wk[WM2, :nc]   # the C subcells' sum Cd A / V (scratch: Heun's row, made after this)
     for c in range(nc):
-        rate[c] = acc[c] * wk[WVINV, 3 * c + 2]
-    wk[WKEY, KEY_G] = _max_of(rate, wk[WKEY, KEY_G_AB])
+        g_c[c] = acc[c] * wk[WVINV, 3 * c + 2]
+    wk[WKEY, KEY_G] = _max_of(g_c, wk[WKEY, KEY_G_AB])
     if not full:
         return
     key = wk[WKEY]

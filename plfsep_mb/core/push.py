@@ -477,10 +477,8 @@ def push_done(rule, rivets_on, n_cells, n_queries, engaged, delta_prev, engage_l
     has only its cells as live query points, `live_queries`) and every bellows cell let go (latched:
     disengaged; v1: every cell opening of the last force evaluation, delta_prev, at stroke + vent
     ramp, engage_limit, or more)."""
-    if rivets_on:
-        for j in range(n_queries.size):
-            if n_queries[j] > n_cells:
-                return False
+    if rivets_on and _any_intact(n_queries, n_cells):
+        return False
     for j in range(engaged.shape[0]):
         for i in range(n_cells):
             if rule == BELLOWS_V1:

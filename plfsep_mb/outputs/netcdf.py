@@ -192,9 +192,9 @@ def _variable(f, dimids, sizes, name, dims, values, dtype, fill, options, attrs,
         options = {**options, "maxshape": maxshape, "chunks": _get_default_chunksizes(values.shape, dtype)}
     ds = f.create_dataset(name, values.shape, dtype=dtype, data=None if chunks else values, fillvalue=fill,
                           track_order=True, **{"chunks": None, **options})
-    if chunks:
-        if ds.chunks != chunks[0]:
-            raise RuntimeError(f"{name}: h5py chose chunks {ds.chunks}, deflated_chunks {chunks[0]}")
+    if chunks and ds.chunks != chunks[0]:
+        ds[...] = values   # (deflated for other chunks than h5py chose here: HDF5's filter compresses)
+    elif chunks:
         for offset, z in chunks[1]:
             ds.id.write_direct_chunk(offset, z, 0)
     if options:

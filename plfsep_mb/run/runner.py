@@ -114,7 +114,7 @@ def snapshot_variables(cm: CoupledModel, rec: Recorder, snapshots: int = 8) -> d
 
 
 def results_series(cm: CoupledModel, case, rec: Recorder, st: PushState | None,
-                   clearance: results.Series | None = None, snapshot: dict | None = None) -> results.Series:
+                   snapshot: dict | None = None) -> results.Series:
     """The results dataset of a run (layout: plfsep_mb.outputs.results), as a Series; `st` None (a
     push phase that failed): without rivet_failure_time. `snapshot`: snapshot_variables made before
     (the push samples they come from do not change after the push phase: 0.025 s a run saves)."""
@@ -150,7 +150,7 @@ def results_series(cm: CoupledModel, case, rec: Recorder, st: PushState | None,
         data, coords={"time": ("time", t, {"units": "s"}), "joint": list(JOINTS), "station": labels,
                       "sector": list(SECTORS), "xyz": ["x", "y", "z"], "quat": ["qx", "qy", "qz", "qw"]},
         attrs={"case": cm.case_name, "strands": cm.strands, "case_json": case.model_dump_json()})
-    return series.merged(clearance) if clearance is not None else series
+    return series
 
 
 class MissingPartError(RuntimeError):
@@ -302,7 +302,7 @@ def _run(case, out_dir, progress, elastic, free_flight, clearance, modal, sector
     solver["wall_s"] = time.perf_counter() - t_start
     summary = build_summary(cm, case, rec, st, push_index, e_push, clearance_summary, solver)
     series = (run_series.merged(clearance_series) if run_series is not None
-              else results_series(cm, case, rec, st, clearance=clearance_series, snapshot=snapshot))
+              else results_series(cm, case, rec, st, snapshot=snapshot))
     result = results.Result(summary, series)
     if out_dir is not None:
         results.save(result, out_dir, deflation=deflation)

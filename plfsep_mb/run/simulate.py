@@ -589,8 +589,10 @@ def push_step(cm: CoupledModel, data: pin.Data, st: PushState, work: _Work | Non
 
 
 def push_finished(cm: CoupledModel, st: PushState) -> bool:
-    """Every rivet failed (or rivets off) and every bellows cell disengaged (past stroke + vent ramp):
-    core.push.push_done of st, as its last step (or initial_push_state) found it."""
+    """Every rivet failed (or rivets off; no joint has a live rivet query left) and every bellows cell
+    disengaged (past stroke + vent ramp): core.push.push_done of st, as its last step (or
+    initial_push_state) found it (st.done is set only there: a state edited outside the kernels must
+    set it anew)."""
     return bool(st.done[0])
 
 
@@ -624,7 +626,7 @@ def ledger_rows(cm: CoupledModel, data: pin.Data, gas_initial_energy: float, q, 
     the same to the bit whether its state is made alone or among others."""
     n = len(q)
     # the gas ledger's entries by name (GasState's layout; its properties read one state's)
-    gl = {name: gas_ledger[:, i] for i, name in enumerate(gasnet._LEDGER)}
+    gl = {name: gas_ledger[:, i] for i, name in enumerate(gasnet.LEDGER_FIELDS)}
     kinetic = np.array([pin.computeKineticEnergy(cm.pin_model, data, q[i], v[i]) for i in range(n)])
     strain = 0.5 * np.sum((cm.rec_push.omega * Q) ** 2, axis=1)
     modal_kinetic = 0.5 * np.sum(V ** 2, axis=1)
@@ -733,7 +735,7 @@ def station_pressures(cm: CoupledModel, st: PushState) -> np.ndarray:
 
 
 class PushSamples:
-    """The push phase's Recorder samples, made in one batch: `add` copies a state's raw inputs (its
+    """The push phase's Recorder samples, made in batches: `add` copies a state's raw inputs (its
     `ledger_inputs` and station pressures) into rows, and `flush` makes the samples of
     the rows added since the last flush at once (the ledger by `ledger_rows`, the rest by Recorder.extend),
     the same samples as Recorder.sample state by state, to the bit. A sample during the push is then a

@@ -63,7 +63,7 @@ from .orifice import choked_flow_function, critical_pressure_ratio
 
 __all__ = ["GasNetwork", "GasState", "GasNetworkError", "build_network", "ignition_times",
            "initial_state", "step", "pressures", "temperatures", "bellows_pressure", "volumes",
-           "energy_audit", "substeps_needed", "SUBCELLS"]
+           "energy_audit", "substeps_needed", "SUBCELLS", "LEDGER_FIELDS"]
 
 SUBCELLS = ("A", "B", "C")
 _TINY = 1e-300  # keeps U/(m cv) finite (= 0) in an empty subcell without a branch
@@ -138,8 +138,9 @@ class GasNetwork:
         return self.cv + self.R
 
 
-_LEDGER = ("vented_mass", "vented_energy", "heat_loss", "work", "charge_mass", "charge_energy",
-           "chemical_energy", "substeps")
+#: the gas ledger's entries in order (GasState.ledger; core.gas's VENT_M ...): kg, J, J, J, kg, J, J, count
+LEDGER_FIELDS = ("vented_mass", "vented_energy", "heat_loss", "work", "charge_mass", "charge_energy",
+                 "chemical_energy", "substeps")
 
 
 @dataclass(eq=False)
@@ -174,7 +175,7 @@ def _ledger_property(i, name):
     return property(get, put, doc=f"{name} (ledger entry {i})")
 
 
-for _i, _name in enumerate(_LEDGER):
+for _i, _name in enumerate(LEDGER_FIELDS):
     setattr(GasState, _name, _ledger_property(_i, _name))
 
 
@@ -407,10 +408,12 @@ def _pack(nc, R, cv, hp, T_wall, p_amb, T_amb, cfl, limiter, area0, w, stroke, v
                       else np.asarray(r, dtype=float).ravel() for r in rows])
     # the kernel takes cell c's B-C vent hole as link nc + c and its bellows vent as link cc_stop + c
     # (raised, not asserted: under python -O the kernel would read the wrong links' volumes)
-    if not (vent_stop - cc_stop == nc and np.array_equal(link_a[cc_stop:vent_stop], 3 * np.arange(nc) + 2)
-            and np.array_equal(link_a[nc:2 * nc], 3 * np.arange(nc) + 1)):
-        raise RuntimeError("gas network: the B-C vent holes and bellows vents are not in the link order "
-                           "core.gas takes (cell c: links nc + c and cc_stop + c)")
+    cell = np.arange(nc)
+    if not (vent_stop - cc_stop == nc and np.array_equal(link_a[nc:2 * nc], 3 * cell + 1)
+            and np.array_equal(link_b[nc:2 * nc], 3 * cell + 2)
+            and np.array_equal(link_a[cc_stop:vent_stop], 3 * cell + 2) and np.all(link_b[cc_stop:vent_stop] == 3 * nc)):
+        raise GasNetworkError("gas network: the B-C vent holes and bellows vents are not in the link order "
+                              "core.gas takes (cell c: links nc + c and cc_stop + c)")
     # uint32: half the bytes of int64 the link loops read per step, and unsigned: no negative-index check
     link_ab = np.stack([link_a, link_b]).astype(np.uint32)
     for a in (par, ipar, cells, link_ab):
